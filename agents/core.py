@@ -1,0 +1,86 @@
+"""One agent's per-tick step, role-dispatched: the pure function both the process and replay call.
+
+``agent_step(state, inputs, cfg)`` turns what the agent received for one tick (its own pose
+and sonar, the other robots' broadcast poses, the formation in force) into its Command and
+its AgentState report. No I/O, no clock: the same inputs always give the same bytes.
+"""
+
+from __future__ import annotations
+
+from typing import cast
+
+import msgspec
+
+from agents.follower import FollowerState, follower_step, initial_follower_state
+from agents.formations import governor_slots, slot_motion
+from agents.leader import LeaderState, initial_leader_state, leader_step
+from schemas.config import AgentConfig
+from schemas.messages import AgentState, Command, Formation, Pose, SonarScan
+
+
+class TickInputs(msgspec.Struct, frozen=True, kw_only=True):
+    """Everything an agent uses for one tick (the replay feeds the recorded ones)."""
+
+    tick: int
+    t_ns: int
+    poses: tuple[Pose, ...]
+    sonar: SonarScan
+    formation: Formation | None = None
+
+
+AgentCoreState = LeaderState | FollowerState
+
+
+def initial_state(cfg: AgentConfig) -> AgentCoreState:
+    """A fresh core state for the agent's role."""
+    return initial_leader_state() if cfg.role == "leader" else initial_follower_state()
+
+
+def _idle(inp: TickInputs, cfg: AgentConfig, why: str) -> tuple[Command, AgentState]:
+    cmd = Command(tick=inp.tick, t_ns=inp.t_ns, robot_id=cfg.robot_id, v_mps=0.0, w_radps=0.0)
+    st = AgentState(tick=inp.tick, t_ns=inp.t_ns, robot_id=cfg.robot_id, role=cfg.role, behaviour=why)
+    return cmd, st
+
+
+def agent_step(
+    state: AgentCoreState, inp: TickInputs, cfg: AgentConfig
+) -> tuple[AgentCoreState, Command, AgentState]:
+    """Step the agent's core for one tick.
+
+    Args:
+        state: the core state from the previous tick (``initial_state`` at start).
+        inp: this tick's inputs.
+        cfg: the agent's configuration (from the world).
+
+    Returns:
+        New state, the velocity command for ``inp.tick`` and the state report.
+    """
+    poses = {p.robot_id: p for p in inp.poses}
+    own = poses.get(cfg.robot_id)
+    t_s = inp.t_ns / 1e9
+    if own is None:
+        cmd, st = _idle(inp, cfg, "idle")
+        return state, cmd, st
+    if cfg.role == "leader":
+        slots = governor_slots(inp.formation) if inp.formation else ()
+        others = tuple(p for p in inp.poses if p.robot_id != cfg.robot_id)
+        new, v, w, info = leader_step(cast(LeaderState, state), t_s, cfg.dt_s, own, inp.sonar, slots, cfg, others)
+        st = AgentState(
+            tick=inp.tick, t_ns=inp.t_ns, robot_id=cfg.robot_id, role=cfg.role, behaviour=info.behaviour,
+            nearest_obstacle_m=info.nearest_obstacle_m, goal_distance_m=info.goal_distance_m,
+        )
+    else:
+        leader = poses.get(cfg.leader_id)
+        if leader is None or inp.formation is None or all(s.robot_id != cfg.robot_id for s in inp.formation.slots):
+            cmd, st = _idle(inp, cfg, "idle")
+            return state, cmd, st
+        slot = slot_motion(inp.formation, cfg.robot_id, inp.t_ns)
+        others = tuple(p for p in inp.poses if p.robot_id != cfg.robot_id)
+        new, v, w, finfo = follower_step(cast(FollowerState, state), t_s, cfg.dt_s, own, leader, others, inp.sonar, slot, cfg)
+        st = AgentState(
+            tick=inp.tick, t_ns=inp.t_ns, robot_id=cfg.robot_id, role=cfg.role, behaviour=finfo.behaviour,
+            formation_error_m=finfo.formation_error_m, nearest_obstacle_m=finfo.nearest_obstacle_m,
+            shell_active=finfo.shell_active, filter_active=finfo.filter_active,
+        )
+    cmd = Command(tick=inp.tick, t_ns=inp.t_ns, robot_id=cfg.robot_id, v_mps=v, w_radps=w)
+    return new, cmd, st

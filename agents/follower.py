@@ -1,0 +1,199 @@
+"""Follower controller: corrected eq. 7 on the offset point h, shell, CBF filter, reverse mode.
+
+CONTROL.md sections 2 (law), 5.1/5.3 (shell and safety filter), 2.9 (reverse mode) and 8
+(per-cycle algorithm). Pure: ``follower_step(state, ...) -> (new state, v, w, info)``; the
+input state is never modified (its arrays are read-only).
+
+Law (vector form of corrected eq. 7, input-output linearisation of h = P + L u(phi)):
+  P_V = P_L + R(phi_L) o,  Pdot_V = v_L u(phi_L) + w_L R(phi_L) J o + R(phi_L) odot,
+  u_h = Pdot_V + R(phi_F) diag(k1, k2) R(phi_F)^T (P_V - h),  [v, w] = M(phi_F)^-1 u_h.
+"""
+
+from __future__ import annotations
+
+import math
+
+import msgspec
+import numpy as np
+
+from agents.geometry import rate_limit, saturate, wrap
+from agents.safety import cbf_filter, nearest_point, shell_shift
+from agents.sonar import ALL_SONAR_IDS, EMPTY_MEMORY, beam_points, update_memory
+from schemas.config import AgentConfig, FollowerParams
+from schemas.messages import Pose, SonarScan
+
+FOLLOWER_SONAR_IDS: tuple[int, ...] = ALL_SONAR_IDS
+"""Transducers a follower uses for its shell and filter (all 16: the safety net sees all round)."""
+
+
+class FollowerState(msgspec.Struct, frozen=True, kw_only=True, eq=False):
+    """Follower memory between cycles (compare fields, not states: arrays inside).
+
+    Attributes:
+        v_prev_mps, w_prev_radps: last command sent (after saturation and rate limits).
+        reverse: reverse mode on (h behind the axle, L -> -L).
+        reverse_timer_s: how long the switching condition has held [s].
+        shell_sign: latched eq. 13 sign (0 = not latched).
+        shell_shift_rad: current shift phi'_d - phi_d [rad].
+        memory: sonar memory, read-only (3, n) array of world-frame points x, y [m] and times [s].
+    """
+
+    v_prev_mps: float = 0.0
+    w_prev_radps: float = 0.0
+    reverse: bool = False
+    reverse_timer_s: float = 0.0
+    shell_sign: int = 0
+    shell_shift_rad: float = 0.0
+    memory: np.ndarray = EMPTY_MEMORY
+
+
+class FollowerInfo(msgspec.Struct, frozen=True, kw_only=True):
+    """What the follower did: behaviour in {follow, shell, filter, reverse}, slot error
+    |P_V - h| with the nominal slot [m], nearest sonar point from the centre [m] (-1 if none)."""
+
+    behaviour: str
+    formation_error_m: float
+    nearest_obstacle_m: float
+    shell_active: bool
+    filter_active: bool
+
+
+def initial_follower_state() -> FollowerState:
+    """State of a follower at rest with an empty sonar memory."""
+    return FollowerState()
+
+
+def slot_error(own: Pose, leader: Pose, o_fwd: float, o_left: float, offset_m: float) -> float:
+    """World distance [m] between the slot P_V = P_L + R(phi_L) o and the h-point own + L u(phi).
+
+    Args:
+        own, leader: poses (axle centres).
+        o_fwd, o_left: slot offset in the leader frame [m].
+        offset_m: L [m] (negative in reverse mode).
+    """
+    c, s = math.cos(leader.theta_rad), math.sin(leader.theta_rad)
+    ex = leader.x_m + c * o_fwd - s * o_left - own.x_m - offset_m * math.cos(own.theta_rad)
+    ey = leader.y_m + s * o_fwd + c * o_left - own.y_m - offset_m * math.sin(own.theta_rad)
+    return math.hypot(ex, ey)
+
+
+def tracking_velocity(
+    own: Pose, leader: Pose, o: tuple[float, float], od: tuple[float, float], offset_m: float, k1: float, k2: float
+) -> tuple[float, float]:
+    """Desired h-point velocity u_h [m/s] (world frame) of the corrected eq. 7, vector form.
+
+    Args:
+        own, leader: poses; leader.v_mps / w_radps are the executed leader velocities.
+        o, od: slot offset (forward, left) [m] and its rate [m/s], leader frame.
+        offset_m: L [m]; k1, k2: gains [1/s] on the follower-frame errors e_x, e_y.
+    """
+    cl, sl = math.cos(leader.theta_rad), math.sin(leader.theta_rad)
+    owx, owy = cl * o[0] - sl * o[1], sl * o[0] + cl * o[1]
+    vvx = leader.v_mps * cl - leader.w_radps * owy + cl * od[0] - sl * od[1]
+    vvy = leader.v_mps * sl + leader.w_radps * owx + sl * od[0] + cl * od[1]
+    cf, sf = math.cos(own.theta_rad), math.sin(own.theta_rad)
+    big_ex = leader.x_m + owx - own.x_m - offset_m * cf
+    big_ey = leader.y_m + owy - own.y_m - offset_m * sf
+    ex, ey = k1 * (cf * big_ex + sf * big_ey), k2 * (-sf * big_ex + cf * big_ey)
+    return vvx + cf * ex - sf * ey, vvy + sf * ex + cf * ey
+
+
+def _reverse_mode(state: FollowerState, v_leader_mps: float, dt_s: float, fp: FollowerParams) -> tuple[bool, float]:
+    """Reverse-mode hysteresis (2.9): on after v_L < -reverse_v for more than reverse_hold_s,
+    off after v_L >= 0 for more than reverse_hold_s. Returns (reverse, timer [s])."""
+    if not fp.reverse_mode:
+        return False, 0.0
+    cond = v_leader_mps >= 0.0 if state.reverse else v_leader_mps < -fp.reverse_v_mps
+    timer = state.reverse_timer_s + dt_s if cond else 0.0
+    if cond and timer > fp.reverse_hold_s + 1e-9:
+        return not state.reverse, 0.0
+    return state.reverse, timer
+
+
+def _shifted_slot(
+    slot: tuple[float, float, float, float], shift: float, shift_rate: float
+) -> tuple[tuple[float, float], tuple[float, float]]:
+    """Slot rotated about the leader by the shell shift: o' = R(s) o, o'dot = R(s)(odot + sdot J o)."""
+    of, ol, odf, odl = slot
+    if shift == 0.0 and shift_rate == 0.0:
+        return (of, ol), (odf, odl)
+    c, s = math.cos(shift), math.sin(shift)
+    ax, ay = odf - shift_rate * ol, odl + shift_rate * of
+    return (c * of - s * ol, s * of + c * ol), (c * ax - s * ay, s * ax + c * ay)
+
+
+def _shell(
+    state: FollowerState,
+    leader: Pose,
+    l_m: float,
+    bearing: float,
+    slot: tuple[float, float, float, float],
+    dt_s: float,
+    fp: FollowerParams,
+) -> tuple[int, float, float]:
+    """Apply eq. 13 if enabled. Returns (latched sign, shift [rad], shift rate [rad/s])."""
+    if not fp.shell:
+        return 0, 0.0, 0.0
+    rho_d = math.hypot(slot[0], slot[1])
+    phi_d = math.atan2(-slot[1], -slot[0])
+    gamma = wrap(bearing - leader.theta_rad)
+    sign, shift = shell_shift(state.shell_sign, state.shell_shift_rad, l_m, gamma, rho_d, phi_d, dt_s, fp)
+    rate = (shift - state.shell_shift_rad) / dt_s if dt_s > 0.0 else 0.0
+    return sign, shift, rate
+
+
+def follower_step(
+    state: FollowerState,
+    t_s: float,
+    dt_s: float,
+    own: Pose,
+    leader: Pose,
+    others: tuple[Pose, ...],
+    sonar: SonarScan,
+    slot: tuple[float, float, float, float],
+    cfg: AgentConfig,
+) -> tuple[FollowerState, float, float, FollowerInfo]:
+    """One follower control cycle (CONTROL.md 8).
+
+    Args:
+        state: previous state (not modified).
+        t_s: simulation time [s]; dt_s: time since the previous cycle [s].
+        own: own pose; leader: leader pose with its executed (v_mps, w_radps).
+        others: all other robots (leader included), for the shell and the CBF.
+        sonar: own sonar scan.
+        slot: (o_fwd [m], o_left [m], odot_fwd [m/s], odot_left [m/s]) of the h-point slot.
+        cfg: agent configuration.
+
+    Returns:
+        (new state, v [m/s], w [rad/s], info); (v, w) are saturated and rate-limited.
+    """
+    fp = cfg.follower
+    px, py = beam_points(
+        own, sonar, FOLLOWER_SONAR_IDS, cfg.sonar.min_range_m, cfg.sonar.max_range_m, others, cfg.robot_radius_m
+    )
+    mem = update_memory(state.memory, px, py, t_s, fp.memory_s)
+    mx, my = mem[0], mem[1]
+    reverse, rtimer = _reverse_mode(state, leader.v_mps, dt_s, fp)
+    ell = -fp.offset_m if reverse else fp.offset_m
+    l_m, bearing, sonar_near = nearest_point(own, px, py, others, cfg.robot_radius_m)
+    sign, shift, rate = _shell(state, leader, l_m, bearing, slot, dt_s, fp)
+    o, od = _shifted_slot(slot, shift, rate)
+    ux, uy = tracking_velocity(own, leader, o, od, ell, fp.k1_ps, fp.k2_ps)
+    cf, sf = math.cos(own.theta_rad), math.sin(own.theta_rad)
+    filt = False
+    if fp.cbf:
+        ux, uy, filt = cbf_filter(own.x_m + ell * cf, own.y_m + ell * sf, ux, uy, mx, my, others, fp)
+    v, w = saturate(ux * cf + uy * sf, (uy * cf - ux * sf) / ell, cfg.limits.v_max_mps, cfg.limits.w_max_radps)
+    v, w = rate_limit(state.v_prev_mps, state.w_prev_radps, v, w, cfg.dt_s, cfg.limits)
+    shell_on = sign != 0 or shift != 0.0
+    behaviour = "filter" if filt else "shell" if shell_on else "reverse" if reverse else "follow"
+    new = FollowerState(
+        v_prev_mps=v, w_prev_radps=w, reverse=reverse, reverse_timer_s=rtimer,
+        shell_sign=sign, shell_shift_rad=shift, memory=mem,
+    )  # fmt: skip
+    err = slot_error(own, leader, slot[0], slot[1], ell)
+    info = FollowerInfo(
+        behaviour=behaviour, formation_error_m=err, nearest_obstacle_m=sonar_near,
+        shell_active=shell_on, filter_active=filt,
+    )  # fmt: skip
+    return new, v, w, info

@@ -1,0 +1,208 @@
+"""Leader controller: goal seeking with a sonar APF, escape, governor, limits (CONTROL.md 4, 2.10, 8).
+
+Pure: ``leader_step(state, ...) -> (new state, v, w, info)``; the input state is never modified
+(its arrays are read-only). The leader never drives backwards (v >= 0).
+"""
+
+from __future__ import annotations
+
+import math
+
+import msgspec
+import numpy as np
+
+from agents.apf import Cluster, attraction, cluster_nearest, force_to_command, governor, obstacle_force
+from agents.escape import History, choose_side, corridor_free, is_stuck, may_leave, update_history, wall_direction
+from agents.geometry import TWO_PI, rate_limit, saturate
+from agents.sonar import ALL_SONAR_IDS, EMPTY_MEMORY, beam_points, update_memory
+from agents.stall import Recovery
+from agents.stall import start as stall_start
+from agents.stall import step as stall_step
+from schemas.config import AgentConfig
+from schemas.messages import Pose, SonarScan
+
+
+class LeaderState(msgspec.Struct, frozen=True, kw_only=True, eq=False):
+    """Leader memory between cycles (compare fields, not states: arrays inside).
+
+    Attributes:
+        v_prev_mps, w_prev_radps: last command sent (after governor, saturation, rate limits).
+        memory: sonar memory, read-only (3, n) array of world-frame points x, y [m] and times [s].
+        vortex_side: latched vortex side for head-on obstacles (0 = none, +1 / -1).
+        vortex_clear_s: time without any obstacle within rho0 [s] (releases the latch).
+        history: position samples (t, x, y) of the stuck window.
+        mode: "apf" or "wall" (escape boundary following).
+        d_hit_m: goal distance when wall mode was entered [m].
+        wall_side: +1 obstacle on the right, -1 on the left.
+        wall_entered_s: time wall mode was entered [s].
+        stall: the stall-recover manoeuvre (ARIA ArActionStallRecover sequence state).
+    """
+
+    v_prev_mps: float = 0.0
+    w_prev_radps: float = 0.0
+    memory: np.ndarray = EMPTY_MEMORY
+    vortex_side: int = 0
+    vortex_clear_s: float = 0.0
+    history: History = ()
+    mode: str = "apf"
+    d_hit_m: float = 0.0
+    wall_side: int = 0
+    wall_entered_s: float = 0.0
+    stall: Recovery = Recovery()
+
+
+class LeaderInfo(msgspec.Struct, frozen=True, kw_only=True):
+    """What the leader did: behaviour in {goal, avoid, escape, done, stall-recover}, nearest
+    sonar point of this scan from the centre [m] (-1 if none), distance to the goal [m]."""
+
+    behaviour: str
+    nearest_obstacle_m: float
+    goal_distance_m: float
+
+
+def initial_leader_state() -> LeaderState:
+    """State of a leader at rest, empty memory, in APF mode."""
+    return LeaderState()
+
+
+def _nearest(x: float, y: float, px: np.ndarray, py: np.ndarray) -> tuple[float, float, float] | None:
+    """Nearest of the points (px, py) to (x, y): (x, y, distance) [m], or None."""
+    if px.size == 0:
+        return None
+    dx, dy = px - x, py - y
+    i = int((dx * dx + dy * dy).argmin())
+    return float(px[i]), float(py[i]), math.hypot(float(dx[i]), float(dy[i]))
+
+
+def _nearest_distance(x: float, y: float, px: np.ndarray, py: np.ndarray) -> float:
+    """Distance [m] from (x, y) to the nearest of a few points, -1 if there are none."""
+    if px.size == 0:
+        return -1.0
+    return min(math.hypot(a - x, b - y) for a, b in zip(px.tolist(), py.tolist(), strict=True))
+
+
+def _wall_command(own: Pose, mx: np.ndarray, my: np.ndarray, side: int, cfg: AgentConfig) -> tuple[float, float]:
+    """Boundary-following (v, w) around the nearest remembered point (4.9)."""
+    lp = cfg.leader
+    dx, dy = wall_direction(own.x_m, own.y_m, _nearest(own.x_m, own.y_m, mx, my), side, lp, own.theta_rad)
+    return force_to_command(lp.wall_speed_mps * dx, lp.wall_speed_mps * dy, own.theta_rad, lp.wall_speed_mps, lp)
+
+
+def _apf(
+    state: LeaderState, dt_s: float, own: Pose, clusters: list[Cluster], cfg: AgentConfig
+) -> tuple[float, float, int, float, bool]:
+    """APF command (4.2-4.8). Returns (v, w, vortex latch, latch clear time [s], obstacle active)."""
+    lp = cfg.leader
+    gx, gy = cfg.goal.x_m, cfg.goal.y_m
+    ax, ay = attraction(own.x_m, own.y_m, gx, gy, lp)
+    rx, ry, latch, active = obstacle_force(
+        own.x_m, own.y_m, gx, gy, clusters, state.vortex_side, cfg.robot_radius_m, lp
+    )
+    clear = 0.0 if active else state.vortex_clear_s + dt_s
+    if clear >= lp.vortex_release_s - 1e-9:
+        latch = 0
+    v, w = force_to_command(ax + rx, ay + ry, own.theta_rad, lp.cruise_mps, lp)
+    return v, w, latch, clear, active
+
+
+def _step_modes(
+    state: LeaderState,
+    t_s: float,
+    dt_s: float,
+    own: Pose,
+    mx: np.ndarray,
+    my: np.ndarray,
+    dg: float,
+    cfg: AgentConfig,
+) -> tuple[float, float, str, dict[str, object]]:
+    """Mode logic: done / wall following / APF with the stuck detector. Returns (v, w,
+    behaviour, changed state fields)."""
+    lp, x, y = cfg.leader, own.x_m, own.y_m
+    gx, gy = cfg.goal.x_m, cfg.goal.y_m
+    hist = update_history(state.history, t_s, x, y, lp.stuck_window_s)
+    if dg <= lp.goal_tolerance_m:
+        return 0.0, 0.0, "done", {"history": hist, "mode": "apf"}
+    if state.mode == "wall" and lp.escape:
+        free = corridor_free(x, y, gx, gy, mx, my, cfg.robot_radius_m)
+        if not may_leave(t_s, state.wall_entered_s, dg, state.d_hit_m, free, lp):
+            v, w = _wall_command(own, mx, my, state.wall_side, cfg)
+            return v, w, "escape", {"history": hist}
+        hist = ((t_s, x, y),)
+    clusters = cluster_nearest(x, y, mx, my, lp.cluster_gap_m, cfg.robot_radius_m + lp.rho0_m)
+    v, w, latch, clear, active = _apf(state, dt_s, own, clusters, cfg)
+    fields: dict[str, object] = {"history": hist, "mode": "apf", "vortex_side": latch, "vortex_clear_s": clear}
+    if lp.escape and active and dg > 3.0 * lp.goal_tolerance_m and is_stuck(hist, lp):
+        side = choose_side(own.theta_rad, x, y, gx, gy)
+        fields.update(mode="wall", d_hit_m=dg, wall_side=side, wall_entered_s=t_s, history=((t_s, x, y),))
+        v, w = _wall_command(own, mx, my, side, cfg)
+        return v, w, "escape", fields
+    return v, w, ("avoid" if active else "goal"), fields
+
+
+def _stall(
+    state: LeaderState, t_s: float, own: Pose, sonar: SonarScan, cfg: AgentConfig
+) -> tuple[Recovery, float, float] | None:
+    """Stall recovery (highest priority): start on a stall, run while active. None when idle."""
+    rec = state.stall
+    if not cfg.leader.stall_recover or (rec.count == 0 and not own.stalled):
+        return None
+    px, py = beam_points(own, sonar, ALL_SONAR_IDS, cfg.sonar.min_range_m, cfg.sonar.max_range_m)
+    dx, dy = px - own.x_m, py - own.y_m
+    rel = np.mod(np.arctan2(dy, dx) - own.theta_rad + math.pi, TWO_PI) - math.pi
+    dist = np.sqrt(dx * dx + dy * dy)
+    if rec.count == 0:
+        rec = stall_start(rec, t_s, own.theta_rad, rel, dist)
+    rec, v, w = stall_step(rec, own.theta_rad, rel, dist, cfg.robot_radius_m, cfg.leader.w_lead_max_radps)
+    return (rec, v, w) if (v, w) != (0.0, 0.0) or rec.count > 0 else None
+
+
+def leader_step(
+    state: LeaderState,
+    t_s: float,
+    dt_s: float,
+    own: Pose,
+    sonar: SonarScan,
+    slots: tuple[tuple[float, float], ...],
+    cfg: AgentConfig,
+    others: tuple[Pose, ...] = (),
+) -> tuple[LeaderState, float, float, LeaderInfo]:
+    """One leader control cycle (CONTROL.md 8).
+
+    Args:
+        state: previous state (not modified).
+        t_s: simulation time [s]; dt_s: time since the previous cycle [s].
+        own: own pose (axle centre).
+        sonar: own sonar scan (transducers cfg.leader.sonar_ids are used).
+        slots: follower h-point slots (forward [m], left [m]) in the leader frame, for the
+            governor (during a switch: the union of old and new slots).
+        cfg: agent configuration (goal, limits, leader parameters).
+        others: optional broadcast poses of the other robots; sonar returns on their bodies
+            are ignored (so that followers do not repel the leader).
+
+    Returns:
+        (new state, v [m/s], w [rad/s], info); (v, w) after governor, saturation and rate
+        limits. v >= 0 except during stall recovery.
+    """
+    lp = cfg.leader
+    sp = cfg.sonar
+    px, py = beam_points(own, sonar, lp.sonar_ids, sp.min_range_m, sp.max_range_m, others, cfg.robot_radius_m)
+    mem = update_memory(state.memory, px, py, t_s, lp.memory_s)
+    mx, my = mem[0], mem[1]
+    dg = math.hypot(cfg.goal.x_m - own.x_m, cfg.goal.y_m - own.y_m)
+    stall = _stall(state, t_s, own, sonar, cfg)
+    if stall is None:
+        v, w, behaviour, fields = _step_modes(state, t_s, dt_s, own, mx, my, dg, cfg)
+        v = max(v, 0.0)  # never backwards, except in stall recovery
+        if state.stall.count:
+            fields["stall"] = msgspec.structs.replace(state.stall, count=0)
+    else:
+        rec, v, w = stall
+        behaviour, fields = "stall-recover", {"stall": rec}
+    lim = cfg.limits
+    v, w = governor(v, w, slots, lp.governor_margin, lim.v_max_mps, lim.w_max_radps)
+    v, w = saturate(v, w, lim.v_max_mps, lim.w_max_radps)
+    v, w = rate_limit(state.v_prev_mps, state.w_prev_radps, v, w, cfg.dt_s, lim)
+    new = msgspec.structs.replace(state, v_prev_mps=v, w_prev_radps=w, memory=mem, **fields)
+    near = _nearest_distance(own.x_m, own.y_m, px, py)
+    info = LeaderInfo(behaviour=behaviour, nearest_obstacle_m=near, goal_distance_m=dg)
+    return new, v, w, info

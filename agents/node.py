@@ -1,0 +1,95 @@
+"""Agent process shell: fetch config from the world, then per tick: receive, step the core, publish."""
+
+from __future__ import annotations
+
+import logging
+import time
+
+from agents.core import TickInputs, agent_step, initial_state
+from fleet.bus import BusOptions, Inbox, Presence, Publishers, StopFlag, fetch, open_session
+from schemas import keys
+from schemas.codec import decode_as
+from schemas.config import AgentConfig
+from schemas.errors import FleetError, SchemaMismatch
+from schemas.messages import Formation, Pose, SonarScan, Tick
+
+log = logging.getLogger("fleet.agent")
+
+
+def get_config(session, ns: str, robot_id: str, timeout_s: float, stop: StopFlag) -> AgentConfig:
+    """Ask the world for this agent's configuration until it answers.
+
+    Raises:
+        FleetError: no world answered within ``timeout_s``, or it does not know ``robot_id``.
+    """
+    deadline = time.monotonic() + timeout_s
+    while not stop and time.monotonic() < deadline:
+        data = fetch(session, keys.config_key(ns, robot_id), timeout_s=1.0)
+        if data is not None:
+            try:
+                return decode_as(data, AgentConfig)
+            except SchemaMismatch as exc:
+                raise FleetError(f"agent {robot_id}: bad config from the world: {exc}") from None
+        time.sleep(0.2)
+    raise FleetError(f"agent {robot_id}: no world answered on {keys.config_key(ns, robot_id)} within {timeout_s:.0f} s")
+
+
+def no_echo(inp_tick: Tick, cfg: AgentConfig) -> SonarScan:
+    """An all-no-echo scan, for a tick whose sonar did not arrive."""
+    return SonarScan(tick=inp_tick.tick, t_ns=inp_tick.t_ns, robot_id=cfg.robot_id,
+                     ranges_m=(cfg.sonar.max_range_m,) * 16, max_range_m=cfg.sonar.max_range_m)
+
+
+def run_agent(robot_id: str, bus: BusOptions, stop: StopFlag, config_timeout_s: float = 60.0) -> int:
+    """Run one robot's agent until the world's final tick (or the world vanishes). Returns ticks served."""
+    ns = bus.ns
+    with open_session(bus) as session:
+        cfg = get_config(session, ns, robot_id, config_timeout_s, stop)
+        inbox = Inbox(session, ns, (keys.all_of(ns, "pose"), keys.sonar_key(ns, robot_id),
+                                     keys.formation_key(ns), keys.tick_key(ns)))
+        world = Presence(session, keys.alive_key(ns, "world", "*"))
+        pubs = Publishers(session)
+        token = session.liveliness().declare_token(keys.alive_key(ns, "agent", robot_id))
+        log.info("agent %s up as %s", robot_id, cfg.role)
+        state = initial_state(cfg)
+        poses: dict[int, dict[str, Pose]] = {}
+        sonars: dict[int, SonarScan] = {}
+        formation: Formation | None = None
+        served, seen_world = 0, False
+        try:
+            while not stop:
+                item = inbox.recv(0.2)
+                if item is None:
+                    world.poll()
+                    seen_world = seen_world or bool(world.alive)
+                    if seen_world and not world.alive:
+                        log.warning("agent %s: world is gone, stopping", robot_id)
+                        break
+                    continue
+                _key, msg, _ = item
+                if isinstance(msg, Pose):
+                    poses.setdefault(msg.tick, {})[msg.robot_id] = msg
+                elif isinstance(msg, SonarScan):
+                    sonars[msg.tick] = msg
+                elif isinstance(msg, Formation):
+                    formation = msg
+                elif isinstance(msg, Tick):
+                    got = poses.pop(msg.tick, {})
+                    inp = TickInputs(tick=msg.tick, t_ns=msg.t_ns, formation=formation,
+                                     poses=tuple(got[r] for r in cfg.robots if r in got),
+                                     sonar=sonars.pop(msg.tick, None) or no_echo(msg, cfg))
+                    state, cmd, report = agent_step(state, inp, cfg)
+                    pubs.put(keys.cmd_key(ns, robot_id), cmd)
+                    pubs.put(keys.state_key(ns, robot_id), report)
+                    served += 1
+                    for old in [t for t in poses if t < msg.tick]:
+                        del poses[old]
+                    if msg.final:
+                        break
+            time.sleep(0.1)
+        finally:
+            token.undeclare()
+            pubs.close()
+            world.close()
+            inbox.close()
+    return served

@@ -1,0 +1,260 @@
+"""The only zenoh import: session configuration, typed publish/receive helpers, stop signals.
+
+Topology by default: the world opens its session in router mode and listens on one loopback
+endpoint; every other process (agents, recorder, operators) opens a client session that
+connects to it. Multicast scouting is always off, so nothing is discovered or listened on
+beyond the endpoints given. A user can instead give ``--mode peer`` and their own endpoints,
+or a zenoh config file (TLS, authentication, access control) for multi-host use.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import signal
+import socket
+import threading
+from queue import Empty, SimpleQueue
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from typing import Any
+
+import zenoh
+
+from schemas.codec import decode, encode
+from schemas.errors import FleetError, SchemaMismatch
+from schemas.messages import Stamped
+
+log = logging.getLogger("fleet.bus")
+
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+
+
+@dataclass(frozen=True)
+class BusOptions:
+    """How a process joins the fleet's zenoh network."""
+
+    mode: str = "client"
+    listen: tuple[str, ...] = ()
+    connect: tuple[str, ...] = (DEFAULT_ENDPOINT,)
+    config_file: str = ""
+    ns: str = "fleet/default"
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that was free a moment ago (the OS picks it)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def make_config(opts: BusOptions) -> zenoh.Config:
+    """A zenoh Config for ``opts``: multicast scouting off, explicit endpoints only.
+
+    Raises:
+        FleetError: the config file cannot be read or an option is rejected by zenoh.
+    """
+    try:
+        conf = zenoh.Config.from_file(opts.config_file) if opts.config_file else zenoh.Config()
+        conf.insert_json5("mode", json.dumps(opts.mode))
+        conf.insert_json5("scouting/multicast/enabled", "false")
+        conf.insert_json5("listen/endpoints", json.dumps(list(opts.listen)))
+        conf.insert_json5("connect/endpoints", json.dumps(list(opts.connect)))
+        if opts.mode != "router":
+            # A client or peer that cannot reach its endpoint fails fast instead of waiting.
+            conf.insert_json5("connect/timeout_ms", "10000")
+    except (zenoh.ZError, OSError, ValueError) as exc:
+        raise FleetError(f"bad zenoh configuration: {exc}") from None
+    return conf
+
+
+@contextmanager
+def open_session(opts: BusOptions) -> Iterator[zenoh.Session]:
+    """Open a zenoh session with ``opts`` and close it on exit.
+
+    Raises:
+        FleetError: zenoh refuses to open (port in use, unreachable endpoint, bad config).
+    """
+    try:
+        session = zenoh.open(make_config(opts))
+    except zenoh.ZError as exc:
+        where = ", ".join(opts.listen or opts.connect)
+        raise FleetError(f"cannot open zenoh session ({opts.mode} on {where}): {exc}") from None
+    with session:
+        yield session
+
+
+@dataclass
+class Inbox:
+    """A FIFO subscriber whose messages are decoded by key; bad messages are counted and dropped."""
+
+    session: zenoh.Session
+    ns: str
+    key_exprs: tuple[str, ...]
+    bad: int = 0
+    subs: list[Any] = field(init=False)
+    queue: SimpleQueue[zenoh.Sample] = field(init=False)
+
+    def __post_init__(self) -> None:
+        # The callback only hands the sample to a C queue (no decoding, no zenoh call, never
+        # blocks): zenoh-python's channels have no receive-with-timeout, which the lockstep
+        # barrier needs. All key expressions share one queue, so arrival order is kept.
+        self.queue = SimpleQueue()
+        self.subs = [self.session.declare_subscriber(k, self.queue.put) for k in self.key_exprs]
+
+    def _decode(self, sample: zenoh.Sample) -> tuple[str, Stamped, bytes] | None:
+        key = str(sample.key_expr)
+        data = sample.payload.to_bytes()
+        try:
+            return key, decode(self.ns, key, data), data
+        except SchemaMismatch as exc:
+            self.bad += 1
+            log.warning("dropped bad message #%d on %s: %s", self.bad, key, exc)
+            return None
+
+    def recv(self, timeout_s: float) -> tuple[str, Stamped, bytes] | None:
+        """Next well-formed message, or None when ``timeout_s`` passes with none."""
+        while True:
+            try:
+                sample = self.queue.get(timeout=timeout_s)
+            except Empty:
+                return None
+            got = self._decode(sample)
+            if got is not None:
+                return got
+
+    def drain(self) -> list[tuple[str, Stamped, bytes]]:
+        """Every message already waiting, decoded, without blocking."""
+        out = []
+        while True:
+            try:
+                sample = self.queue.get_nowait()
+            except Empty:
+                return out
+            got = self._decode(sample)
+            if got is not None:
+                out.append(got)
+
+    def close(self) -> None:
+        """Undeclare the subscribers."""
+        for sub in reversed(self.subs):
+            sub.undeclare()
+
+
+class Publishers:
+    """Declared publishers by key, created on first use, undeclared together."""
+
+    def __init__(self, session: zenoh.Session) -> None:
+        self._session = session
+        self._pubs: dict[str, Any] = {}
+
+    def put(self, key: str, msg: Stamped) -> bytes:
+        """Encode and publish ``msg`` on ``key``; returns the bytes sent."""
+        data = encode(msg)
+        self.put_bytes(key, data)
+        return data
+
+    def put_bytes(self, key: str, data: bytes) -> None:
+        """Publish raw bytes on ``key``."""
+        pub = self._pubs.get(key)
+        if pub is None:
+            pub = self._pubs[key] = self._session.declare_publisher(
+                key, congestion_control=zenoh.CongestionControl.BLOCK, express=True
+            )
+        pub.put(data)
+
+    def close(self) -> None:
+        """Undeclare every publisher."""
+        for pub in reversed(list(self._pubs.values())):
+            pub.undeclare()
+        self._pubs.clear()
+
+
+class StopFlag:
+    """Set by SIGINT or SIGTERM; shells poll it and leave their ``with`` blocks cleanly."""
+
+    def __init__(self) -> None:
+        self._event = threading.Event()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, self._set)
+
+    def _set(self, signum: int, _frame: object) -> None:
+        log.info("signal %d: stopping", signum)
+        self._event.set()
+
+    def set(self) -> None:
+        """Ask the loop to stop."""
+        self._event.set()
+
+    def __bool__(self) -> bool:
+        return self._event.is_set()
+
+
+class Presence:
+    """Watches liveliness tokens under a key expression: who is alive right now."""
+
+    def __init__(self, session: zenoh.Session, key_expr: str) -> None:
+        self._queue: SimpleQueue[zenoh.Sample] = SimpleQueue()
+        self._sub = session.liveliness().declare_subscriber(key_expr, self._queue.put, history=True)
+        self.alive: set[str] = set()
+
+    def poll(self) -> tuple[set[str], set[str]]:
+        """Apply pending changes; returns (keys that appeared, keys that vanished)."""
+        came: set[str] = set()
+        went: set[str] = set()
+        while True:
+            try:
+                sample = self._queue.get_nowait()
+            except Empty:
+                return came, went
+            key = str(sample.key_expr)
+            if sample.kind == zenoh.SampleKind.PUT:
+                self.alive.add(key)
+                came.add(key)
+                went.discard(key)
+            else:
+                self.alive.discard(key)
+                went.add(key)
+                came.discard(key)
+
+    def close(self) -> None:
+        """Undeclare the liveliness subscriber."""
+        self._sub.undeclare()
+
+
+class Server:
+    """A queryable answered from the owner's loop (never inside zenoh's callback)."""
+
+    def __init__(self, session: zenoh.Session, key_expr: str) -> None:
+        self._queue: SimpleQueue[zenoh.Query] = SimpleQueue()
+        self._q = session.declare_queryable(key_expr, self._queue.put)
+
+    def serve(self, answer: Any) -> int:
+        """Answer every pending query with ``answer(key) -> bytes | None``; returns how many."""
+        n = 0
+        while True:
+            try:
+                query = self._queue.get_nowait()
+            except Empty:
+                return n
+            key = str(query.key_expr)
+            data = answer(key)
+            if data is None:
+                query.reply_err(f"nothing known for {key}")
+            else:
+                query.reply(key, data)
+            query.drop()
+            n += 1
+
+    def close(self) -> None:
+        """Undeclare the queryable."""
+        self._q.undeclare()
+
+
+def fetch(session: zenoh.Session, key: str, timeout_s: float) -> bytes | None:
+    """Ask a queryable for ``key``; the first good answer's bytes, or None."""
+    for reply in session.get(key, timeout=timeout_s):
+        if reply.ok is not None:
+            return reply.ok.payload.to_bytes()
+    return None

@@ -1,0 +1,218 @@
+"""The ``fleet`` command: argparse subcommands dispatching to the world, agents, recorder and launcher."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import platform
+import sys
+from importlib import metadata
+from pathlib import Path
+
+import msgspec
+
+from fleet.bus import DEFAULT_ENDPOINT, BusOptions, StopFlag
+from schemas.errors import FleetError
+
+EPILOG = "Every process listens on or connects to loopback unless told otherwise."
+
+
+def versions() -> dict[str, str]:
+    """Versions of the packages a run depends on (stored in every log)."""
+    out = {"python": platform.python_version()}
+    for dist in ("pioneer-fleet", "eclipse-zenoh", "mcap", "msgspec", "numpy", "scipy"):
+        try:
+            out[dist] = metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            out[dist] = "not installed"
+    return out
+
+
+def _bus_args(p: argparse.ArgumentParser, mode: str, listen: bool) -> None:
+    p.add_argument("--ns", default="fleet/default", help="key namespace of the fleet (default: %(default)s)")
+    p.add_argument("--mode", default=mode, choices=("router", "peer", "client"), help="zenoh mode (default: %(default)s)")
+    if listen:
+        p.add_argument("--listen", default="", help=f"endpoint to listen on (default: {DEFAULT_ENDPOINT})")
+    p.add_argument("--connect", default="", help="endpoint to connect to" + ("" if listen else f" (default: {DEFAULT_ENDPOINT})"))
+    p.add_argument("--zenoh-config", default="", metavar="FILE", help="zenoh JSON5 config file (TLS, auth, ...)")
+
+
+def _bus(a: argparse.Namespace) -> BusOptions:
+    listen = getattr(a, "listen", "")
+    if hasattr(a, "listen"):  # a process that serves: listen by default, connect only if asked
+        listens = (listen or ("" if a.connect else DEFAULT_ENDPOINT),)
+        connects = (a.connect,) if a.connect else ()
+    else:
+        listens, connects = (), (a.connect or DEFAULT_ENDPOINT,)
+    return BusOptions(mode=a.mode, listen=tuple(x for x in listens if x), connect=connects,
+                      config_file=a.zenoh_config, ns=_ns(a.ns))
+
+
+def _ns(ns: str) -> str:
+    from schemas.keys import check_ns
+
+    try:
+        return check_ns(ns)
+    except ValueError as exc:
+        raise FleetError(str(exc)) from None
+
+
+def cmd_up(a: argparse.Namespace) -> int:
+    from fleet.launch import up
+    from schemas.config import load_scenario
+
+    scn = load_scenario(a.scenario)
+    out = Path(a.out or f"runs/{scn.name}")
+    extra = ["--duration", str(a.duration)] if a.duration else []
+    s = up(a.scenario, scn, out, a.clock or scn.clock, scn.seed if a.seed is None else a.seed,
+           a.listen, a.connect, _ns(a.ns), not a.no_record, not a.no_plot, StopFlag(), extra)
+    ok = s["success"] and s["collisions"] == 0
+    print(f"{scn.name}: {'success' if s['success'] else 'FAILED'} in {s['sim_s']} s sim ({s['wall_s']} s wall, "
+          f"{s['ticks']} ticks), collisions {s['collisions']}, min clearance {s['min_clearance_m']} m, "
+          f"formation RMS {s['formation_rms_m']} m, faults {s['faults']}")
+    print(f"summary: {out / 'summary.json'}" + (f"  plot: {s['plot']}" if s.get("plot") else "")
+          + (f"  log: {s['log']}" if s.get("log") else ""))
+    return 0 if ok else 2
+
+
+def cmd_world(a: argparse.Namespace) -> int:
+    from schemas.config import load_scenario
+    from world.node import WorldOptions, run_world
+
+    scn = load_scenario(a.scenario)
+    if a.duration:
+        scn = msgspec.structs.replace(scn, duration_s=a.duration)
+    seed = scn.seed if a.seed is None else a.seed
+    clock = a.clock or scn.clock
+    info = {"scenario_name": scn.name, "scenario_file": Path(a.scenario).name,
+            "scenario_toml": Path(a.scenario).read_text(), "seed": str(seed), "clock": clock,
+            "versions": json.dumps(versions(), sort_keys=True)}
+    opts = WorldOptions(clock=clock, seed=seed, wait_for=tuple(a.wait_for),
+                        run_info=json.dumps(info, sort_keys=True).encode(), startup_timeout_s=a.startup_timeout)
+    summary = run_world(scn, _bus(a), opts, StopFlag())
+    text = json.dumps(summary, indent=2)
+    if a.summary:
+        Path(a.summary).write_text(text + "\n")
+    else:
+        print(text)
+    return 0
+
+
+def cmd_agent(a: argparse.Namespace) -> int:
+    from agents.node import run_agent
+
+    run_agent(a.id, _bus(a), StopFlag(), config_timeout_s=a.config_timeout)
+    return 0
+
+
+def cmd_record(a: argparse.Namespace) -> int:
+    from replay.recorder import run_recorder
+
+    n = run_recorder(Path(a.out), _bus(a), StopFlag())
+    print(f"recorded {n} messages to {a.out}")
+    return 0
+
+
+def cmd_formation(a: argparse.Namespace) -> int:
+    from agents.formations import FORMATIONS
+    from fleet.bus import Publishers, open_session
+    from schemas.keys import formation_request_key
+    from schemas.messages import FormationRequest
+
+    if a.name not in FORMATIONS:
+        raise FleetError(f"unknown formation {a.name!r}; expected one of {', '.join(sorted(FORMATIONS))}")
+    bus = _bus(a)
+    with open_session(bus) as session:
+        pubs = Publishers(session)
+        pubs.put(formation_request_key(bus.ns), FormationRequest(tick=-1, t_ns=-1, name=a.name))
+        pubs.close()
+    print(f"requested formation {a.name} on {bus.ns}")
+    return 0
+
+
+def cmd_router(a: argparse.Namespace) -> int:
+    import time
+
+    from fleet.bus import open_session
+
+    stop = StopFlag()
+    with open_session(_bus(a)):
+        print(f"zenoh router listening on {a.listen or DEFAULT_ENDPOINT}; Ctrl-C to stop", flush=True)
+        while not stop:
+            time.sleep(0.2)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The whole command line, as a static table of subcommands."""
+    p = argparse.ArgumentParser(prog="fleet", description="Run, record and replay a Pioneer 3 formation fleet.",
+                                epilog=EPILOG)
+    p.add_argument("-v", "--verbose", action="store_true", help="log debug messages")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    up = sub.add_parser("up", help="run a scenario: world, recorder and one process per robot", epilog=EPILOG)
+    up.add_argument("scenario", help="scenario TOML file")
+    up.add_argument("--out", default="", metavar="DIR", help="output folder (default: runs/<scenario name>)")
+    up.add_argument("--clock", choices=("lockstep", "realtime"), default="", help="override the scenario's clock")
+    up.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
+    up.add_argument("--listen", default="", help="endpoint the world listens on (default: a free loopback port)")
+    up.add_argument("--connect", default="", help="join an existing zenoh router instead of listening")
+    up.add_argument("--ns", default="fleet/default", help="key namespace (default: %(default)s)")
+    up.add_argument("--duration", type=float, default=0.0, metavar="S", help="override the scenario's duration")
+    up.add_argument("--no-record", action="store_true", help="do not write run.mcap")
+    up.add_argument("--no-plot", action="store_true", help="do not write trajectories.png")
+    up.set_defaults(func=cmd_up)
+
+    w = sub.add_parser("world", help="start the world process alone", epilog=EPILOG)
+    w.add_argument("scenario", help="scenario TOML file")
+    w.add_argument("--clock", choices=("lockstep", "realtime"), default="", help="override the scenario's clock")
+    w.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
+    w.add_argument("--duration", type=float, default=0.0, metavar="S", help="override the scenario's duration")
+    w.add_argument("--summary", default="", metavar="FILE", help="write the run summary here (default: stdout)")
+    w.add_argument("--wait-for", action="append", default=[], metavar="ROLE", help="also wait for this process (recorder)")
+    w.add_argument("--startup-timeout", type=float, default=60.0, metavar="S", help="wait this long for agents")
+    _bus_args(w, "router", listen=True)
+    w.set_defaults(func=cmd_world)
+
+    ag = sub.add_parser("agent", help="start one robot's agent process", epilog=EPILOG)
+    ag.add_argument("--id", required=True, help="robot id, as in the scenario (e.g. r1)")
+    ag.add_argument("--config-timeout", type=float, default=60.0, metavar="S", help="wait this long for the world")
+    _bus_args(ag, "client", listen=False)
+    ag.set_defaults(func=cmd_agent)
+
+    rec = sub.add_parser("record", help="record every message of the fleet to MCAP", epilog=EPILOG)
+    rec.add_argument("--out", required=True, metavar="FILE", help="MCAP file to write")
+    _bus_args(rec, "client", listen=False)
+    rec.set_defaults(func=cmd_record)
+
+    fm = sub.add_parser("formation", help="operator commands on the formation", epilog=EPILOG)
+    fsub = fm.add_subparsers(dest="action", required=True, metavar="ACTION")
+    fs = fsub.add_parser("set", help="request a formation switch while the fleet runs")
+    fs.add_argument("name", help="formation name (line, abreast, triangle, diamond, trapezoid, wedge)")
+    _bus_args(fs, "client", listen=False)
+    fs.set_defaults(func=cmd_formation)
+
+    rt = sub.add_parser("router", help="open a zenoh router for multi-host fleets", epilog=EPILOG)
+    _bus_args(rt, "router", listen=True)
+    rt.set_defaults(func=cmd_router)
+
+    from replay.cli import add_replay_parser
+
+    add_replay_parser(sub)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``fleet`` console script."""
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s", stream=sys.stderr)
+    try:
+        return int(args.func(args) or 0)
+    except FleetError as exc:
+        print(f"fleet: error: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("fleet: interrupted", file=sys.stderr)
+        return 130

@@ -1,0 +1,137 @@
+"""The only place key expressions are built and parsed, and which message type each key carries."""
+
+from __future__ import annotations
+
+import re
+
+from schemas.messages import (
+    AgentState,
+    Command,
+    Event,
+    Formation,
+    FormationRequest,
+    Pose,
+    SonarScan,
+    Stamped,
+    Tick,
+    WorldMap,
+)
+
+DEFAULT_NS = "fleet/default"
+_NS_RE = re.compile(r"^[A-Za-z0-9_\-]+(/[A-Za-z0-9_\-]+)*$")
+
+
+def check_ns(ns: str) -> str:
+    """Return ``ns`` if it is a plain key prefix (no wildcards, no empty chunks).
+
+    Raises:
+        ValueError: ``ns`` is not a usable namespace.
+    """
+    if not _NS_RE.fullmatch(ns):
+        raise ValueError(f"bad namespace {ns!r}: expected chunks of [A-Za-z0-9_-] separated by '/'")
+    return ns
+
+
+def tick_key(ns: str) -> str:
+    """Key of the world's tick marker."""
+    return f"{ns}/world/tick"
+
+
+def map_key(ns: str) -> str:
+    """Key of the ground-truth map (viewers and metrics only)."""
+    return f"{ns}/world/map"
+
+
+def config_key(ns: str, robot_id: str) -> str:
+    """Queryable key where an agent asks the world for its configuration."""
+    return f"{ns}/world/config/{robot_id}"
+
+
+def run_key(ns: str) -> str:
+    """Queryable key with the whole run description (scenario, seed, clock), for the recorder."""
+    return f"{ns}/world/run"
+
+
+def pose_key(ns: str, robot_id: str) -> str:
+    """Key of one robot's pose."""
+    return f"{ns}/robot/{robot_id}/pose"
+
+
+def sonar_key(ns: str, robot_id: str) -> str:
+    """Key of one robot's sonar scan."""
+    return f"{ns}/robot/{robot_id}/sonar"
+
+
+def cmd_key(ns: str, robot_id: str) -> str:
+    """Key of one robot's velocity command."""
+    return f"{ns}/robot/{robot_id}/cmd"
+
+
+def state_key(ns: str, robot_id: str) -> str:
+    """Key of one agent's state report."""
+    return f"{ns}/robot/{robot_id}/state"
+
+
+def formation_key(ns: str) -> str:
+    """Key of the formation in force."""
+    return f"{ns}/formation"
+
+
+def formation_request_key(ns: str) -> str:
+    """Key where operators request a formation switch."""
+    return f"{ns}/formation/request"
+
+
+def event_key(ns: str) -> str:
+    """Key of events (faults, run start and end)."""
+    return f"{ns}/event"
+
+
+def alive_key(ns: str, role: str, name: str) -> str:
+    """Liveliness token key of one process."""
+    return f"{ns}/alive/{role}/{name}"
+
+
+def all_key(ns: str) -> str:
+    """Every key of the namespace."""
+    return f"{ns}/**"
+
+
+def all_of(ns: str, kind: str) -> str:
+    """Every robot's key of one kind (``pose``, ``sonar``, ``cmd``, ``state``)."""
+    return f"{ns}/robot/*/{kind}"
+
+
+# Relative key patterns (after the namespace) and the type each carries.
+KEY_TYPES: dict[str, type[Stamped]] = {
+    "world/tick": Tick,
+    "world/map": WorldMap,
+    "robot/*/pose": Pose,
+    "robot/*/sonar": SonarScan,
+    "robot/*/cmd": Command,
+    "robot/*/state": AgentState,
+    "formation": Formation,
+    "formation/request": FormationRequest,
+    "event": Event,
+}
+
+
+def type_for_key(ns: str, key: str) -> type[Stamped] | None:
+    """The message type carried on ``key`` of namespace ``ns``, or None for a key we do not know."""
+    if not key.startswith(ns + "/"):
+        return None
+    rel = key[len(ns) + 1 :].split("/")
+    for pattern, typ in KEY_TYPES.items():
+        parts = pattern.split("/")
+        if len(parts) == len(rel) and all(p == "*" or p == r for p, r in zip(parts, rel, strict=True)):
+            return typ
+    return None
+
+
+def robot_of(key: str) -> str:
+    """Robot id of a ``.../robot/<id>/...`` key, or '' when the key is not about one robot."""
+    parts = key.split("/")
+    for i in range(len(parts) - 2, -1, -1):
+        if parts[i] == "robot":
+            return parts[i + 1]
+    return ""

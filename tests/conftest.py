@@ -1,0 +1,32 @@
+"""Shared fixtures: scenario paths and a helper that runs the real ``fleet`` CLI in a subprocess."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+SCENARIOS = ROOT / "scenarios"
+
+
+def run_fleet(*args: str, timeout: float = 300.0, cwd: Path = ROOT) -> subprocess.CompletedProcess[str]:
+    """Run ``python -m fleet ARGS`` as a real process and capture its output."""
+    return subprocess.run([sys.executable, "-m", "fleet", *args], cwd=cwd, capture_output=True, text=True,
+                          timeout=timeout, check=False)
+
+
+def fleet_up(scenario: str, out: Path, *extra: str, timeout: float = 300.0) -> dict:
+    """``fleet up`` a shipped scenario into ``out``; returns summary.json (fails the test if missing)."""
+    proc = run_fleet("up", str(SCENARIOS / f"{scenario}.toml"), "--out", str(out), *extra, timeout=timeout)
+    summary = out / "summary.json"
+    assert summary.exists(), f"no summary; rc={proc.returncode}\n{proc.stdout}\n{proc.stderr}"
+    return json.loads(summary.read_text())
+
+
+@pytest.fixture(scope="session")
+def scenarios_dir() -> Path:
+    return SCENARIOS

@@ -1,0 +1,294 @@
+"""Planar geometry of the world: angle wrapping, vectorised ray casting and clearance.
+
+Obstacles are precomputed once into an :class:`ObstacleSet`: read-only numpy arrays for the
+vectorised ray cast and clearance, plus plain tuples with bounding boxes for fast scalar
+queries near one point. Ray casting treats a box as its four edges plus an inside test;
+clearance uses the exact signed distance of each shape. Lengths in metres, angles in radians,
+world frame x right, y up, CCW positive.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass
+
+import numpy as np
+
+from schemas.messages import Box, Circle, Segment
+
+__all__ = [
+    "ObstacleSet",
+    "clearance",
+    "clearance_near",
+    "clearances",
+    "near_shapes",
+    "ray_cast",
+    "ray_cast_xy",
+    "shape_clearance",
+    "wrap_angle",
+]
+
+_TWO_PI = 2.0 * math.pi
+_CIRCLE, _BOX, _SEGMENT = 0, 1, 2
+
+Shape = tuple[int, float, float, float, float, float, float, float, float]
+"""(kind, bb_x_min, bb_y_min, bb_x_max, bb_y_max, p0, p1, p2, p3): one obstacle for scalar queries.
+Circle p = (x, y, r, 0); box p = (x_min, y_min, x_max, y_max); segment p = (x1, y1, ex, ey)."""
+
+
+def wrap_angle(a: float) -> float:
+    """Wrap an angle to (-pi, pi].
+
+    Args:
+        a: angle [rad].
+
+    Returns:
+        The equivalent angle in (-pi, pi] [rad].
+    """
+    r = math.fmod(a + math.pi, _TWO_PI)
+    if r <= 0.0:
+        r += _TWO_PI
+    return r - math.pi
+
+
+def _frozen(rows: list[tuple[float, ...]], width: int) -> np.ndarray:
+    """A read-only float64 array of shape (len(rows), width)."""
+    arr = np.array(rows, dtype=np.float64).reshape(len(rows), width)
+    arr.setflags(write=False)
+    return arr
+
+
+def _shapes(cs: list[tuple[float, ...]], bs: list[tuple[float, ...]], ss: list[tuple[float, ...]]) -> tuple[Shape, ...]:
+    """The scalar-query tuples of all obstacles (circles, then boxes, then segments)."""
+    out: list[Shape] = [(_CIRCLE, x - r, y - r, x + r, y + r, x, y, r, 0.0) for x, y, r in cs]
+    out += [(_BOX, x0, y0, x1, y1, x0, y0, x1, y1) for x0, y0, x1, y1 in bs]
+    out += [
+        (_SEGMENT, min(x0, x1), min(y0, y1), max(x0, x1), max(y0, y1), x0, y0, x1 - x0, y1 - y0)
+        for x0, y0, x1, y1 in ss
+    ]
+    return tuple(out)
+
+
+@dataclass(frozen=True, eq=False)
+class ObstacleSet:
+    """Obstacles precomputed once per map; build it with :meth:`from_map`.
+
+    Attributes:
+        circles: (C, 3) rows of (x, y, r) [m].
+        boxes: (B, 4) rows of (x_min, y_min, x_max, y_max) [m].
+        segments: (S, 4) rows of (x1, y1, x2, y2) [m]: the thin walls only.
+        ray_segments: (S + 4B, 4) the walls plus the four edges of every box, as (x1, y1, ex, ey)
+            with (ex, ey) = (x2 - x1, y2 - y1) [m], for ray casting.
+        shapes: every obstacle as a :data:`Shape` tuple, for scalar queries.
+    """
+
+    circles: np.ndarray
+    boxes: np.ndarray
+    segments: np.ndarray
+    ray_segments: np.ndarray
+    shapes: tuple[Shape, ...]
+
+    @classmethod
+    def from_map(
+        cls,
+        circles: Iterable[Circle] = (),
+        boxes: Iterable[Box] = (),
+        segments: Iterable[Segment] = (),
+    ) -> ObstacleSet:
+        """Build the set from the wire/config obstacle tuples.
+
+        Args:
+            circles: posts.
+            boxes: axis-aligned boxes.
+            segments: thin walls.
+
+        Returns:
+            The precomputed obstacle set.
+        """
+        cs = [(float(c.x_m), float(c.y_m), float(c.r_m)) for c in circles]
+        bs = [(float(b.x_min_m), float(b.y_min_m), float(b.x_max_m), float(b.y_max_m)) for b in boxes]
+        ss = [(float(s.x1_m), float(s.y1_m), float(s.x2_m), float(s.y2_m)) for s in segments]
+        edges = list(ss)
+        for x0, y0, x1, y1 in bs:
+            edges += [(x0, y0, x1, y0), (x1, y0, x1, y1), (x1, y1, x0, y1), (x0, y1, x0, y0)]
+        rays = [(a, b, c - a, d - b) for a, b, c, d in edges]
+        return cls(_frozen(cs, 3), _frozen(bs, 4), _frozen(ss, 4), _frozen(rays, 4), _shapes(cs, bs, ss))
+
+
+def _ray_circles(
+    out: np.ndarray,
+    ox: np.ndarray,
+    oy: np.ndarray,
+    dx: np.ndarray,
+    dy: np.ndarray,
+    circles: np.ndarray,
+    mask: np.ndarray | None,
+) -> None:
+    """Write the distance to each circle into ``out`` (N, M): inf on a miss, 0 if inside.
+
+    Where ``mask`` (N, M) is False the circle is ignored.
+    """
+    fx = ox - circles[:, 0]
+    fy = oy - circles[:, 1]
+    b = fx * dx + fy * dy
+    c = fx * fx + fy * fy - circles[:, 2] ** 2
+    t = -b - np.sqrt(b * b - c)  # nan when the line misses the circle
+    hit, inside = t >= 0.0, c < 0.0
+    if mask is not None:
+        hit &= mask
+        inside &= mask
+    np.copyto(out, t, where=hit)
+    np.copyto(out, 0.0, where=inside)
+
+
+def _ray_segments(
+    out: np.ndarray, ox: np.ndarray, oy: np.ndarray, dx: np.ndarray, dy: np.ndarray, segs: np.ndarray
+) -> None:
+    """Write the distance to each segment into ``out`` (N, S): inf on a miss or when parallel."""
+    ex, ey = segs[:, 2], segs[:, 3]
+    wx = segs[:, 0] - ox
+    wy = segs[:, 1] - oy
+    inv = 1.0 / (dx * ey - dy * ex)  # inf when parallel: t and u become inf or nan
+    t = (wx * ey - wy * ex) * inv
+    u = (wx * dy - wy * dx) * inv
+    np.copyto(out, t, where=(t >= 0.0) & (u >= 0.0) & (u <= 1.0))
+
+
+def ray_cast_xy(
+    ox: np.ndarray,
+    oy: np.ndarray,
+    dx: np.ndarray,
+    dy: np.ndarray,
+    max_range: float,
+    obstacles: ObstacleSet,
+    extra_circles: np.ndarray | None = None,
+    extra_mask: np.ndarray | None = None,
+) -> np.ndarray:
+    """:func:`ray_cast` on (N, 1) column arrays of origin and direction components (no copies).
+
+    Returns:
+        (N,) distances [m]; 0 when the origin is inside an obstacle, inf when nothing is hit
+        within ``max_range``.
+    """
+    n, circles, segs, bx = len(ox), obstacles.circles, obstacles.ray_segments, obstacles.boxes
+    nstat, mask = len(circles), None
+    if extra_circles is not None and len(extra_circles):
+        circles = np.concatenate((circles, extra_circles))
+        if extra_mask is not None:
+            mask = np.ones((n, len(circles)), dtype=bool)
+            mask[:, nstat:] = extra_mask
+    nc, ns = len(circles), len(segs)
+    out = np.full((n, nc + ns), np.inf)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        if nc:
+            _ray_circles(out[:, :nc], ox, oy, dx, dy, circles, mask)
+        if ns:
+            _ray_segments(out[:, nc:], ox, oy, dx, dy, segs)
+    best = out.min(axis=1) if nc + ns else np.full(n, np.inf)
+    if len(bx):
+        inside = (ox > bx[:, 0]) & (ox < bx[:, 2]) & (oy > bx[:, 1]) & (oy < bx[:, 3])
+        np.copyto(best, 0.0, where=inside.any(axis=1))
+    np.copyto(best, np.inf, where=best > max_range)
+    return best
+
+
+def ray_cast(
+    origins: np.ndarray,
+    dirs: np.ndarray,
+    max_range: float,
+    obstacles: ObstacleSet,
+    extra_circles: np.ndarray | None = None,
+    extra_mask: np.ndarray | None = None,
+) -> np.ndarray:
+    """Distance from each ray origin to its first hit, vectorised over rays x obstacles.
+
+    Args:
+        origins: (N, 2) ray origins [m].
+        dirs: (N, 2) unit directions.
+        max_range: hits farther than this are ignored [m].
+        obstacles: the static obstacles.
+        extra_circles: optional (M, 3) extra circles (x, y, r) [m], e.g. other robots' bodies.
+        extra_mask: optional (N, M) bool, False where ray n must ignore extra circle m.
+
+    Returns:
+        (N,) distances [m]; 0 when the origin is inside an obstacle, inf when nothing is hit
+        within ``max_range``.
+    """
+    return ray_cast_xy(
+        origins[:, 0:1], origins[:, 1:2], dirs[:, 0:1], dirs[:, 1:2], max_range, obstacles, extra_circles, extra_mask
+    )
+
+
+def clearances(points: np.ndarray, obstacles: ObstacleSet) -> np.ndarray:
+    """Distance from each point to the nearest obstacle surface, vectorised.
+
+    Args:
+        points: (P, 2) points [m].
+        obstacles: the static obstacles.
+
+    Returns:
+        (P,) signed distances [m]: negative inside a circle or box, 0 on a wall; inf when the
+        set is empty.
+    """
+    px, py = points[:, 0:1], points[:, 1:2]
+    best = np.full(len(points), np.inf)
+    c = obstacles.circles
+    if len(c):
+        best = np.minimum(best, (np.hypot(px - c[:, 0], py - c[:, 1]) - c[:, 2]).min(axis=1))
+    b = obstacles.boxes
+    if len(b):
+        qx = np.maximum(b[:, 0] - px, px - b[:, 2])
+        qy = np.maximum(b[:, 1] - py, py - b[:, 3])
+        d = np.hypot(np.maximum(qx, 0.0), np.maximum(qy, 0.0)) + np.minimum(np.maximum(qx, qy), 0.0)
+        best = np.minimum(best, d.min(axis=1))
+    s = obstacles.segments
+    if len(s):
+        ex, ey = s[:, 2] - s[:, 0], s[:, 3] - s[:, 1]
+        len2 = ex * ex + ey * ey
+        wx, wy = px - s[:, 0], py - s[:, 1]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u = np.clip(np.where(len2 > 0.0, (wx * ex + wy * ey) / len2, 0.0), 0.0, 1.0)
+        best = np.minimum(best, np.hypot(wx - u * ex, wy - u * ey).min(axis=1))
+    return best
+
+
+def shape_clearance(s: Shape, x: float, y: float) -> float:
+    """Signed distance from (x, y) [m] to one obstacle surface [m] (negative inside)."""
+    kind = s[0]
+    if kind == _CIRCLE:
+        return math.hypot(x - s[5], y - s[6]) - s[7]
+    if kind == _BOX:
+        qx = max(s[5] - x, x - s[7])
+        qy = max(s[6] - y, y - s[8])
+        return math.hypot(max(qx, 0.0), max(qy, 0.0)) + min(max(qx, qy), 0.0)
+    wx, wy, ex, ey = x - s[5], y - s[6], s[7], s[8]
+    len2 = ex * ex + ey * ey
+    u = min(max((wx * ex + wy * ey) / len2, 0.0), 1.0) if len2 > 0.0 else 0.0
+    return math.hypot(wx - u * ex, wy - u * ey)
+
+
+def near_shapes(x: float, y: float, q: float, obstacles: ObstacleSet) -> list[Shape]:
+    """The obstacles whose bounding box comes within ``q`` [m] of (x, y) [m] (per axis).
+
+    Every obstacle whose surface is closer than ``q`` is included (conservative test).
+    """
+    return [s for s in obstacles.shapes if s[1] - q <= x <= s[3] + q and s[2] - q <= y <= s[4] + q]
+
+
+def clearance_near(x: float, y: float, q: float, obstacles: ObstacleSet) -> float:
+    """Clearance of (x, y) [m], exact when it is below ``q`` [m]; otherwise some value >= q or inf."""
+    return min((shape_clearance(s, x, y) for s in near_shapes(x, y, q, obstacles)), default=math.inf)
+
+
+def clearance(point: tuple[float, float], obstacles: ObstacleSet) -> float:
+    """Distance from one point to the nearest obstacle surface.
+
+    Args:
+        point: (x, y) [m].
+        obstacles: the static obstacles.
+
+    Returns:
+        Signed distance [m]: negative inside a circle or box, 0 on a wall; inf with no obstacle.
+    """
+    return clearance_near(point[0], point[1], math.inf, obstacles)

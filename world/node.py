@@ -1,0 +1,175 @@
+"""World process shell: serves configs, publishes each tick, collects commands (lockstep or realtime)."""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from dataclasses import dataclass
+
+from fleet.bus import BusOptions, Inbox, Presence, Publishers, Server, StopFlag, open_session
+from schemas import keys
+from schemas.codec import encode
+from schemas.config import Scenario, agent_config
+from schemas.errors import FleetError
+from schemas.messages import Command, FormationRequest
+from world.run import WorldRun
+
+log = logging.getLogger("fleet.world")
+
+
+@dataclass(frozen=True)
+class WorldOptions:
+    """How the world runs, beside the scenario itself."""
+
+    clock: str = "lockstep"
+    seed: int = 0
+    startup_timeout_s: float = 60.0
+    wait_for: tuple[str, ...] = ()  # extra liveliness roles to wait for, e.g. ("recorder",)
+    run_info: bytes = b"{}"  # served on the run key: scenario text, seed, clock, versions
+
+
+class WorldShell:
+    """Zenoh I/O around a WorldRun."""
+
+    def __init__(self, session, run: WorldRun, opts: WorldOptions, stop: StopFlag) -> None:
+        ns = run.ns
+        self.run, self.opts, self.stop, self.ns = run, opts, stop, ns
+        self.pubs = Publishers(session)
+        self.cmds = Inbox(session, ns, (keys.all_of(ns, "cmd"),))
+        self.requests = Inbox(session, ns, (keys.formation_request_key(ns),))
+        self.configs = Server(session, f"{ns}/world/**")
+        self.presence = Presence(session, f"{ns}/alive/**")
+        self.token = session.liveliness().declare_token(keys.alive_key(ns, "world", "world"))
+        self.lost: set[str] = set()
+
+    def answer(self, key: str) -> bytes | None:
+        if key == keys.run_key(self.ns):
+            return self.opts.run_info
+        rid = keys.config_key(self.ns, "")
+        if key.startswith(rid):
+            try:
+                return encode(agent_config(self.run.scn, key[len(rid):]))
+            except FleetError:
+                return None
+        return None
+
+    def service(self) -> None:
+        """Answer queries, apply formation requests, note agents that vanished."""
+        self.configs.serve(self.answer)
+        for _key, msg, _ in self.requests.drain():
+            if isinstance(msg, FormationRequest):
+                self.run.request_formation(msg.name)
+        _came, went = self.presence.poll()
+        for key in went:
+            rid = key.rsplit("/", 1)[-1]
+            if f"/alive/agent/{rid}" in key and rid not in self.lost:
+                self.lost.add(rid)
+                self.publish([self.run.event("agent-lost", rid, "liveliness token gone; robot held stopped")])
+
+    def publish(self, msgs) -> None:
+        for key, msg in msgs:
+            self.pubs.put(key, msg)
+
+    def wait_ready(self) -> None:
+        """Block until every agent (and every extra role asked for) is alive.
+
+        Raises:
+            FleetError: they did not all come up within the startup timeout.
+        """
+        want = {keys.alive_key(self.ns, "agent", r) for r in self.run.robot_ids}
+        want |= {keys.alive_key(self.ns, role, role) for role in self.opts.wait_for}
+        deadline = time.monotonic() + self.opts.startup_timeout_s
+        while not self.stop:
+            self.service()
+            if want <= self.presence.alive:
+                return
+            if time.monotonic() > deadline:
+                missing = sorted(k.rsplit("/", 2)[-1] for k in want - self.presence.alive)
+                raise FleetError(f"world: still waiting for {', '.join(missing)} after {self.opts.startup_timeout_s:.0f} s")
+            time.sleep(0.01)
+
+    def collect_lockstep(self, tick: int) -> dict[str, tuple[float, float]]:
+        """Commands for ``tick`` from every live robot, or zero for those late past the timeout."""
+        expected = [r for r in self.run.robot_ids if r not in self.lost]
+        got: dict[str, tuple[float, float]] = {}
+        deadline = time.monotonic() + self.run.scn.tick_timeout_s
+        while len(got) < len(expected) and not self.stop:
+            item = self.cmds.recv(min(0.05, max(0.0, deadline - time.monotonic())))
+            if item is None:
+                self.service()
+                expected = [r for r in expected if r not in self.lost]
+                if time.monotonic() >= deadline:
+                    break
+                continue
+            _key, msg, _ = item
+            if isinstance(msg, Command) and msg.tick == tick and msg.robot_id in expected:
+                got[msg.robot_id] = (msg.v_mps, msg.w_radps)
+        late = [r for r in expected if r not in got]
+        for rid in late:
+            self.publish([self.run.event("late-command", rid, f"no command for tick {tick}: zero command applied")])
+        return got
+
+    def collect_realtime(self, latest: dict[str, tuple[int, float, float]], tick: int) -> dict[str, tuple[float, float]]:
+        """Latest command per robot; one older than 5 ticks is stale and replaced by a stop."""
+        for _key, msg, _ in self.cmds.drain():
+            if isinstance(msg, Command):
+                latest[msg.robot_id] = (msg.tick, msg.v_mps, msg.w_radps)
+        out: dict[str, tuple[float, float]] = {}
+        for rid in self.run.robot_ids:
+            t, v, w = latest.get(rid, (-10**9, 0.0, 0.0))
+            if tick - t > 5:
+                if tick - t == 6:
+                    self.publish([self.run.event("stale-command", rid, "no fresh command for 0.5 s: stopped")])
+                continue
+            out[rid] = (v, w)
+        return out
+
+    def loop(self) -> None:
+        """Run ticks until the run ends or a stop signal arrives."""
+        run = self.run
+        self.publish([run.event("start", detail=json.dumps({"clock": self.opts.clock, "seed": run.seed}))])
+        latest: dict[str, tuple[int, float, float]] = {}
+        next_t = time.monotonic()
+        while not self.stop:
+            self.service()
+            outs = run.outputs()
+            self.publish(outs)
+            final = outs[-1][1].final  # type: ignore[attr-defined]
+            if self.opts.clock == "lockstep":
+                cmds = self.collect_lockstep(run.tick)
+            else:
+                next_t += run.scn.dt_s
+                time.sleep(max(0.0, next_t - time.monotonic()))
+                cmds = self.collect_realtime(latest, run.tick)
+            if final:
+                break
+            run.advance(cmds)
+        self.publish([run.event("end", detail=json.dumps(run.summary()))])
+
+    def close(self) -> None:
+        self.token.undeclare()
+        for part in (self.presence, self.configs, self.requests, self.cmds, self.pubs):
+            part.close()
+
+
+def run_world(scn: Scenario, bus: BusOptions, opts: WorldOptions, stop: StopFlag) -> dict[str, object]:
+    """Run the world process until the run ends; returns the world's summary."""
+    run = WorldRun(scn, opts.seed, bus.ns)
+    loop_s = 0.0
+    with open_session(bus) as session:
+        shell = WorldShell(session, run, opts, stop)
+        try:
+            shell.wait_ready()
+            t0 = time.perf_counter()
+            shell.loop()
+            loop_s = time.perf_counter() - t0
+            time.sleep(0.2)  # let the last messages leave before the session closes
+        finally:
+            shell.close()
+    out = run.summary()
+    out["clock"] = opts.clock
+    out["loop_wall_s"] = round(loop_s, 4)
+    out["ticks_per_s"] = round(run.tick / loop_s, 1) if loop_s > 0 else 0.0
+    out["interrupted"] = bool(stop)
+    return out

@@ -1,0 +1,178 @@
+"""Pure run coordinator of the world: what to publish each tick, commands in, metrics, the end.
+
+The world shell (world/node.py) and replay's resim both drive this class, so a run is the
+same sequence of messages whoever drives it. No I/O, no clock.
+"""
+
+from __future__ import annotations
+
+import math
+
+from agents.formations import current_offsets
+from schemas import keys
+from schemas.config import Scenario
+from schemas.messages import Event, Formation, Pose, SonarScan, Stamped, Tick, WorldMap
+from world import metrics
+from world.formation import initial_formation, switch
+from world.sim import ObstacleSet, WorldState, initial_state, sense, world_step
+
+NS_PER_S = 1_000_000_000
+
+
+class WorldRun:
+    """One run of a scenario, tick by tick."""
+
+    def __init__(self, scn: Scenario, seed: int, ns: str) -> None:
+        self.scn = scn
+        self.seed = seed
+        self.ns = ns
+        self.obstacles = ObstacleSet.from_map(scn.obstacles.circles, scn.obstacles.boxes, scn.obstacles.segments)
+        self.state: WorldState = initial_state(scn)
+        self.formation: Formation = initial_formation(scn)
+        self.metrics = metrics.RunMetrics()
+        self.dt_ns = round(scn.dt_s * NS_PER_S)
+        self.max_ticks = math.ceil(scn.duration_s / scn.dt_s)
+        self.settle_ticks = max(1, round(scn.settle_s / scn.dt_s))
+        self.window_ticks = max(1, round(10.0 / scn.dt_s))
+        self.faults = 0
+        self.pending_switch = ""
+        self._schedule_done: set[int] = set()
+        self._formation_dirty = True
+        self.end_reason = ""
+
+    @property
+    def tick(self) -> int:
+        """The tick about to be published."""
+        return self.state.tick
+
+    @property
+    def t_ns(self) -> int:
+        """Sim time of the current tick [ns]."""
+        return self.state.tick * self.dt_ns
+
+    @property
+    def robot_ids(self) -> tuple[str, ...]:
+        """Robot ids in scenario order."""
+        return tuple(r.id for r in self.scn.robots)
+
+    def request_formation(self, name: str) -> None:
+        """An operator's switch request, applied at the next published tick."""
+        self.pending_switch = name
+
+    def event(self, kind: str, robot_id: str = "", detail: str = "") -> tuple[str, Event]:
+        """A keyed event message stamped with the current tick; faults are counted."""
+        if kind not in ("start", "end", "formation"):
+            self.faults += 1
+        return keys.event_key(self.ns), Event(tick=self.tick, t_ns=self.t_ns, kind=kind, robot_id=robot_id, detail=detail)
+
+    def _leader_xy(self) -> tuple[float, float, float]:
+        r = self.state.robots[self.robot_ids.index(self.scn.leader_id)]
+        return r.x_m, r.y_m, r.theta_rad
+
+    def _switches(self) -> list[tuple[str, Stamped]]:
+        out: list[tuple[str, Stamped]] = []
+        lx, ly, _ = self._leader_xy()
+        names = []
+        for i, sw in enumerate(self.scn.schedule):
+            if i in self._schedule_done:
+                continue
+            due = math.hypot(lx - sw.x_m, ly - sw.y_m) <= sw.near_m if sw.near_m > 0 else self.t_ns >= sw.at_s * NS_PER_S
+            if due:
+                self._schedule_done.add(i)
+                names.append(sw.formation)
+        if self.pending_switch:
+            names.append(self.pending_switch)
+            self.pending_switch = ""
+        for name in names:
+            try:
+                self.formation = switch(self.formation, name, len(self.scn.robots), self.tick, self.t_ns)
+            except ValueError as exc:
+                out.append(self.event("bad-formation-request", detail=str(exc)))
+                continue
+            self._formation_dirty = True
+            out.append(self.event("formation", detail=name))
+        return out
+
+    def outputs(self) -> list[tuple[str, Stamped]]:
+        """Messages of the current tick, in publishing order; the Tick marker comes last."""
+        out: list[tuple[str, Stamped]] = []
+        tick, t_ns = self.tick, self.t_ns
+        if tick == 0:
+            out.append((keys.map_key(self.ns), self.world_map()))
+        out += self._switches()
+        if self._formation_dirty:
+            out.append((keys.formation_key(self.ns), self.formation))
+            self._formation_dirty = False
+        ranges = sense(self.state, self.scn, self.obstacles, self.seed)
+        for r, rng in zip(self.state.robots, ranges, strict=True):
+            out.append((keys.pose_key(self.ns, r.id), Pose(
+                tick=tick, t_ns=t_ns, robot_id=r.id, x_m=r.x_m, y_m=r.y_m, theta_rad=r.theta_rad,
+                v_mps=r.v_mps, w_radps=r.w_radps, stalled=r.stalled,
+            )))
+            out.append((keys.sonar_key(self.ns, r.id), SonarScan(
+                tick=tick, t_ns=t_ns, robot_id=r.id, ranges_m=tuple(rng), max_range_m=self.scn.sonar.max_range_m,
+            )))
+        final = self.finished_after_this()
+        out.append((keys.tick_key(self.ns), Tick(tick=tick, t_ns=t_ns, dt_s=self.scn.dt_s, robots=self.robot_ids, final=final)))
+        return out
+
+    def world_map(self) -> WorldMap:
+        """Ground truth for viewers and metrics."""
+        o = self.scn.obstacles
+        return WorldMap(
+            tick=self.tick, t_ns=self.t_ns, circles=o.circles, boxes=o.boxes, segments=o.segments,
+            goal_x_m=self.scn.goal.x_m, goal_y_m=self.scn.goal.y_m, robot_radius_m=self.scn.robot_radius_m,
+        )
+
+    def _observe(self) -> None:
+        """Fold the current tick's ground truth into the metrics."""
+        lead = self._leader_xy()
+        offs = current_offsets(self.formation, self.t_ns)
+        errs = []
+        for r in self.state.robots:
+            if r.id in offs:
+                errs.append(metrics.slot_error_m((r.x_m, r.y_m, r.theta_rad), lead, offs[r.id], self.scn.follower.offset_m))
+        gd = math.hypot(lead[0] - self.scn.goal.x_m, lead[1] - self.scn.goal.y_m)
+        self.metrics = metrics.update(
+            self.metrics, tuple(errs), gd, self.scn.leader.goal_tolerance_m, self.scn.follower.slot_tolerance_m,
+            self.window_ticks,
+        )
+
+    def finished_after_this(self) -> bool:
+        """True when the current tick is the run's last one (goal settled, or duration)."""
+        self._observe_once()
+        if self.metrics.settled_ticks >= self.settle_ticks:
+            self.end_reason = "goal"
+            return True
+        if self.tick >= self.max_ticks:
+            self.end_reason = "duration"
+            return True
+        return False
+
+    def _observe_once(self) -> None:
+        if self.metrics.ticks == self.tick:
+            self._observe()
+
+    def advance(self, commands: dict[str, tuple[float, float]]) -> None:
+        """Apply this tick's commands (missing robots get (0, 0)) and step to the next tick."""
+        self.state = world_step(self.state, commands, self.scn, self.obstacles)
+
+    def summary(self) -> dict[str, object]:
+        """The world's part of summary.json."""
+        m = self.metrics
+        settled = m.settled_ticks >= 1
+        return {
+            "scenario": self.scn.name,
+            "seed": self.seed,
+            "robots": list(self.robot_ids),
+            "ticks": self.tick + 1,
+            "sim_s": round(self.tick * self.scn.dt_s, 6),
+            "success": bool(settled),
+            "end_reason": self.end_reason,
+            "goal_distance_m": round(m.goal_distance_m, 4),
+            "final_slot_errors_m": [round(e, 4) for e in m.final_slot_errors_m],
+            "collisions": self.state.contacts,
+            "min_clearance_m": round(self.state.min_clearance_m, 4),
+            "formation_rms_m": round(metrics.formation_rms_m(m), 4),
+            "faults": self.faults,
+        }

@@ -1,0 +1,261 @@
+"""The pure world step: drive limits, exact motion, Stage-like stall, contacts and sensing.
+
+Per tick every robot's command is saturated and rate-limited, then integrated in
+``scn.substeps`` exact sub-steps. The body is a circle of radius ``scn.robot_radius_m``. As in
+Stage/MobileSim (PIONEER.md section 3 "Stall"), a sub-step whose pose would overlap an obstacle
+or another body while v != 0 is refused: the robot keeps its position, still rotates, has v = 0
+for the rest of the tick and is stalled for this tick. Robots are resolved sub-step by
+sub-step in scenario order, each against the poses the others hold at that moment, so two
+bodies can never interpenetrate. Units: m, rad, s.
+"""
+
+from __future__ import annotations
+
+import math
+
+import msgspec
+import numpy as np
+
+from schemas.config import Scenario
+from world.geometry import ObstacleSet, Shape, clearance_near, near_shapes, shape_clearance, wrap_angle
+from world.kinematics import rate_limit, saturate, unicycle_step
+from world.sonar import N_SONAR, cast_sonar, finish_ranges, noise_rng
+
+__all__ = ["ObstacleSet", "RobotState", "WorldState", "initial_state", "obstacles_of", "sense", "world_step"]
+
+
+class RobotState(msgspec.Struct, frozen=True, kw_only=True):
+    """Ground truth of one robot after a tick; v and w were executed over that tick."""
+
+    id: str
+    x_m: float
+    y_m: float
+    theta_rad: float
+    v_mps: float = 0.0
+    w_radps: float = 0.0
+    stalled: bool = False
+
+
+class WorldState(msgspec.Struct, frozen=True, kw_only=True):
+    """The whole world after ``tick`` ticks.
+
+    ``contacts`` counts contact episodes (a robot going from not blocked to blocked);
+    ``min_clearance_m`` is the smallest hull clearance seen at tick ends (obstacle clearance
+    minus R, and centre distance minus 2R between robots; inf when there is nothing to hit);
+    ``in_contact`` holds each robot's blocked flag of the last tick, for the rising edge.
+    """
+
+    tick: int
+    robots: tuple[RobotState, ...]
+    contacts: int = 0
+    min_clearance_m: float = math.inf
+    in_contact: tuple[bool, ...] = ()
+
+
+def obstacles_of(scn: Scenario) -> ObstacleSet:
+    """The precomputed obstacle set of a scenario."""
+    o = scn.obstacles
+    return ObstacleSet.from_map(o.circles, o.boxes, o.segments)
+
+
+def _hull_clearance(xs: list[float], ys: list[float], radius: float, bound: float, obstacles: ObstacleSet) -> float:
+    """Min hull clearance of bodies at (xs, ys) [m], exact when below ``bound`` [m].
+
+    Obstacles: centre clearance minus R; robot pairs: centre distance minus 2R.
+    """
+    q = radius + max(bound, 0.0)
+    best = min((clearance_near(x, y, q, obstacles) - radius for x, y in zip(xs, ys, strict=True)), default=math.inf)
+    for i in range(len(xs)):
+        for j in range(i + 1, len(xs)):
+            best = min(best, math.hypot(xs[i] - xs[j], ys[i] - ys[j]) - 2.0 * radius)
+    return best
+
+
+def initial_state(scn: Scenario) -> WorldState:
+    """The world at tick 0: robots at their start poses, at rest.
+
+    Args:
+        scn: the scenario (start poses use theta_deg in degrees).
+
+    Returns:
+        The initial world state; ``min_clearance_m`` is that of the start poses.
+    """
+    robots = tuple(
+        RobotState(id=r.id, x_m=float(r.x_m), y_m=float(r.y_m), theta_rad=wrap_angle(math.radians(r.theta_deg)))
+        for r in scn.robots
+    )
+    clear = _hull_clearance(
+        [r.x_m for r in robots], [r.y_m for r in robots], scn.robot_radius_m, math.inf, obstacles_of(scn)
+    )
+    return WorldState(tick=0, robots=robots, min_clearance_m=clear, in_contact=(False,) * len(robots))
+
+
+def _partners(robots: tuple[RobotState, ...], reach: list[float], radius: float) -> list[list[int]]:
+    """For each robot, the others it could touch this tick (bounding-circle test)."""
+    n = len(robots)
+    out: list[list[int]] = [[] for _ in range(n)]
+    for i in range(n):
+        for j in range(i + 1, n):
+            d = math.hypot(robots[i].x_m - robots[j].x_m, robots[i].y_m - robots[j].y_m)
+            if d - reach[i] - reach[j] <= 2.0 * radius + 1e-9:
+                out[i].append(j)
+                out[j].append(i)
+    return out
+
+
+def _blocked_static(x: float, y: float, shapes: list[Shape], radius: float) -> bool:
+    """True when a body of ``radius`` at (x, y) would overlap one of ``shapes``."""
+    return any(shape_clearance(s, x, y) < radius for s in shapes)
+
+
+def _resolve(
+    paths: list[list[tuple[float, float]]],
+    near: list[list[Shape]],
+    partners: list[list[int]],
+    radius: float,
+) -> tuple[list[int], list[bool]]:
+    """Walk the sub-steps in scenario order; return each robot's reached index and blocked flag.
+
+    ``paths[i][k]`` is robot i's planned position after k sub-steps, or a single entry (its
+    final position) for a robot that needs no check; ``near[i]`` the obstacles it could reach.
+    The position of robot i after the tick is ``paths[i][idx[i]]``.
+    """
+    n = len(paths)
+    steps = max((len(p) for p in paths), default=1) - 1
+    idx, blocked = [0] * n, [False] * n
+    lim2 = (2.0 * radius) ** 2
+    for k in range(1, steps + 1):
+        for i in range(n):
+            if blocked[i] or len(paths[i]) == 1:
+                continue
+            xi, yi = paths[i][k]
+            hit = _blocked_static(xi, yi, near[i], radius)
+            for j in partners[i]:
+                if hit:
+                    break
+                xj, yj = paths[j][idx[j]]
+                hit = (xi - xj) ** 2 + (yi - yj) ** 2 < lim2
+            if hit:
+                blocked[i] = True
+            else:
+                idx[i] = k
+    return idx, blocked
+
+
+def _limited(r: RobotState, cmd: tuple[float, float], scn: Scenario) -> tuple[float, float]:
+    """Command -> saturation -> rate limit from the last executed (v, w)."""
+    v, w = saturate(float(cmd[0]), float(cmd[1]), scn.limits)
+    return rate_limit(r.v_mps, r.w_radps, v, w, scn.dt_s, scn.limits)
+
+
+def _arc_point(r: RobotState, v: float, w: float, t: float) -> tuple[float, float]:
+    """Position [m] of robot ``r`` after ``t`` seconds [s] of the exact arc (v, w)."""
+    x, y, _ = unicycle_step(r.x_m, r.y_m, r.theta_rad, v, w, t)
+    return x, y
+
+
+def _paths(
+    robots: tuple[RobotState, ...], vw: list[tuple[float, float]], scn: Scenario, obstacles: ObstacleSet
+) -> tuple[list[list[tuple[float, float]]], list[list[Shape]], list[list[int]]]:
+    """Planned sub-step positions (only where a check is needed), nearby obstacles, partners."""
+    steps, dt, radius = scn.substeps, scn.dt_s, scn.robot_radius_m
+    reach = [abs(v) * dt for v, _ in vw]
+    partners = _partners(robots, reach, radius)
+    paths: list[list[tuple[float, float]]] = []
+    near: list[list[Shape]] = []
+    for i, r in enumerate(robots):
+        v, w = vw[i]
+        shapes = near_shapes(r.x_m, r.y_m, radius + reach[i], obstacles) if v != 0.0 else []
+        if v == 0.0:
+            path = [(r.x_m, r.y_m)]
+        elif shapes or partners[i]:
+            path = [(r.x_m, r.y_m)] + [_arc_point(r, v, w, k * dt / steps) for k in range(1, steps)]
+            path.append(_arc_point(r, v, w, dt))
+        else:
+            path = [_arc_point(r, v, w, dt)]
+        paths.append(path)
+        near.append(shapes)
+    return paths, near, partners
+
+
+def _moved(
+    robots: tuple[RobotState, ...],
+    vw: list[tuple[float, float]],
+    pos: list[tuple[float, float]],
+    blocked: list[bool],
+    dt_s: float,
+) -> tuple[RobotState, ...]:
+    """The robots after the tick: new positions, rotated headings, executed (v, w), stall flags."""
+    return tuple(
+        RobotState(
+            id=r.id,
+            x_m=pos[i][0],
+            y_m=pos[i][1],
+            theta_rad=wrap_angle(r.theta_rad + vw[i][1] * dt_s),
+            v_mps=0.0 if blocked[i] else vw[i][0],
+            w_radps=vw[i][1],
+            stalled=blocked[i],
+        )
+        for i, r in enumerate(robots)
+    )
+
+
+def world_step(
+    state: WorldState,
+    commands: dict[str, tuple[float, float]],
+    scn: Scenario,
+    obstacles: ObstacleSet,
+) -> WorldState:
+    """Advance the world by one tick of ``scn.dt_s`` seconds.
+
+    Args:
+        state: the world before the tick.
+        commands: robot id -> commanded (v [m/s], w [rad/s]); a missing robot gets (0, 0).
+        scn: the scenario (limits, dt_s, substeps, robot_radius_m).
+        obstacles: the scenario's obstacles, precomputed (see :func:`obstacles_of`).
+
+    Returns:
+        The world after the tick, with executed (v, w), stall flags, contacts and clearance.
+    """
+    robots, radius = state.robots, scn.robot_radius_m
+    vw = [_limited(r, commands.get(r.id, (0.0, 0.0)), scn) for r in robots]
+    paths, near, partners = _paths(robots, vw, scn, obstacles)
+    idx, blocked = _resolve(paths, near, partners, radius)
+    new = _moved(robots, vw, [paths[i][k] for i, k in enumerate(idx)], blocked, scn.dt_s)
+    prev = state.in_contact or (False,) * len(robots)
+    rising = sum(1 for b, p in zip(blocked, prev, strict=True) if b and not p)
+    clear = _hull_clearance([r.x_m for r in new], [r.y_m for r in new], radius, state.min_clearance_m, obstacles)
+    return WorldState(
+        tick=state.tick + 1,
+        robots=new,
+        contacts=state.contacts + rising,
+        min_clearance_m=min(state.min_clearance_m, clear),
+        in_contact=tuple(blocked),
+    )
+
+
+def sense(state: WorldState, scn: Scenario, obstacles: ObstacleSet, seed: int) -> tuple[tuple[float, ...], ...]:
+    """The 16 sonar ranges of every robot at ``state``, in scenario order.
+
+    Other robots are bodies of radius ``scn.robot_radius_m``. Noise is drawn from
+    ``noise_rng(seed, robot index, state.tick)`` only when ``scn.sonar.noise_std_m > 0``.
+
+    Args:
+        state: the world state to sense.
+        scn: the scenario (sonar params, robot radius).
+        obstacles: the scenario's obstacles, precomputed.
+        seed: noise seed (>= 0).
+
+    Returns:
+        One 16-tuple of ranges [m] per robot.
+    """
+    n = len(state.robots)
+    if n == 0:
+        return ()
+    poses = np.array([[r.x_m, r.y_m, r.theta_rad] for r in state.robots])
+    raw = cast_sonar(poses, obstacles, poses[:, :2], scn.robot_radius_m, np.arange(n), scn.sonar.max_range_m)
+    noise = None
+    if scn.sonar.noise_std_m > 0.0:
+        std = scn.sonar.noise_std_m
+        noise = np.stack([noise_rng(seed, i, state.tick).normal(0.0, std, N_SONAR) for i in range(n)])
+    return tuple(tuple(row) for row in finish_ranges(raw, scn.sonar, noise).tolist())
