@@ -15,7 +15,7 @@ from agents.follower import FollowerState, follower_step, initial_follower_state
 from agents.formations import governor_slots, slot_motion
 from agents.leader import LeaderState, initial_leader_state, leader_step
 from schemas.config import AgentConfig
-from schemas.messages import AgentState, Command, Formation, Pose, SonarScan
+from schemas.messages import AgentState, Command, Formation, Pose, SonarScan, Tick
 
 
 class TickInputs(msgspec.Struct, frozen=True, kw_only=True):
@@ -84,3 +84,52 @@ def agent_step(
         )
     cmd = Command(tick=inp.tick, t_ns=inp.t_ns, robot_id=cfg.robot_id, v_mps=v, w_radps=w)
     return new, cmd, st
+
+
+class TickAssembler:
+    """Gathers one agent's inputs per tick from messages arriving in any order.
+
+    A tick is complete when its Tick marker, a pose of every robot it lists, this agent's
+    sonar scan and the Formation it names have all arrived. Pure bookkeeping, no I/O: the
+    agent process and replay both use it.
+    """
+
+    def __init__(self, robot_id: str, robots: tuple[str, ...]) -> None:
+        self.robot_id = robot_id
+        self.robots = robots
+        self.ticks: dict[int, Tick] = {}
+        self.poses: dict[int, dict[str, Pose]] = {}
+        self.sonars: dict[int, SonarScan] = {}
+        self.formations: dict[int, Formation] = {}
+        self.done = -1
+
+    def add(self, msg: object) -> list[tuple[TickInputs, bool]]:
+        """Take one message; returns the ticks it completed, in order, as (inputs, final)."""
+        if isinstance(msg, Pose):
+            self.poses.setdefault(msg.tick, {})[msg.robot_id] = msg
+        elif isinstance(msg, SonarScan) and msg.robot_id == self.robot_id:
+            self.sonars[msg.tick] = msg
+        elif isinstance(msg, Formation):
+            self.formations[msg.tick] = msg
+        elif isinstance(msg, Tick):
+            self.ticks[msg.tick] = msg
+        out = []
+        while (got := self._complete(self.done + 1 if self.done >= 0 else min(self.ticks, default=-1))) is not None:
+            out.append(got)
+        return out
+
+    def _complete(self, tick: int) -> tuple[TickInputs, bool] | None:
+        t = self.ticks.get(tick)
+        poses = self.poses.get(tick, {})
+        if t is None or tick not in self.sonars or any(r not in poses for r in t.robots):
+            return None
+        formation = self.formations.get(t.formation_tick)
+        if t.formation_tick >= 0 and formation is None:
+            return None
+        inp = TickInputs(tick=tick, t_ns=t.t_ns, poses=tuple(poses[r] for r in t.robots),
+                         sonar=self.sonars.pop(tick), formation=formation)
+        del self.ticks[tick], self.poses[tick]
+        for old in [k for k in self.formations if k < t.formation_tick]:
+            del self.formations[old]
+        self.done = tick
+        return inp, t.final

@@ -5,13 +5,12 @@ from __future__ import annotations
 import logging
 import time
 
-from agents.core import TickInputs, agent_step, initial_state
+from agents.core import TickAssembler, agent_step, initial_state
 from fleet.bus import BusOptions, Inbox, Presence, Publishers, StopFlag, fetch, open_session
 from schemas import keys
 from schemas.codec import decode_as
 from schemas.config import AgentConfig
 from schemas.errors import FleetError, SchemaMismatch
-from schemas.messages import Formation, Pose, SonarScan, Tick
 
 log = logging.getLogger("fleet.agent")
 
@@ -34,12 +33,6 @@ def get_config(session, ns: str, robot_id: str, timeout_s: float, stop: StopFlag
     raise FleetError(f"agent {robot_id}: no world answered on {keys.config_key(ns, robot_id)} within {timeout_s:.0f} s")
 
 
-def no_echo(inp_tick: Tick, cfg: AgentConfig) -> SonarScan:
-    """An all-no-echo scan, for a tick whose sonar did not arrive."""
-    return SonarScan(tick=inp_tick.tick, t_ns=inp_tick.t_ns, robot_id=cfg.robot_id,
-                     ranges_m=(cfg.sonar.max_range_m,) * 16, max_range_m=cfg.sonar.max_range_m)
-
-
 def run_agent(robot_id: str, bus: BusOptions, stop: StopFlag, config_timeout_s: float = 60.0) -> int:
     """Run one robot's agent until the world's final tick (or the world vanishes). Returns ticks served."""
     ns = bus.ns
@@ -52,12 +45,10 @@ def run_agent(robot_id: str, bus: BusOptions, stop: StopFlag, config_timeout_s: 
         token = session.liveliness().declare_token(keys.alive_key(ns, "agent", robot_id))
         log.info("agent %s up as %s", robot_id, cfg.role)
         state = initial_state(cfg)
-        poses: dict[int, dict[str, Pose]] = {}
-        sonars: dict[int, SonarScan] = {}
-        formation: Formation | None = None
-        served, seen_world = 0, False
+        assembler = TickAssembler(robot_id, cfg.robots)
+        served, seen_world, final = 0, False, False
         try:
-            while not stop:
+            while not stop and not final:
                 item = inbox.recv(0.2)
                 if item is None:
                     world.poll()
@@ -66,26 +57,11 @@ def run_agent(robot_id: str, bus: BusOptions, stop: StopFlag, config_timeout_s: 
                         log.warning("agent %s: world is gone, stopping", robot_id)
                         break
                     continue
-                _key, msg, _ = item
-                if isinstance(msg, Pose):
-                    poses.setdefault(msg.tick, {})[msg.robot_id] = msg
-                elif isinstance(msg, SonarScan):
-                    sonars[msg.tick] = msg
-                elif isinstance(msg, Formation):
-                    formation = msg
-                elif isinstance(msg, Tick):
-                    got = poses.pop(msg.tick, {})
-                    inp = TickInputs(tick=msg.tick, t_ns=msg.t_ns, formation=formation,
-                                     poses=tuple(got[r] for r in cfg.robots if r in got),
-                                     sonar=sonars.pop(msg.tick, None) or no_echo(msg, cfg))
+                for inp, final in assembler.add(item[1]):
                     state, cmd, report = agent_step(state, inp, cfg)
                     pubs.put(keys.cmd_key(ns, robot_id), cmd)
                     pubs.put(keys.state_key(ns, robot_id), report)
                     served += 1
-                    for old in [t for t in poses if t < msg.tick]:
-                        del poses[old]
-                    if msg.final:
-                        break
             time.sleep(0.1)
         finally:
             token.undeclare()

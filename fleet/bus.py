@@ -160,7 +160,7 @@ class Publishers:
         pub = self._pubs.get(key)
         if pub is None:
             pub = self._pubs[key] = self._session.declare_publisher(
-                key, congestion_control=zenoh.CongestionControl.BLOCK, express=True
+                key, congestion_control=zenoh.CongestionControl.BLOCK, express=False
             )
         pub.put(data)
 

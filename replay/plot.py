@@ -12,7 +12,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 from matplotlib.patches import Circle as CirclePatch  # noqa: E402
 from matplotlib.patches import Rectangle  # noqa: E402
 
-from replay.mcapio import read_log  # noqa: E402
+from replay.mcapio import read_log, read_metadata  # noqa: E402
 from schemas.codec import decode_as  # noqa: E402
 from schemas.messages import Pose, WorldMap  # noqa: E402
 
@@ -71,7 +71,8 @@ def plot_run(log: Path, out: Path, every_s: float = 5.0) -> None:
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     dur = max((ps[-1].t_ns for ps in tracks.values()), default=0) / 1e9
-    ax.set_title(f"{log.parent.name}: {len(tracks)} robots, {dur:.1f} s (bodies every {every_s:.0f} s)")
+    name = read_metadata(log).get("run", {}).get("scenario_name", log.stem)
+    ax.set_title(f"{name}: {len(tracks)} robots, {dur:.1f} s (bodies every {every_s:.0f} s)")
     ax.legend(loc="best", fontsize=8)
     fig.tight_layout()
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import re
 
 from schemas.messages import (
@@ -116,6 +117,7 @@ KEY_TYPES: dict[str, type[Stamped]] = {
 }
 
 
+@functools.lru_cache(maxsize=4096)
 def type_for_key(ns: str, key: str) -> type[Stamped] | None:
     """The message type carried on ``key`` of namespace ``ns``, or None for a key we do not know."""
     if not key.startswith(ns + "/"):

@@ -21,12 +21,16 @@ class Stamped(msgspec.Struct, frozen=True, kw_only=True):
 class Tick(Stamped, frozen=True, kw_only=True, tag="tick"):
     """Tick marker, published by the world after every pose and sonar of this tick.
 
-    ``robots`` lists the robots expected to answer with a Command for this tick.
+    ``robots`` lists the robots expected to answer with a Command for this tick; a pose and
+    a sonar scan of each is published for the tick. ``formation_tick`` is the tick of the
+    Formation message in force (-1: none). Zenoh keeps order per subscriber only, so an agent
+    starts its step when it holds all of these, whatever order they arrived in.
     ``final`` is true on the last tick of a run: agents answer it and may then exit.
     """
 
     dt_s: float
     robots: tuple[str, ...]
+    formation_tick: int = -1
     final: bool = False
 
 

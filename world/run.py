@@ -113,7 +113,8 @@ class WorldRun:
                 tick=tick, t_ns=t_ns, robot_id=r.id, ranges_m=tuple(rng), max_range_m=self.scn.sonar.max_range_m,
             )))
         final = self.finished_after_this()
-        out.append((keys.tick_key(self.ns), Tick(tick=tick, t_ns=t_ns, dt_s=self.scn.dt_s, robots=self.robot_ids, final=final)))
+        out.append((keys.tick_key(self.ns), Tick(tick=tick, t_ns=t_ns, dt_s=self.scn.dt_s, robots=self.robot_ids,
+                                                 formation_tick=self.formation.tick, final=final)))
         return out
 
     def world_map(self) -> WorldMap:
