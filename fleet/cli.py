@@ -68,11 +68,14 @@ def cmd_up(a: argparse.Namespace) -> int:
     s = up(a.scenario, scn, out, a.clock or scn.clock, scn.seed if a.seed is None else a.seed,
            a.listen, a.connect, _ns(a.ns), not a.no_record, not a.no_plot, StopFlag(), extra)
     ok = s["success"] and s["collisions"] == 0
-    print(f"{scn.name}: {'success' if s['success'] else 'FAILED'} in {s['sim_s']} s sim ({s['wall_s']} s wall, "
+    verdict = "INTERRUPTED" if s.get("interrupted") else ("success" if s["success"] else "FAILED")
+    print(f"{scn.name}: {verdict} in {s['sim_s']} s sim ({s['wall_s']} s wall, "
           f"{s['ticks']} ticks), collisions {s['collisions']}, min clearance {s['min_clearance_m']} m, "
           f"formation RMS {s['formation_rms_m']} m, faults {s['faults']}")
     print(f"summary: {out / 'summary.json'}" + (f"  plot: {s['plot']}" if s.get("plot") else "")
           + (f"  log: {s['log']}" if s.get("log") else ""))
+    if s.get("interrupted"):
+        return 130
     return 0 if ok else 2
 
 

@@ -92,6 +92,7 @@ def up(scn_path: str, scn: Scenario, out: Path, clock: str, seed: int, listen: s
         tail = (logs / "world.log").read_text(errors="replace").strip().splitlines()[-3:]
         raise FleetError(f"world exited with {world_rc} and wrote no summary: " + " | ".join(tail))
     summary: dict[str, object] = json.loads(summary_file.read_text())
+    summary["interrupted"] = bool(summary.get("interrupted")) or bool(stop)
     summary.update({
         "world_pid": procs["world"].pid,
         "agent_pids": {r.id: procs[r.id].pid for r in scn.robots},

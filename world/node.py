@@ -168,6 +168,7 @@ def run_world(scn: Scenario, bus: BusOptions, opts: WorldOptions, stop: StopFlag
         finally:
             shell.close()
     out = run.summary()
+    out["bad_messages"] = shell.cmds.bad + shell.requests.bad
     out["clock"] = opts.clock
     out["loop_wall_s"] = round(loop_s, 4)
     out["ticks_per_s"] = round(run.tick / loop_s, 1) if loop_s > 0 else 0.0

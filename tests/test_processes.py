@@ -1,0 +1,140 @@
+"""Process behaviour: clean stop on Ctrl-C, a dying agent, malformed bus messages, realtime clock, help."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from fleet.bus import free_port
+from tests.conftest import ROOT, SCENARIOS, run_fleet
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    # a zombie still answers kill(0): look at its state
+    stat = Path(f"/proc/{pid}/stat")
+    return stat.exists() and stat.read_text().split()[2] != "Z"
+
+
+def _popen(*args: str) -> subprocess.Popen[str]:
+    return subprocess.Popen([sys.executable, "-m", "fleet", *args], cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+
+
+def _wait_for(path: Path, timeout_s: float) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not path.exists():
+        assert time.monotonic() < deadline, f"{path} never appeared"
+        time.sleep(0.05)
+
+
+def _wait_for_text(_tmp: Path, _world: subprocess.Popen[str], text: str, agent: subprocess.Popen[str]) -> None:
+    """Read the agent's stderr until it logs ``text``."""
+    assert agent.stderr is not None
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline:
+        line = agent.stderr.readline()
+        if text in line:
+            return
+    raise AssertionError(f"agent never logged {text!r}")
+
+
+def test_ctrl_c_stops_every_process(tmp_path: Path) -> None:
+    proc = _popen("up", str(SCENARIOS / "diamond.toml"), "--out", str(tmp_path), "--no-plot", "--clock", "realtime")
+    _wait_for(tmp_path / "logs" / "r3.log", 30)
+    time.sleep(3.0)  # let the run get going
+    proc.send_signal(signal.SIGINT)
+    _out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert s["interrupted"] is True
+    pids = [s["world_pid"], s["recorder_pid"], *s["agent_pids"].values()]
+    time.sleep(0.5)
+    assert not [p for p in pids if _alive(p)], "orphan processes left behind"
+
+
+def test_killed_agent_is_a_fault_and_the_run_goes_on(tmp_path: Path) -> None:
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    world = _popen("world", str(SCENARIOS / "two_robot_line.toml"), "--listen", ep, "--summary",
+                   str(tmp_path / "w.json"), "--duration", "8", "--clock", "realtime")
+    agents = {r: _popen("agent", "--id", r, "--connect", ep) for r in ("r0", "r1")}
+    try:
+        _wait_for_text(tmp_path, world, "agent r1 up", agents["r1"])
+        time.sleep(2.0)
+        agents["r1"].send_signal(signal.SIGKILL)
+        world.wait(timeout=120)
+        agents["r0"].wait(timeout=30)
+    finally:
+        for p in (world, *agents.values()):
+            if p.poll() is None:
+                p.kill()
+            p.communicate()
+    assert world.returncode == 0
+    s = json.loads((tmp_path / "w.json").read_text())
+    assert s["faults"] >= 1  # agent-lost (and possibly one late command)
+    assert s["sim_s"] == pytest.approx(8.0)  # the run went on to its end
+    assert s["success"] is False  # the follower was held stopped, off its slot
+    assert agents["r0"].returncode == 0
+
+
+def test_malformed_messages_are_counted_and_dropped(tmp_path: Path) -> None:
+    port = free_port()
+    proc = _popen("up", str(SCENARIOS / "two_robot_line.toml"), "--out", str(tmp_path), "--no-plot",
+                  "--listen", f"tcp/127.0.0.1:{port}", "--clock", "realtime", "--duration", "5")
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"client"')
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
+    _wait_for(tmp_path / "logs" / "r1.log", 30)
+    time.sleep(1.0)
+    with zenoh.open(conf) as session:
+        time.sleep(0.5)  # let the router tell this new session who subscribes
+        for _ in range(5):
+            session.put("fleet/default/robot/r1/cmd", b"{not json")
+            session.put("fleet/default/robot/r0/pose", b'{"type":"pose","tick":"x"}')
+            time.sleep(0.05)
+    proc.communicate(timeout=120)
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert s["ticks"] == 51 and s["collisions"] == 0 and not s["interrupted"]
+    assert all(rc == 0 for rc in s["exit_codes"].values())  # every process kept running to the end
+    world_log = (tmp_path / "logs" / "world.log").read_text()
+    agent_log = (tmp_path / "logs" / "r1.log").read_text()
+    assert s["bad_messages"] >= 1 and "dropped bad message" in world_log
+    assert "dropped bad message" in agent_log
+
+
+def test_realtime_clock_runs_at_10_hz(tmp_path: Path) -> None:
+    t0 = time.monotonic()
+    proc = run_fleet("up", str(SCENARIOS / "two_robot_line.toml"), "--out", str(tmp_path), "--clock", "realtime",
+                     "--duration", "4", "--no-plot", timeout=120)
+    wall = time.monotonic() - t0
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert proc.returncode == 2  # 4 s is too short to reach the goal: a clean, reported failure
+    assert s["clock"] == "realtime" and s["ticks"] == 41
+    assert s["loop_wall_s"] >= 3.9 and wall >= 4.0
+    assert s["collisions"] == 0
+
+
+@pytest.mark.parametrize("cmd", [[], ["up"], ["world"], ["agent"], ["record"], ["formation", "set"], ["router"],
+                                 ["replay"], ["replay", "info"]])
+def test_help_everywhere(cmd: list[str]) -> None:
+    proc = run_fleet(*cmd, "--help", timeout=60)
+    assert proc.returncode == 0
+    assert "usage: fleet" in proc.stdout
+
+
+def test_unknown_formation_request_is_refused() -> None:
+    proc = run_fleet("formation", "set", "blob", timeout=60)
+    assert proc.returncode == 1
+    assert "unknown formation 'blob'" in proc.stderr and "Traceback" not in proc.stderr
