@@ -20,8 +20,12 @@ def run_fleet(*args: str, timeout: float = 300.0, cwd: Path = ROOT) -> subproces
 
 
 def fleet_up(scenario: str, out: Path, *extra: str, timeout: float = 300.0) -> dict:
-    """``fleet up`` a shipped scenario into ``out``; returns summary.json (fails the test if missing)."""
-    proc = run_fleet("up", str(SCENARIOS / f"{scenario}.toml"), "--out", str(out), *extra, timeout=timeout)
+    """``fleet up`` a shipped scenario (by name) or a scenario file (a path ending in .toml) into ``out``.
+
+    Returns summary.json; fails the test if the run wrote none.
+    """
+    path = scenario if scenario.endswith(".toml") else str(SCENARIOS / f"{scenario}.toml")
+    proc = run_fleet("up", path, "--out", str(out), *extra, timeout=timeout)
     summary = out / "summary.json"
     assert summary.exists(), f"no summary; rc={proc.returncode}\n{proc.stdout}\n{proc.stderr}"
     return json.loads(summary.read_text())
