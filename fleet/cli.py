@@ -58,14 +58,50 @@ def _ns(ns: str) -> str:
         raise FleetError(str(exc)) from None
 
 
+def _backend_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--backend", choices=("sim", "arcos"), default="sim",
+                   help="sim: simulated Pioneers; arcos: P3-DX robots or MobileSim over ARCOS (default: %(default)s)")
+    p.add_argument("--robot", action="append", default=[], metavar="ID=URL",
+                   help="arcos: where robot ID is, once per robot: tcp://HOST:PORT or serial:///dev/DEVICE[?baud=N]")
+
+
+def _robot_specs(a: argparse.Namespace, scn: object) -> tuple[str, ...]:
+    """The checked ``--robot`` specs (empty for the sim backend).
+
+    Raises:
+        FleetError: --robot without --backend arcos, or a bad, unknown, repeated or missing spec.
+    """
+    if a.backend != "arcos":
+        if a.robot:
+            raise FleetError("--robot needs --backend arcos")
+        return ()
+    from world.arcos.address import parse_robot_specs
+
+    ids = tuple(r.id for r in scn.robots)  # type: ignore[attr-defined]
+    parse_robot_specs(a.robot, ids, scn.name)  # type: ignore[attr-defined]
+    return tuple(a.robot)
+
+
+def _clock(a: argparse.Namespace, scn: object) -> str:
+    """The clock to run: the arcos backend is realtime by nature."""
+    if a.backend == "arcos":
+        if a.clock == "lockstep":
+            raise FleetError("the arcos backend runs on the realtime clock (robots do not wait): drop --clock lockstep")
+        return "realtime"
+    return a.clock or scn.clock  # type: ignore[attr-defined]
+
+
 def cmd_up(a: argparse.Namespace) -> int:
     from fleet.launch import up
     from schemas.config import load_scenario
 
     scn = load_scenario(a.scenario)
+    robots = _robot_specs(a, scn)
     out = Path(a.out or f"runs/{scn.name}")
     extra = ["--duration", str(a.duration)] if a.duration else []
-    s = up(a.scenario, scn, out, a.clock or scn.clock, scn.seed if a.seed is None else a.seed,
+    if robots:
+        extra += ["--backend", "arcos", *(x for spec in robots for x in ("--robot", spec))]
+    s = up(a.scenario, scn, out, _clock(a, scn), scn.seed if a.seed is None else a.seed,
            a.listen, a.connect, _ns(a.ns), not a.no_record, not a.no_plot, StopFlag(), extra)
     ok = s["success"] and s["collisions"] == 0
     verdict = "INTERRUPTED" if s.get("interrupted") else ("success" if s["success"] else "FAILED")
@@ -84,15 +120,22 @@ def cmd_world(a: argparse.Namespace) -> int:
     from world.node import WorldOptions, run_world
 
     scn = load_scenario(a.scenario)
+    robots = _robot_specs(a, scn)
     if a.duration:
         scn = msgspec.structs.replace(scn, duration_s=a.duration)
     seed = scn.seed if a.seed is None else a.seed
-    clock = a.clock or scn.clock
+    clock = _clock(a, scn)
     info = {"scenario_name": scn.name, "scenario_file": Path(a.scenario).name,
             "scenario_toml": Path(a.scenario).read_text(), "seed": str(seed), "clock": clock,
-            "versions": json.dumps(versions(), sort_keys=True)}
+            "versions": json.dumps(versions(), sort_keys=True),
+            # what replay needs beyond the TOML: the namespace, the --duration override, and every
+            # parameter as resolved at record time (defaults included)
+            "ns": _ns(a.ns), "duration_s": repr(scn.duration_s), "parameters": msgspec.json.encode(scn).decode()}
+    if robots:
+        info.update(backend="arcos", robots=json.dumps(robots))
     opts = WorldOptions(clock=clock, seed=seed, wait_for=tuple(a.wait_for),
-                        run_info=json.dumps(info, sort_keys=True).encode(), startup_timeout_s=a.startup_timeout)
+                        run_info=json.dumps(info, sort_keys=True).encode(), startup_timeout_s=a.startup_timeout,
+                        backend=a.backend, robots=robots, link_timeout_s=a.link_timeout)
     summary = run_world(scn, _bus(a), opts, StopFlag())
     text = json.dumps(summary, indent=2)
     if a.summary:
@@ -165,6 +208,7 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument("--duration", type=float, default=0.0, metavar="S", help="override the scenario's duration")
     up.add_argument("--no-record", action="store_true", help="do not write run.mcap")
     up.add_argument("--no-plot", action="store_true", help="do not write trajectories.png")
+    _backend_args(up)
     up.set_defaults(func=cmd_up)
 
     w = sub.add_parser("world", help="start the world process alone", epilog=EPILOG)
@@ -175,6 +219,9 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--summary", default="", metavar="FILE", help="write the run summary here (default: stdout)")
     w.add_argument("--wait-for", action="append", default=[], metavar="ROLE", help="also wait for this process (recorder)")
     w.add_argument("--startup-timeout", type=float, default=60.0, metavar="S", help="wait this long for agents")
+    _backend_args(w)
+    w.add_argument("--link-timeout", type=float, default=20.0, metavar="S",
+                   help="arcos: wait this long for every robot's first ARCOS session (default: %(default)s)")
     _bus_args(w, "router", listen=True)
     w.set_defaults(func=cmd_world)
 
@@ -201,7 +248,9 @@ def build_parser() -> argparse.ArgumentParser:
     rt.set_defaults(func=cmd_router)
 
     from replay.cli import add_replay_parser
+    from world.arcos.cli import add_pioneer_sim_parser
 
+    add_pioneer_sim_parser(sub, EPILOG)
     add_replay_parser(sub)
     return p
 

@@ -97,8 +97,7 @@ def test_malformed_messages_are_counted_and_dropped(tmp_path: Path) -> None:
     conf.insert_json5("scouting/multicast/enabled", "false")
     conf.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
     _wait_for(tmp_path / "logs" / "r1.log", 30)
-    time.sleep(1.0)
-    with zenoh.open(conf) as session:
+    with _open_retrying(conf, 30) as session:
         time.sleep(0.5)  # let the router tell this new session who subscribes
         for _ in range(5):
             session.put("fleet/default/robot/r1/cmd", b"{not json")
@@ -112,6 +111,17 @@ def test_malformed_messages_are_counted_and_dropped(tmp_path: Path) -> None:
     agent_log = (tmp_path / "logs" / "r1.log").read_text()
     assert s["bad_messages"] >= 1 and "dropped bad message" in world_log
     assert "dropped bad message" in agent_log
+
+
+def _open_retrying(conf: zenoh.Config, timeout_s: float) -> zenoh.Session:
+    """Open a session once the world's endpoint accepts connections."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            return zenoh.open(conf)
+        except zenoh.ZError:
+            assert time.monotonic() < deadline, "the world never listened"
+            time.sleep(0.2)
 
 
 def test_realtime_clock_runs_at_10_hz(tmp_path: Path) -> None:

@@ -27,6 +27,9 @@ class WorldOptions:
     startup_timeout_s: float = 60.0
     wait_for: tuple[str, ...] = ()  # extra liveliness roles to wait for, e.g. ("recorder",)
     run_info: bytes = b"{}"  # served on the run key: scenario text, seed, clock, versions
+    backend: str = "sim"  # "sim": simulated Pioneers; "arcos": robots over ARCOS links (realtime only)
+    robots: tuple[str, ...] = ()  # arcos: one "ID=URL" per robot (tcp://HOST:PORT, serial:///dev/X?baud=N)
+    link_timeout_s: float = 20.0  # arcos: how long to wait for every robot's first session
 
 
 class WorldShell:
@@ -153,9 +156,36 @@ class WorldShell:
             part.close()
 
 
+def make_run(scn: Scenario, opts: WorldOptions, ns: str, stop: StopFlag | None = None) -> WorldRun:
+    """The run coordinator of ``opts.backend`` (arcos: every robot's link is up when it returns).
+
+    Raises:
+        FleetError: an unknown backend, arcos on the lockstep clock, a bad ``--robot`` spec,
+            an unreachable robot, or a stop signal while connecting.
+    """
+    if opts.backend == "sim":
+        return WorldRun(scn, opts.seed, ns)
+    if opts.backend == "arcos":
+        if opts.clock != "realtime":
+            raise FleetError("the arcos backend runs on the realtime clock (robots do not wait): drop --clock lockstep")
+        from world.arcos.links import start_arcos_run  # threads and sockets only when asked for
+
+        return start_arcos_run(scn, opts.seed, ns, opts.robots, opts.link_timeout_s, stop=stop)
+    raise FleetError(f"unknown world backend {opts.backend!r}; expected sim or arcos")
+
+
 def run_world(scn: Scenario, bus: BusOptions, opts: WorldOptions, stop: StopFlag) -> dict[str, object]:
     """Run the world process until the run ends; returns the world's summary."""
-    run = WorldRun(scn, opts.seed, bus.ns)
+    run = make_run(scn, opts, bus.ns, stop)
+    try:
+        return _run_world(run, bus, opts, stop)
+    finally:
+        close = getattr(run, "close", None)  # arcos: E-STOP and CLOSE every robot
+        if close is not None:
+            close()
+
+
+def _run_world(run: WorldRun, bus: BusOptions, opts: WorldOptions, stop: StopFlag) -> dict[str, object]:
     loop_s = 0.0
     with open_session(bus) as session:
         shell = WorldShell(session, run, opts, stop)

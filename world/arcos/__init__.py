@@ -1,9 +1,18 @@
-"""Client, fake server and packet codec for the Pioneer ARCOS protocol (design/PIONEER.md section 4)."""
+"""Pioneer ARCOS protocol: codec, client link, fake servers and the hardware bridge (design/PIONEER.md 4).
 
-from world.arcos.client import ArcosLink, FdTransport, RobotId, SerialTransport, SocketTransport, Transport
+Modules: packet (framing), sip (server information packets, odometry), transport (TCP, fd, serial),
+client (``ArcosLink``), session (pure server state), server (one fake robot), address (``--robot``
+URLs), track / bridge / links (the ``arcos`` world backend), pioneer_sim / sim_server / cli
+(``fleet pioneer-sim``: the simulator served over ARCOS).
+"""
+
+from world.arcos.address import RobotAddress, parse_robot_specs, parse_robot_url
+from world.arcos.client import ArcosLink, RobotId
 from world.arcos.packet import ArcosError, PacketReader, checksum, encode_command, encode_packet, encode_vel2
-from world.arcos.server import ArcosServer, DiffDriveModel, ServerSession
+from world.arcos.server import ArcosServer, DiffDriveModel
+from world.arcos.session import ServerSession
 from world.arcos.sip import OdometryUnwrapper, Sip, decode_sip, encode_sip, odom_update
+from world.arcos.transport import FdTransport, SerialTransport, SocketTransport, Transport, open_transport
 
 __all__ = [
     "ArcosError",
@@ -13,6 +22,7 @@ __all__ = [
     "FdTransport",
     "OdometryUnwrapper",
     "PacketReader",
+    "RobotAddress",
     "RobotId",
     "SerialTransport",
     "ServerSession",
@@ -26,4 +36,7 @@ __all__ = [
     "encode_sip",
     "encode_vel2",
     "odom_update",
+    "open_transport",
+    "parse_robot_specs",
+    "parse_robot_url",
 ]

@@ -1,153 +1,27 @@
-"""ARCOS client: byte transports (TCP, serial, fd pair) and ``ArcosLink`` (handshake, commands, SIPs).
+"""ARCOS client: ``ArcosLink`` (handshake, commands, SIPs) over any byte transport.
 
 Handshake and sending rules follow design/PIONEER.md 4.3; the retry and keep-alive policies are
-pure enough to test with short timeouts and explicit times.
+pure enough to test with short timeouts and explicit times. The transports live in
+world/arcos/transport.py and are re-exported here.
 """
 
 from __future__ import annotations
 
-import contextlib
 import math
-import os
-import select
-import socket
 import time
 from collections import deque
-from typing import Callable, NamedTuple, Protocol
+from collections.abc import Callable
+from typing import NamedTuple
 
 from world.arcos import packet as P
 from world.arcos.packet import ArcosError, PacketReader, encode_command
 from world.arcos.sip import OdometryUnwrapper, Sip, decode_sip
+from world.arcos.transport import FdTransport, SerialTransport, SocketTransport, Transport
+
+__all__ = ["ArcosLink", "FdTransport", "KeepAlive", "RobotId", "SerialTransport", "SocketTransport", "Transport"]
 
 MAX_VEL_MM_S = 2200  # P3-DX absolute MaxVelocity (PIONEER.md 5)
 MAX_RVEL_DPS = 500  # P3-DX absolute MaxRVelocity
-
-
-class Transport(Protocol):
-    """A byte stream to one robot. ``read`` returns b"" on timeout; errors raise ArcosError."""
-
-    def read(self, timeout: float) -> bytes: ...  # raises ArcosError once the link is closed
-    def write(self, data: bytes) -> None: ...  # all of data, ArcosError on a broken link
-    def close(self) -> None: ...  # idempotent
-
-
-class SocketTransport:
-    """Transport over a connected stream socket (TCP or a socketpair end)."""
-
-    def __init__(self, sock: socket.socket) -> None:
-        self.sock = sock
-        self._closed = False
-
-    @classmethod
-    def tcp(cls, host: str, port: int, connect_timeout: float = 2.0) -> SocketTransport:
-        """Connect to ``host:port`` (MobileSim, a serial-to-TCP bridge or ArcosServer)."""
-        try:
-            sock = socket.create_connection((host, port), timeout=connect_timeout)
-        except OSError as exc:
-            raise ArcosError(f"cannot connect to {host}:{port}: {exc}") from None
-        try:
-            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        except OSError as exc:
-            sock.close()
-            raise ArcosError(f"cannot configure {host}:{port}: {exc}") from None
-        return cls(sock)
-
-    def read(self, timeout: float) -> bytes:
-        if self._closed:
-            raise ArcosError("link closed")
-        try:
-            ready, _, _ = select.select([self.sock], [], [], max(0.0, timeout))
-            if not ready:
-                return b""
-            data = self.sock.recv(4096)
-        except OSError as exc:
-            raise ArcosError(f"link read failed: {exc}") from None
-        if not data:
-            raise ArcosError("link closed by peer")
-        return data
-
-    def write(self, data: bytes) -> None:
-        try:
-            self.sock.sendall(data)
-        except OSError as exc:
-            raise ArcosError(f"link write failed: {exc}") from None
-
-    def close(self) -> None:
-        if not self._closed:
-            self._closed = True
-            self.sock.close()
-
-
-class FdTransport:
-    """Transport over raw file descriptors (a pty master, a pipe pair); closes them if ``owns``."""
-
-    def __init__(self, read_fd: int, write_fd: int, owns: bool = True) -> None:
-        self.read_fd, self.write_fd, self.owns = read_fd, write_fd, owns
-        self._closed = False
-
-    def read(self, timeout: float) -> bytes:
-        if self._closed:
-            raise ArcosError("link closed")
-        try:
-            ready, _, _ = select.select([self.read_fd], [], [], max(0.0, timeout))
-            data = os.read(self.read_fd, 4096) if ready else None
-        except OSError as exc:  # EIO on a pty master once the slave is closed
-            raise ArcosError(f"link read failed: {exc}") from None
-        if data is None:
-            return b""
-        if not data:
-            raise ArcosError("link closed by peer")
-        return data
-
-    def write(self, data: bytes) -> None:
-        view = memoryview(data)
-        try:
-            while view:
-                view = view[os.write(self.write_fd, view) :]
-        except OSError as exc:
-            raise ArcosError(f"link write failed: {exc}") from None
-
-    def close(self) -> None:
-        if not self._closed:
-            self._closed = True
-            if self.owns:
-                for fd in {self.read_fd, self.write_fd}:
-                    with contextlib.suppress(OSError):  # already closed elsewhere: still close the other
-                        os.close(fd)
-
-
-class SerialTransport:
-    """Transport over a serial port via pyserial (a device path or any ``serial_for_url`` URL)."""
-
-    def __init__(self, url: str, baudrate: int = 9600) -> None:
-        import serial  # pyserial; imported lazily so TCP-only users need not install it
-
-        self._errors: tuple[type[BaseException], ...] = (serial.SerialException, OSError)
-        try:
-            self.port = serial.serial_for_url(url, baudrate=baudrate, timeout=0)
-        except self._errors as exc:
-            raise ArcosError(f"cannot open serial port {url}: {exc}") from None
-
-    def read(self, timeout: float) -> bytes:
-        try:
-            self.port.timeout = max(0.0, timeout)
-            first = self.port.read(1)
-            if not first:
-                return b""
-            self.port.timeout = 0
-            return first + self.port.read(self.port.in_waiting or 0)
-        except self._errors as exc:
-            raise ArcosError(f"serial read failed: {exc}") from None
-
-    def write(self, data: bytes) -> None:
-        try:
-            self.port.write(data)
-            self.port.flush()
-        except self._errors as exc:
-            raise ArcosError(f"serial write failed: {exc}") from None
-
-    def close(self) -> None:
-        self.port.close()
 
 
 class RobotId(NamedTuple):
@@ -201,6 +75,7 @@ class ArcosLink:
         self.robot: RobotId | None = None
         self.bad_sips = 0
         self.tries = 0
+        self.poses: list[tuple[float, float, float]] = []  # odometry after each SIP of the last poll
         self._queue: deque[tuple[int, bytes]] = deque()
 
     def send(self, cmd: int, arg: int | bytes | str | None = None, now_s: float | None = None) -> None:
@@ -294,6 +169,11 @@ class ArcosLink:
         self.send(P.STOP, None, now_s)
         self.keepalive.velocity = (0, 0)
 
+    def hold(self, now_s: float | None = None) -> None:
+        """VEL 0 and RVEL 0 now; afterwards only PULSEs keep the session (and the watchdog) alive."""
+        self._send_vel(0, 0, now_s)
+        self.keepalive.velocity = None
+
     def tick(self, now_s: float) -> str | None:
         """Apply the 500 ms keep-alive rule at ``now_s``; returns "velocity", "pulse" or None."""
         what = self.keepalive.due(now_s)
@@ -306,8 +186,10 @@ class ArcosLink:
     def poll(self, timeout: float) -> list[Sip]:
         """SIPs received within ``timeout`` s (returns early once data arrived); odometry updated.
 
+        ``poses`` then holds the odometric pose (m, m, rad) after each returned SIP.
         Undecodable SIPs are counted in ``bad_sips``; other packets go to ``other``.
         """
+        self.poses = []
         packets = list(self._queue)
         self._queue.clear()
         data = self.transport.read(0.0 if packets else timeout)
@@ -327,7 +209,7 @@ class ArcosLink:
             except ArcosError:
                 self.bad_sips += 1
                 continue
-            self.odometry.update(sip)
+            self.poses.append(self.odometry.update(sip))
             sips.append(sip)
         return sips
 

@@ -1,4 +1,5 @@
-"""A protocol-faithful fake ARCOS robot (one robot): pure session state machine plus a loopback server.
+"""A protocol-faithful fake ARCOS robot (one robot): the session state machine (world/arcos/session.py)
+served on a loopback port or any transport.
 
 Behaviour follows design/PIONEER.md 3 and 4: SYNC0/1/2 echo, OPEN starts SIPs every ``cycle_s``,
 VEL/RVEL silently dropped while motors are disabled, a disconnect (or CLOSE) stops the robot,
@@ -10,18 +11,18 @@ from __future__ import annotations
 
 import math
 import socket
-import struct
 import threading
 import time
-from typing import Callable, Sequence
+from collections.abc import Callable, Sequence
 
-from world.arcos import packet as P
-from world.arcos.client import SocketTransport, Transport
-from world.arcos.packet import ArcosError, PacketReader, decode_int_arg, decode_vel2, encode_packet
-from world.arcos.sip import ANGLE_CONV_RAD, DIFF_CONV, DIST_CONV_MM, Sip, encode_sip, wrap_pi
+from world.arcos.packet import ArcosError, PacketReader
+from world.arcos.session import NO_ECHO_MM, ServerSession
+from world.arcos.sip import wrap_pi
+from world.arcos.transport import SocketTransport, Transport
+
+__all__ = ["NO_ECHO_MM", "ArcosServer", "DiffDriveModel", "ServerSession", "StepFn"]
 
 StepFn = Callable[[float, float, float], tuple[float, float, float, bool, Sequence[int]]]
-NO_ECHO_MM = 5000
 
 
 class DiffDriveModel:
@@ -55,168 +56,6 @@ class DiffDriveModel:
         self.y += self.v * math.sin(self.th) * dt
         self.th = wrap_pi(self.th + self.w * dt)
         return self.x, self.y, self.th, False, [NO_ECHO_MM] * 16
-
-
-def _cstr(s: str) -> bytes:
-    return s.encode("latin-1") + b"\0"
-
-
-class ServerSession:
-    """Pure ARCOS server state: ``handle(id, payload)`` returns the reply packets to send."""
-
-    SYNC_STATES = ("sync0", "sync1", "sync2")
-
-    def __init__(self, name: str = "FakeArcos", robot_class: str = "Pioneer",
-                 subclass: str = "p3dx", motors_enabled: bool = False) -> None:
-        self.ident = (name, robot_class, subclass)
-        self.state = "sync0"  # sync0 -> sync1 -> sync2 -> synced (await OPEN) -> open
-        self.motors_enabled = motors_enabled
-        self.sonar_on = False
-        self.estopped = False
-        self.halt_pending = False  # an ESTOP for the motion model (``halt()`` hook) to apply
-        self.closed = False  # set by CLOSE; the transport wrapper may drop the link
-        self.cmd_v = self.cmd_w = 0.0
-        self.limits: dict[str, float] = {}
-        self.true_pose: tuple[float, float, float] | None = None  # None until the first step
-        self.origin: tuple[float, float, float] | None = None  # odometry frame; None = first pose
-        self.sim_stat_mode = 0
-        self.received: list[int] = []  # command ids seen (for tests)
-
-    @property
-    def streaming(self) -> bool:
-        """True while SIPs are sent (after OPEN)."""
-        return self.state == "open"
-
-    def disconnect(self) -> None:
-        """Like MobileSim: stop, disable motors, sonar off, odometry reset; back to awaiting SYNC0."""
-        self.state = "sync0"
-        self.cmd_v = self.cmd_w = 0.0
-        self.motors_enabled = self.sonar_on = False
-        self.sim_stat_mode = 0
-        self.origin = self.true_pose
-
-    def handle(self, pid: int, payload: bytes) -> list[bytes]:
-        """Process one client packet; returns reply packets (possibly none)."""
-        self.received.append(pid)
-        if self.state in self.SYNC_STATES:
-            return self._handle_sync(pid)
-        if self.state == "synced":
-            if pid == P.OPEN:
-                self.state, self.sonar_on = "open", True
-            elif pid == P.CLOSE:
-                self.state = "sync0"
-            elif pid == P.SYNC0:
-                return self._handle_sync(pid)
-            return []
-        try:
-            return self._command(pid, payload)
-        except ArcosError:  # missing or malformed argument: ignored, like an unknown command
-            return []
-
-    def _handle_sync(self, pid: int) -> list[bytes]:
-        want = self.SYNC_STATES.index(self.state)
-        if pid != want and pid != P.SYNC0:
-            self.state = "sync0"
-            return []
-        self.state = "sync1" if pid == P.SYNC0 else ("sync2" if pid == P.SYNC1 else "synced")
-        if pid == P.SYNC2:
-            return [encode_packet(P.SYNC2, b"".join(_cstr(s) for s in self.ident))]
-        return [encode_packet(pid)]
-
-    def _command(self, pid: int, payload: bytes) -> list[bytes]:
-        arg = (lambda: decode_int_arg(payload))
-        if pid == P.CLOSE:
-            self.closed = True
-            self.disconnect()
-        elif pid == P.ENABLE:
-            self.motors_enabled = arg() != 0
-            if not self.motors_enabled:
-                self.cmd_v = self.cmd_w = 0.0
-        elif pid in (P.VEL, P.RVEL, P.VEL2):
-            self._motion(pid, arg())
-        elif pid in (P.STOP, P.ESTOP):
-            self.cmd_v = self.cmd_w = 0.0
-            self.estopped = self.estopped or pid == P.ESTOP
-            self.halt_pending = self.halt_pending or pid == P.ESTOP
-        elif pid == P.SONAR:
-            self.sonar_on = arg() != 0
-        elif pid == P.SETO:
-            self.origin = self.true_pose
-        elif pid in (P.SETA, P.SETRA):
-            self._accel(pid, arg())
-        elif pid == P.CONFIG:
-            return [self.config_packet()]
-        elif pid == P.SIM_STAT:
-            self.sim_stat_mode = arg()
-            return [self.sim_stat_packet()] if self.sim_stat_mode == 1 else []
-        return []  # PULSE, SETV, SETRV (only MOVE/HEAD speeds) and unsupported ids: no-ops
-
-    def _motion(self, pid: int, value: int) -> None:
-        if not self.motors_enabled or self.estopped:
-            return  # silently dropped, not queued
-        if pid == P.VEL:
-            self.cmd_v = value / 1000.0
-        elif pid == P.RVEL:
-            self.cmd_w = math.radians(value)
-        else:
-            left, right = (b * P.VEL2_DIVISOR_MM_S for b in decode_vel2(value))
-            self.cmd_v = (left + right) / 2000.0
-            self.cmd_w = (right - left) / 2.0 * DIFF_CONV
-
-    def _accel(self, pid: int, value: int) -> None:
-        if value == 0:
-            return
-        if pid == P.SETA:
-            self.limits["accel" if value > 0 else "decel"] = abs(value) / 1000.0
-        else:
-            self.limits["rot_accel" if value > 0 else "rot_decel"] = math.radians(abs(value))
-
-    def observe(self, pose: tuple[float, float, float], v: float, w: float) -> None:
-        """Record the true pose and actual velocities after a model step (clears E-stop once still)."""
-        self.true_pose = pose
-        if self.origin is None:
-            self.origin = pose
-        if self.estopped and abs(v) < 1e-3 and abs(w) < 1e-3:
-            self.estopped = False
-
-    def odometry(self) -> tuple[float, float, float]:
-        """Odometric pose (m, m, rad): the true pose in the frame of the last reset."""
-        zero = (0.0, 0.0, 0.0)
-        (x, y, th), (x0, y0, th0) = self.true_pose or zero, self.origin or self.true_pose or zero
-        dx, dy = x - x0, y - y0
-        c, s = math.cos(th0), math.sin(th0)
-        return c * dx + s * dy, -s * dx + c * dy, wrap_pi(th - th0)
-
-    def make_sip(self, v: float, w: float, stalled: bool, sonar_mm: Sequence[int]) -> bytes:
-        """A SIP packet for the current state (MobileSim style: id 0x32, 16-bit x/y, all sonar)."""
-        ox, oy, oth = self.odometry()
-        diff = w / DIFF_CONV
-        sonar = tuple((i, max(0, min(0xFFFF, int(r)))) for i, r in enumerate(sonar_mm))
-        return encode_sip(Sip(
-            x_raw=round(ox * 1000.0 / DIST_CONV_MM) & 0xFFFF,
-            y_raw=round(oy * 1000.0 / DIST_CONV_MM) & 0xFFFF,
-            th_raw=max(-2048, min(2047, int(oth / ANGLE_CONV_RAD))),
-            left_mm_s=round(v * 1000.0 - diff), right_mm_s=round(v * 1000.0 + diff),
-            stall=0x0101 if stalled else 0, flags=int(self.motors_enabled) | (0x1E * self.sonar_on),
-            sonar=sonar if self.sonar_on else (), gripper=0, analog=0, digital_in=0xFF,
-            digital_out=0xFF, battery_x10=130, charge_state=0,
-            rot_vel_x10=round(math.degrees(w) * 10.0), fault_flags=0, lat_vel_mm_s=0,
-            temperature_c=-127, state_of_charge=0,
-        ))
-
-    def config_packet(self) -> bytes:
-        """Minimal CONFIG (0x20): class, subclass, serial, a byte, 4 tops, PWMMax, name, SIP cycle."""
-        name, cls, sub = self.ident
-        body = _cstr(cls) + _cstr(sub) + _cstr("SIM") + struct.pack("<B5h", 0, 9999, 9999, 9999,
-                                                                     9999, 400)
-        return encode_packet(P.CONFIG_PACKET, body + _cstr(name) + bytes([100]))
-
-    def sim_stat_packet(self) -> bytes:
-        """SIMSTAT (0x62) with the true pose (mm, mm, 0, deg) as ground truth."""
-        x, y, th = self.true_pose or (0.0, 0.0, 0.0)
-        body = b"\0\0" + struct.pack("<I3H4i4i", 0, 100, 100, 100, round(x * 1000), round(y * 1000),
-                                     0, round(math.degrees(th)), 0, 0, 0, -1)
-        return encode_packet(P.SIMSTAT_PACKET, body)
 
 
 class ArcosServer:
@@ -265,7 +104,7 @@ class ArcosServer:
         while not self._stop.is_set():
             try:
                 conn, _ = self._listener.accept()
-            except (TimeoutError, socket.timeout):
+            except TimeoutError:
                 continue
             except OSError:
                 return

@@ -1,0 +1,207 @@
+"""``fleet pioneer-sim``: the sim backend's robots as ARCOS sessions (pure core) and on loopback ports."""
+
+from __future__ import annotations
+
+import math
+import socket
+import threading
+import time
+from collections.abc import Iterator
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from schemas.config import decode_scenario, load_scenario
+from schemas.errors import FleetError
+from tests.conftest import SCENARIOS
+from world.arcos import packet as P
+from world.arcos.client import ArcosLink, RobotId
+from world.arcos.packet import ArcosError, PacketReader, encode_int_arg
+from world.arcos.pioneer_sim import PioneerSim
+from world.arcos.sim_server import SimServer, parse_drops
+from world.arcos.sip import ANGLE_CONV_RAD, decode_sip
+from world.arcos.transport import SocketTransport
+
+WALL = """
+name = "wall"
+[goal]
+x_m = 5.0
+y_m = 0.0
+[[robots]]
+id = "r0"
+role = "leader"
+x_m = 0.0
+y_m = 0.0
+[[robots]]
+id = "r1"
+role = "follower"
+x_m = 0.0
+y_m = 3.0
+[[obstacles.boxes]]
+x_min_m = 0.45
+y_min_m = -1.0
+x_max_m = 1.0
+y_max_m = 1.0
+"""
+
+
+def _open(sim: PioneerSim, i: int) -> None:
+    for pid in (P.SYNC0, P.SYNC1, P.SYNC2):
+        sim.handle(i, pid, b"")
+    sim.handle(i, P.OPEN, encode_int_arg(1))
+
+
+def _sip(data: bytes):
+    [(pid, payload)] = [p for p in PacketReader().feed(data) if p[0] in P.SIP_IDS]
+    return decode_sip(payload, pid)
+
+
+def test_handshake_identity_and_a_sip_per_step_for_open_sessions_only() -> None:
+    sim = PioneerSim(load_scenario(SCENARIOS / "two_robot_line.toml"), 0)
+    assert sim.handle(0, P.SYNC0, b"") == [P.encode_packet(0)]
+    sim.handle(0, P.SYNC1, b"")
+    [reply] = sim.handle(0, P.SYNC2, b"")
+    assert reply[4:-2] == b"MobileSim\0Pioneer\0p3dx\0"
+    sim.handle(0, P.OPEN, encode_int_arg(1))
+    out = sim.step()
+    assert out[1] == b""  # r1 has no client: no SIP
+    sip = _sip(out[0])
+    assert sip.motors_enabled and sip.sonar_on and (sip.x_raw, sip.y_raw, sip.th_raw) == (0, 0, 0)
+    assert [i for i, _ in sip.sonar] == list(range(16))
+    assert sip.sonar[11][1] == pytest.approx(764, abs=1) and sip.sonar[0][1] == 5000  # r1 behind; no echo = 5000
+
+
+def test_drive_into_a_wall_stalls_estop_and_disconnect() -> None:
+    sim = PioneerSim(decode_scenario(WALL), 0)
+    _open(sim, 0)
+    sim.handle(0, P.VEL, encode_int_arg(300))
+    sips = [_sip(sim.step()[0]) for _ in range(20)]
+    assert sips[3].vel_mm_s > 0 and not sips[3].left_stall
+    stalled = [s for s in sips if s.stall]
+    assert stalled and stalled[0].stall == 0x0101 and stalled[0].vel_mm_s == 0  # both bits, velocity zeroed
+    assert sim.state.robots[0].x_m <= 0.2 + 1e-9  # never inside the wall
+    sim.handle(0, P.VEL, encode_int_arg(-200))
+    assert _sip(sim.step()[0]).vel_mm_s < 0
+    sim.handle(0, P.ESTOP, b"")
+    assert _sip(sim.step()[0]).vel_mm_s == 0  # E-stop: stopped at once
+    x_true = sim.state.robots[0].x_m
+    sim.disconnect(0)  # motors off, sonar off, odometry reset; the true pose stays
+    _open(sim, 0)
+    sim.handle(0, P.VEL, encode_int_arg(300))  # dropped: motors disabled
+    sip = _sip(sim.step()[0])
+    assert not sip.motors_enabled and sip.vel_mm_s == 0 and (sip.x_raw, sip.y_raw) == (0, 0)
+    assert sim.state.robots[0].x_m == pytest.approx(x_true)
+    sim.handle(0, P.ENABLE, encode_int_arg(1))
+    sim.handle(0, P.VEL, encode_int_arg(-300))
+    assert _sip(sim.step()[0]).vel_mm_s < 0
+
+
+def test_heading_in_whole_degrees_and_rotation_in_whole_deg_per_s() -> None:
+    sim = PioneerSim(load_scenario(SCENARIOS / "two_robot_line.toml"), 0)
+    _open(sim, 0)
+    sim.handle(0, P.RVEL, encode_int_arg(7))
+    for _ in range(15):
+        sip = _sip(sim.step()[0])
+        th_deg = round(math.degrees(sim.state.robots[0].theta_rad))
+        assert sip.th_raw == int(math.radians(th_deg) / ANGLE_CONV_RAD)
+        assert sip.rot_vel_x10 is not None and sip.rot_vel_x10 % 10 == 0
+
+
+def test_config_packet_has_the_fields_in_order() -> None:
+    sim = PioneerSim(load_scenario(SCENARIOS / "two_robot_line.toml"), 0)
+    _open(sim, 0)
+    [(pid, payload)] = PacketReader().feed(sim.handle(0, P.CONFIG, encode_int_arg(1))[0])
+    assert pid == P.CONFIG_PACKET
+    cls, sub, serial, rest = payload.split(b"\0", 3)
+    assert (cls, sub, serial) == (b"Pioneer", b"p3dx", b"SIM")
+    name, tail = rest[11:].split(b"\0", 1)
+    assert name == b"MobileSim" and tail[0] == 100  # SIP cycle ms
+    assert b"S.0\0" in tail
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.tuples(st.integers(0, 1), st.integers(0, 255), st.binary(max_size=12)), max_size=40))
+def test_fuzz_any_client_packets_never_break_the_sim(packets: list[tuple[int, int, bytes]]) -> None:
+    sim = PioneerSim(decode_scenario(WALL), 0)
+    for i, pid, payload in packets:
+        if pid == P.SIM_EXIT:
+            continue
+        for reply in sim.handle(i, pid, payload):
+            assert PacketReader().feed(reply)
+        if sim.sessions[i].closed:
+            sim.disconnect(i)
+    for data in sim.step():
+        assert data == b"" or PacketReader().feed(data)
+
+
+@pytest.fixture
+def serving() -> Iterator[callable]:
+    """Start SimServers in threads; every one is stopped and closed at teardown."""
+    started: list[tuple[SimServer, threading.Event, threading.Thread]] = []
+
+    def start(server: SimServer) -> list[int]:
+        ports = server.open()
+        stop = threading.Event()
+        t = threading.Thread(target=server.serve, args=(stop.is_set,), daemon=True)
+        t.start()
+        started.append((server, stop, t))
+        return ports
+
+    yield start
+    for server, stop, t in started:
+        stop.set()
+        t.join(2.0)
+        server.close()
+
+
+def _link(port: int) -> ArcosLink:
+    return ArcosLink(SocketTransport.tcp("127.0.0.1", port), sync_timeout_s=0.5)
+
+
+def test_one_port_per_robot_one_client_each_and_the_drop_hook(serving) -> None:
+    scn = load_scenario(SCENARIOS / "two_robot_line.toml")
+    ports = serving(SimServer(PioneerSim(scn, 0), 0, parse_drops(["r1=0.3"], ("r0", "r1"))))
+    with _link(ports[0]) as l0, _link(ports[1]) as l1:
+        assert l0.connect() == RobotId("MobileSim", "Pioneer", "p3dx") and l1.connect().subclass == "p3dx"
+        with socket.create_connection(("127.0.0.1", ports[0]), timeout=2.0) as extra:
+            assert extra.recv(16) == b""  # a second client of r0 is turned away
+        l0.send_velocity(0.3, 0.0)
+        got: list = []
+
+        def drive_both(seconds: float) -> None:
+            deadline = time.monotonic() + seconds
+            while time.monotonic() < deadline:
+                got.extend(l0.poll(0.02))
+                l1.poll(0.02)
+
+        with pytest.raises(ArcosError):  # r1's link is dropped by the test hook after 0.3 s
+            drive_both(1.0)
+        assert len(got) >= 3 and got[-1].vel_mm_s > 0
+        with _link(ports[1]) as again:  # the port listens again
+            again.connect()  # its ENABLE 1 re-enables the motors the disconnect disabled
+            first = again.poll(0.5)[0]
+            assert first.motors_enabled and (first.x_raw, first.y_raw, first.th_raw) == (0, 0, 0)
+
+
+def test_port_plus_i_and_port_in_use(serving) -> None:
+    scn = load_scenario(SCENARIOS / "two_robot_line.toml")
+    for _ in range(20):  # find two consecutive free ports
+        with socket.socket() as probe:
+            probe.bind(("127.0.0.1", 0))
+            base = probe.getsockname()[1]
+        if base >= 65535:
+            continue
+        try:
+            assert serving(SimServer(PioneerSim(scn, 0), base)) == [base, base + 1]
+            break
+        except FleetError:
+            continue
+    else:
+        pytest.skip("no two consecutive free ports")
+    with pytest.raises(FleetError, match=rf"cannot listen on 127.0.0.1:{base} for robot r0"):
+        SimServer(PioneerSim(scn, 0), base).open()
+    with pytest.raises(FleetError, match="within 1-65535"):
+        SimServer(PioneerSim(scn, 0), 65535).open()
+    with pytest.raises(FleetError, match="bad --drop-link"):
+        parse_drops(["r7=1"], ("r0", "r1"))

@@ -1,0 +1,115 @@
+"""The ``arcos`` world backend's run coordinator: WorldRun's interface, robots behind ARCOS links.
+
+``ArcosRun`` is a WorldRun whose ground truth is what the robots report: each tick it folds the
+links' reports (world/arcos/track.py) into the world state, then publishes exactly the messages
+the ``sim`` backend publishes (map, formation, pose and sonar of every robot, tick marker), plus
+link events. ``advance`` hands each robot's command to its link instead of integrating physics.
+Agents cannot tell the difference. Metrics (goal, formation, clearance) come from the odometric
+world poses and the scenario's map; a collision is a stall episode (the robot's own report of
+being blocked: MobileSim stalls on contact, a real P3-DX when its motors are blocked).
+
+No I/O here: the links are behind the ``LinkSource`` protocol (world/arcos/links.py's LinkPool
+in the world process, a fake in tests); WorldShell drives this on the realtime clock.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Protocol
+
+import msgspec
+
+from schemas.config import Scenario
+from schemas.messages import Event, SonarScan, Stamped
+from world.arcos.track import LinkReport, Track, fold, hull_clearance, initial_track
+from world.run import WorldRun
+from world.sim import RobotState, WorldState
+
+NOT_FAULTS = frozenset({"link-up"})  # informative events that do not count as faults
+
+
+class LinkSource(Protocol):
+    """The robots' links, as the coordinator sees them."""
+
+    def take(self) -> dict[str, LinkReport]: ...  # what each link delivered since the last call
+    def command(self, robot_id: str, v_mps: float, w_radps: float) -> None: ...  # drive
+    def hold(self, robot_id: str) -> None: ...  # stop and keep the session alive with PULSEs
+    def stats(self) -> dict[str, dict[str, object]]: ...  # per robot counters for the summary
+    def close(self) -> None: ...  # E-STOP and CLOSE every link
+
+
+class ArcosRun(WorldRun):
+    """One run of a scenario on ARCOS robots (real P3-DX, MobileSim or ``fleet pioneer-sim``)."""
+
+    backend = "arcos"
+
+    def __init__(self, scn: Scenario, seed: int, ns: str, source: LinkSource) -> None:
+        super().__init__(scn, seed, ns)
+        self.source = source
+        self.tracks: dict[str, Track] = {
+            r.id: initial_track(r.x_m, r.y_m, r.theta_rad, scn.sonar.max_range_m) for r in self.state.robots
+        }
+
+    def event(self, kind: str, robot_id: str = "", detail: str = "") -> tuple[str, Event]:
+        """As WorldRun.event; ``link-up`` is not counted as a fault."""
+        out = super().event(kind, robot_id, detail)
+        if kind in NOT_FAULTS:
+            self.faults -= 1
+        return out
+
+    def _fold(self, reports: dict[str, LinkReport]) -> list[tuple[str, Stamped]]:
+        """Fold the links' reports into the tracks and the world state; returns the link events."""
+        events: list[tuple[str, Stamped]] = []
+        for rid in self.robot_ids:
+            report = reports.get(rid)
+            if report is None:
+                continue
+            self.tracks[rid] = fold(self.tracks[rid], report, self.scn.sonar)
+            events += [self.event(kind, rid, detail) for kind, detail in report.events]
+        self.state = self._world_state()
+        return events
+
+    def _world_state(self) -> WorldState:
+        tracks = [self.tracks[rid] for rid in self.robot_ids]
+        robots = tuple(
+            RobotState(id=rid, x_m=t.x_m, y_m=t.y_m, theta_rad=t.theta_rad, v_mps=t.v_mps, w_radps=t.w_radps,
+                       stalled=t.stalled)
+            for rid, t in zip(self.robot_ids, tracks, strict=True)
+        )
+        prev = self.state.in_contact or (False,) * len(robots)
+        rising = sum(1 for t, p in zip(tracks, prev, strict=True) if t.stalled and not p)
+        clear = hull_clearance([(t.x_m, t.y_m) for t in tracks], self.scn.robot_radius_m, self.obstacles)
+        return WorldState(tick=self.state.tick, robots=robots, contacts=self.state.contacts + rising,
+                          min_clearance_m=min(self.state.min_clearance_m, clear),
+                          in_contact=tuple(t.stalled for t in tracks))
+
+    def outputs(self) -> list[tuple[str, Stamped]]:
+        """This tick's messages: link events, then WorldRun's messages with the robots' own sonar."""
+        events = self._fold(self.source.take())
+        out = super().outputs()  # poses from self.state; its map-based sonar is replaced below
+        return events + [(key, self._sonar(msg) if isinstance(msg, SonarScan) else msg) for key, msg in out]
+
+    def _sonar(self, msg: SonarScan) -> SonarScan:
+        return msgspec.structs.replace(msg, ranges_m=self.tracks[msg.robot_id].sonar_m,
+                                       max_range_m=self.scn.sonar.max_range_m)
+
+    def advance(self, commands: dict[str, tuple[float, float]]) -> None:
+        """Send each robot its command (a missing or non-finite one holds it stopped); next tick."""
+        for rid in self.robot_ids:
+            v, w = commands.get(rid, (math.nan, math.nan))
+            if math.isfinite(v) and math.isfinite(w):
+                self.source.command(rid, float(v), float(w))
+            else:
+                self.source.hold(rid)
+        self.state = msgspec.structs.replace(self.state, tick=self.state.tick + 1)
+
+    def summary(self) -> dict[str, object]:
+        """WorldRun's summary plus the backend and each link's counters."""
+        out = super().summary()
+        out["backend"] = self.backend
+        out["links"] = self.source.stats()
+        return out
+
+    def close(self) -> None:
+        """Stop every robot (E-STOP) and close its session."""
+        self.source.close()

@@ -1,0 +1,94 @@
+"""The ``sim`` backend's world behind ARCOS sessions, one per robot, as MobileSim serves its robots.
+
+Pure core of ``fleet pioneer-sim`` (the sockets are in world/arcos/sim_server.py): every robot of
+the scenario has a ServerSession (MobileSim identity and quantisation: heading in whole degrees,
+rotational velocity in whole deg/s, motors enabled for the first session, disabled after every
+disconnect, odometry reset to 0 on disconnect while the true pose persists). ``step()`` is one
+sim update: the sessions' commands go through world/sim.py's ``world_step`` (the scenario's
+limits, collisions, Stage-like stall) and ``sense`` (16 single-ray sonars), and each streaming
+session gets its SIP: odometric pose, wheel and rotational velocities, both stall bits when
+stalled, all 16 sonar readings in mm (5000 = no echo). E-STOP zeroes the robot's velocity at once.
+"""
+
+from __future__ import annotations
+
+import math
+
+import msgspec
+
+from schemas.config import Scenario
+from world.arcos.session import NO_ECHO_MM, ServerSession
+from world.sim import WorldState, initial_state, obstacles_of, sense, world_step
+
+IDENT = ("MobileSim", "Pioneer", "p3dx")  # SYNC2 strings MobileSim sends, so ARIA programs treat us alike
+
+
+def sonar_mm(ranges_m: tuple[float, ...], max_range_m: float) -> list[int]:
+    """Ranges in metres -> SIP readings in mm; max range (no echo) reads 5000."""
+    return [NO_ECHO_MM if r >= max_range_m else min(NO_ECHO_MM, round(r * 1000.0)) for r in ranges_m]
+
+
+class PioneerSim:
+    """N ARCOS robots over one simulated world. No I/O, no clock: ``step()`` is one SIP cycle."""
+
+    def __init__(self, scn: Scenario, seed: int) -> None:
+        self.scn, self.seed = scn, seed
+        self.obstacles = obstacles_of(scn)
+        self.state: WorldState = initial_state(scn)
+        lim = scn.limits
+        rot_acc = round(math.degrees(lim.w_accel_radps2))
+        config = {"trans_vel_max": round(lim.v_max_mps * 1000), "rot_vel_max": round(math.degrees(lim.w_max_radps)),
+                  "trans_accel": round(lim.accel_mps2 * 1000), "trans_decel": round(lim.decel_mps2 * 1000),
+                  "rot_accel": rot_acc, "rot_decel": rot_acc, "sip_cycle_ms": round(scn.dt_s * 1000)}
+        self.sessions: tuple[ServerSession, ...] = tuple(
+            ServerSession(*IDENT, motors_enabled=True, mobilesim_units=True) for _ in scn.robots
+        )
+        for session, r in zip(self.sessions, self.state.robots, strict=True):
+            session.config_values = config
+            session.observe((r.x_m, r.y_m, r.theta_rad), 0.0, 0.0)  # odometry starts at the start pose
+
+    @property
+    def robot_ids(self) -> tuple[str, ...]:
+        """Robot ids in scenario order (robot i is served on port + i)."""
+        return tuple(r.id for r in self.scn.robots)
+
+    def handle(self, index: int, pid: int, payload: bytes) -> list[bytes]:
+        """One client packet for robot ``index``; returns the replies (SYNC echoes, CONFIG, SIMSTAT)."""
+        return self.sessions[index].handle(pid, payload)
+
+    def disconnect(self, index: int) -> None:
+        """Robot ``index``'s client went away (or sent CLOSE): stop, motors off, odometry reset."""
+        self.sessions[index].disconnect()
+        self.sessions[index].closed = False
+
+    def _commands(self) -> dict[str, tuple[float, float]]:
+        out = {}
+        for session, r in zip(self.sessions, self.state.robots, strict=True):
+            active = session.streaming and session.motors_enabled
+            out[r.id] = (session.cmd_v, session.cmd_w) if active else (0.0, 0.0)
+        return out
+
+    def _apply_estops(self) -> None:
+        robots = tuple(
+            msgspec.structs.replace(r, v_mps=0.0, w_radps=0.0) if s.halt_pending else r
+            for s, r in zip(self.sessions, self.state.robots, strict=True)
+        )
+        for s in self.sessions:
+            s.halt_pending = False
+        self.state = msgspec.structs.replace(self.state, robots=robots)
+
+    def step(self) -> list[bytes]:
+        """One sim update; returns per robot the bytes to send (SIP, SIMSTAT) or b"" if not streaming."""
+        self._apply_estops()
+        self.state = world_step(self.state, self._commands(), self.scn, self.obstacles)
+        ranges = sense(self.state, self.scn, self.obstacles, self.seed)
+        out = []
+        for session, r, rng in zip(self.sessions, self.state.robots, ranges, strict=True):
+            session.observe((r.x_m, r.y_m, r.theta_rad), r.v_mps, r.w_radps)
+            data = b""
+            if session.streaming:
+                data = session.make_sip(r.v_mps, r.w_radps, r.stalled, sonar_mm(rng, self.scn.sonar.max_range_m))
+                if session.sim_stat_mode == 2:
+                    data += session.sim_stat_packet()
+            out.append(data)
+        return out
