@@ -76,10 +76,14 @@ def cluster_nearest(
     return [(float(mx[near[h]]), float(my[near[h]]), math.sqrt(float(d2[near[h]]))) for h in heads]
 
 
-def attraction(x: float, y: float, gx: float, gy: float, lp: LeaderParams) -> tuple[float, float]:
-    """F_att = V (X_g - X) / max(|X_g - X|, d_slow) [m/s] (4.2)."""
+def attraction(x: float, y: float, gx: float, gy: float, lp: LeaderParams, final: bool = True) -> tuple[float, float]:
+    """F_att = V (X_g - X) / max(|X_g - X|, d_slow) [m/s] (4.2).
+
+    A waypoint (``final`` false) is passed, not stopped at: F = V (X_w - X) / |X_w - X|.
+    """
     ex, ey = gx - x, gy - y
-    k = lp.cruise_mps / max(math.hypot(ex, ey), lp.d_slow_m)
+    d = math.hypot(ex, ey)
+    k = lp.cruise_mps / (max(d, lp.d_slow_m) if final else max(d, 1e-9))
     return k * ex, k * ey
 
 
@@ -100,8 +104,12 @@ def obstacle_force(
     latch: int,
     radius_m: float,
     lp: LeaderParams,
+    final: bool = True,
 ) -> tuple[float, float, int, bool]:
     """Sum over clusters of F_rep + vortex (4.3, 4.7), times the goal scaling (4.6).
+
+    (gx, gy) is the current target; the goal scaling only applies to the final goal
+    (``final``), not to a waypoint on the way.
 
     The vortex kappa |F_rep| t (t perpendicular to n, t.g >= 0) is added for clusters within
     +-60 deg of the goal direction g; head-on ones (|n x g| < 0.2) use the latched side.
@@ -131,7 +139,7 @@ def obstacle_force(
                 side = 1 if cross > 0.0 else -1
             k = lp.vortex_kappa * mag * side
             fx, fy = fx - k * ny, fy + k * nx
-    scale = min(1.0, dg / lp.rho0_m) ** 2 if lp.goal_scaling else 1.0
+    scale = min(1.0, dg / lp.rho0_m) ** 2 if lp.goal_scaling and final else 1.0
     return scale * fx, scale * fy, latch, active
 
 

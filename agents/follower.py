@@ -182,7 +182,12 @@ def follower_step(
     cf, sf = math.cos(own.theta_rad), math.sin(own.theta_rad)
     filt = False
     if fp.cbf:
-        ux, uy, filt = cbf_filter(own.x_m + ell * cf, own.y_m + ell * sf, ux, uy, mx, my, others, fp)
+        # Filter an achievable nominal velocity: |u_h| <= v_max, same direction. Far from the
+        # slot k e is several m/s; four sequential sweeps over a corridor mouth's many sonar
+        # points then leave a large sign-flipping lateral velocity and the follower spins.
+        k = min(1.0, cfg.limits.v_max_mps / max(math.hypot(ux, uy), 1e-12))
+        hx, hy = own.x_m + ell * cf, own.y_m + ell * sf
+        ux, uy, filt = cbf_filter(hx, hy, k * ux, k * uy, mx, my, others, fp)
     v, w = saturate(ux * cf + uy * sf, (uy * cf - ux * sf) / ell, cfg.limits.v_max_mps, cfg.limits.w_max_radps)
     v, w = rate_limit(state.v_prev_mps, state.w_prev_radps, v, w, cfg.dt_s, cfg.limits)
     shell_on = sign != 0 or shift != 0.0

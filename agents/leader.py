@@ -36,6 +36,7 @@ class LeaderState(msgspec.Struct, frozen=True, kw_only=True, eq=False):
         wall_side: +1 obstacle on the right, -1 on the left.
         wall_entered_s: time wall mode was entered [s].
         stall: the stall-recover manoeuvre (ARIA ArActionStallRecover sequence state).
+        waypoint: index of the next waypoint to visit (len(cfg.waypoints): the final goal).
     """
 
     v_prev_mps: float = 0.0
@@ -49,11 +50,16 @@ class LeaderState(msgspec.Struct, frozen=True, kw_only=True, eq=False):
     wall_side: int = 0
     wall_entered_s: float = 0.0
     stall: Recovery = Recovery()
+    waypoint: int = 0
+
+
+Target = tuple[float, float, bool]
+"""The point the leader heads for: (x [m], y [m], whether it is the final goal)."""
 
 
 class LeaderInfo(msgspec.Struct, frozen=True, kw_only=True):
     """What the leader did: behaviour in {goal, avoid, escape, done, stall-recover}, nearest
-    sonar point of this scan from the centre [m] (-1 if none), distance to the goal [m]."""
+    sonar point of this scan from the centre [m] (-1 if none), distance to the final goal [m]."""
 
     behaviour: str
     nearest_obstacle_m: float
@@ -81,6 +87,16 @@ def _nearest_distance(x: float, y: float, px: np.ndarray, py: np.ndarray) -> flo
     return min(math.hypot(a - x, b - y) for a, b in zip(px.tolist(), py.tolist(), strict=True))
 
 
+def next_target(state: LeaderState, own: Pose, cfg: AgentConfig) -> tuple[Target, int]:
+    """The current target and the waypoint index: waypoints within waypoint_tolerance_m are passed."""
+    wps, i, tol = cfg.waypoints, state.waypoint, cfg.leader.waypoint_tolerance_m
+    while i < len(wps) and math.hypot(wps[i].x_m - own.x_m, wps[i].y_m - own.y_m) <= tol:
+        i += 1
+    if i < len(wps):
+        return (wps[i].x_m, wps[i].y_m, False), i
+    return (cfg.goal.x_m, cfg.goal.y_m, True), i
+
+
 def _wall_command(own: Pose, mx: np.ndarray, my: np.ndarray, side: int, cfg: AgentConfig) -> tuple[float, float]:
     """Boundary-following (v, w) around the nearest remembered point (4.9)."""
     lp = cfg.leader
@@ -89,14 +105,14 @@ def _wall_command(own: Pose, mx: np.ndarray, my: np.ndarray, side: int, cfg: Age
 
 
 def _apf(
-    state: LeaderState, dt_s: float, own: Pose, clusters: list[Cluster], cfg: AgentConfig
+    state: LeaderState, dt_s: float, own: Pose, clusters: list[Cluster], target: Target, cfg: AgentConfig
 ) -> tuple[float, float, int, float, bool]:
     """APF command (4.2-4.8). Returns (v, w, vortex latch, latch clear time [s], obstacle active)."""
     lp = cfg.leader
-    gx, gy = cfg.goal.x_m, cfg.goal.y_m
-    ax, ay = attraction(own.x_m, own.y_m, gx, gy, lp)
+    gx, gy, final = target
+    ax, ay = attraction(own.x_m, own.y_m, gx, gy, lp, final)
     rx, ry, latch, active = obstacle_force(
-        own.x_m, own.y_m, gx, gy, clusters, state.vortex_side, cfg.robot_radius_m, lp
+        own.x_m, own.y_m, gx, gy, clusters, state.vortex_side, cfg.robot_radius_m, lp, final
     )
     clear = 0.0 if active else state.vortex_clear_s + dt_s
     if clear >= lp.vortex_release_s - 1e-9:
@@ -112,15 +128,16 @@ def _step_modes(
     own: Pose,
     mx: np.ndarray,
     my: np.ndarray,
-    dg: float,
+    target: Target,
     cfg: AgentConfig,
 ) -> tuple[float, float, str, dict[str, object]]:
-    """Mode logic: done / wall following / APF with the stuck detector. Returns (v, w,
-    behaviour, changed state fields)."""
+    """Mode logic: done / wall following / APF with the stuck detector, toward ``target``.
+    Returns (v, w, behaviour, changed state fields)."""
     lp, x, y = cfg.leader, own.x_m, own.y_m
-    gx, gy = cfg.goal.x_m, cfg.goal.y_m
+    gx, gy, final = target
+    dg = math.hypot(gx - x, gy - y)
     hist = update_history(state.history, t_s, x, y, lp.stuck_window_s)
-    if dg <= lp.goal_tolerance_m:
+    if final and dg <= lp.goal_tolerance_m:
         return 0.0, 0.0, "done", {"history": hist, "mode": "apf"}
     if state.mode == "wall" and lp.escape:
         free = corridor_free(x, y, gx, gy, mx, my, cfg.robot_radius_m)
@@ -129,7 +146,7 @@ def _step_modes(
             return v, w, "escape", {"history": hist}
         hist = ((t_s, x, y),)
     clusters = cluster_nearest(x, y, mx, my, lp.cluster_gap_m, cfg.robot_radius_m + lp.rho0_m)
-    v, w, latch, clear, active = _apf(state, dt_s, own, clusters, cfg)
+    v, w, latch, clear, active = _apf(state, dt_s, own, clusters, target, cfg)
     fields: dict[str, object] = {"history": hist, "mode": "apf", "vortex_side": latch, "vortex_clear_s": clear}
     if lp.escape and active and dg > 3.0 * lp.goal_tolerance_m and is_stuck(hist, lp):
         side = choose_side(own.theta_rad, x, y, gx, gy)
@@ -142,7 +159,11 @@ def _step_modes(
 def _stall(
     state: LeaderState, t_s: float, own: Pose, sonar: SonarScan, cfg: AgentConfig
 ) -> tuple[Recovery, float, float] | None:
-    """Stall recovery (highest priority): start on a stall, run while active. None when idle."""
+    """Stall recovery (highest priority): start on a stall, run while active.
+
+    Returns (recovery, v, w); v = w = 0 when the manoeuvre has just ended (neither part active
+    or no cycles left); None when it is idle.
+    """
     rec = state.stall
     if not cfg.leader.stall_recover or (rec.count == 0 and not own.stalled):
         return None
@@ -152,8 +173,8 @@ def _stall(
     dist = np.sqrt(dx * dx + dy * dy)
     if rec.count == 0:
         rec = stall_start(rec, t_s, own.theta_rad, rel, dist)
-    rec, v, w = stall_step(rec, own.theta_rad, rel, dist, cfg.robot_radius_m, cfg.leader.w_lead_max_radps)
-    return (rec, v, w) if (v, w) != (0.0, 0.0) or rec.count > 0 else None
+    rec, v, w = stall_step(rec, t_s, own.theta_rad, rel, dist, cfg.robot_radius_m, cfg.leader.w_lead_max_radps)
+    return rec, v, w
 
 
 def leader_step(
@@ -175,7 +196,8 @@ def leader_step(
         sonar: own sonar scan (transducers cfg.leader.sonar_ids are used).
         slots: follower h-point slots (forward [m], left [m]) in the leader frame, for the
             governor (during a switch: the union of old and new slots).
-        cfg: agent configuration (goal, limits, leader parameters).
+        cfg: agent configuration (waypoints, goal, limits, leader parameters). The waypoints
+            are visited in order (passed within waypoint_tolerance_m), then the goal.
         others: optional broadcast poses of the other robots; sonar returns on their bodies
             are ignored (so that followers do not repel the leader).
 
@@ -189,12 +211,15 @@ def leader_step(
     mem = update_memory(state.memory, px, py, t_s, lp.memory_s)
     mx, my = mem[0], mem[1]
     dg = math.hypot(cfg.goal.x_m - own.x_m, cfg.goal.y_m - own.y_m)
+    target, wp = next_target(state, own, cfg)
+    if wp != state.waypoint:  # a new target: any wall following was about the old one
+        state = msgspec.structs.replace(state, waypoint=wp, mode="apf", history=())
     stall = _stall(state, t_s, own, sonar, cfg)
+    if stall is not None and stall[1:] == (0.0, 0.0):  # the manoeuvre just ended: resume now
+        state, stall = msgspec.structs.replace(state, stall=stall[0]), None
     if stall is None:
-        v, w, behaviour, fields = _step_modes(state, t_s, dt_s, own, mx, my, dg, cfg)
+        v, w, behaviour, fields = _step_modes(state, t_s, dt_s, own, mx, my, target, cfg)
         v = max(v, 0.0)  # never backwards, except in stall recovery
-        if state.stall.count:
-            fields["stall"] = msgspec.structs.replace(state.stall, count=0)
     else:
         rec, v, w = stall
         behaviour, fields = "stall-recover", {"stall": rec}

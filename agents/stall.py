@@ -34,9 +34,10 @@ class Recovery(msgspec.Struct, frozen=True, kw_only=True):
     Attributes:
         index: entry of SEQUENCE (-1 before the first stall).
         count: cycles left, this one included (0 = inactive).
-        fired_s: start time of the last manoeuvre [s].
-        move: translation still active: -1 back, +1 forward, 0 none.
-        turning: rotation still active; target_rad: heading target [rad].
+        fired_s: time of the last active cycle [s] (ARIA's myLastFired, set on every cycle of a
+            running manoeuvre): a stall within REFIRE_S of it takes the next entry.
+        move: translation part: -1 back, +1 forward, 0 none.
+        turning: the manoeuvre has a rotation part; target_rad: its heading target [rad].
     """
 
     index: int = -1
@@ -56,12 +57,15 @@ def _closest(rel: np.ndarray, dist: np.ndarray, lo: float, hi: float, inside: bo
 
 
 def start(rec: Recovery, t_s: float, theta_rad: float, rel: np.ndarray, dist: np.ndarray) -> Recovery:
-    """Start the next manoeuvre (next entry if the last one fired <= 5 s ago, else entry 0).
+    """Start the next manoeuvre (next entry if the last one was active <= 5 s ago, else entry 0).
+
+    TURN picks the side as ARIA does: right if there is no reading in -120..-60 deg, left if
+    none in 60..120 deg, else toward the side whose closest reading is farther.
 
     Args:
         rel, dist: bearings [rad, robot frame] and centre distances [m] of the current sonar points.
     """
-    index = (rec.index + 1) % len(SEQUENCE) if t_s - rec.fired_s <= REFIRE_S else 0
+    index = (rec.index + 1) % len(SEQUENCE) if t_s - rec.fired_s <= REFIRE_S + 1e-9 else 0
     move, rot = SEQUENCE[index]
     if rot == 2:
         right = _closest(rel, dist, -2.0 * math.pi / 3.0, -math.pi / 3.0)
@@ -72,19 +76,34 @@ def start(rec: Recovery, t_s: float, theta_rad: float, rel: np.ndarray, dist: np
 
 
 def step(
-    rec: Recovery, theta_rad: float, rel: np.ndarray, dist: np.ndarray, radius_m: float, w_max_radps: float
+    rec: Recovery,
+    t_s: float,
+    theta_rad: float,
+    rel: np.ndarray,
+    dist: np.ndarray,
+    radius_m: float,
+    w_max_radps: float,
 ) -> tuple[Recovery, float, float]:
-    """One cycle of a running manoeuvre. Returns (new recovery, v [m/s], w [rad/s])."""
+    """One cycle of a running manoeuvre (ARIA's doit()). Returns (new recovery, v [m/s], w [rad/s]).
+
+    Both parts are decided afresh every cycle: the translation stops, in the second half of
+    the cycles, while the closest reading in the direction of travel (front -120..120 deg when
+    going forward, the rear sector when backing) is 0-225 mm beyond the hull; the rotation
+    stops within 3 deg of the target. The manoeuvre ends when the cycles run out or neither
+    part is active.
+    """
+    if rec.count <= 0:
+        return msgspec.structs.replace(rec, count=0), 0.0, 0.0
     count = rec.count - 1  # cycles left after this one
-    move = rec.move
-    if move != 0 and count < CYCLES // 2:
+    trans = rec.move
+    if trans != 0 and count < CYCLES // 2:
         front = math.radians(120.0)
-        d = _closest(rel, dist, -front, front, inside=move > 0)
+        d = _closest(rel, dist, -front, front, inside=trans > 0)
         if 0.0 < d - radius_m < OBSTACLE_M:
-            move = 0
+            trans = 0
     err = wrap(rec.target_rad - theta_rad)
-    turning = rec.turning and abs(err) > HEADING_TOL_RAD
-    if rec.count <= 0 or (move == 0 and not turning):
-        return msgspec.structs.replace(rec, count=0, move=0, turning=False), 0.0, 0.0
-    w = min(max(TURN_GAIN_PS * err, -w_max_radps), w_max_radps) if turning else 0.0
-    return msgspec.structs.replace(rec, count=count, move=move, turning=turning), move * SPEED_MPS, w
+    rot = rec.turning and abs(err) >= HEADING_TOL_RAD
+    if trans == 0 and not rot:
+        return msgspec.structs.replace(rec, count=0), 0.0, 0.0
+    w = min(max(TURN_GAIN_PS * err, -w_max_radps), w_max_radps) if rot else 0.0
+    return msgspec.structs.replace(rec, count=count, fired_s=t_s), trans * SPEED_MPS, w

@@ -1,17 +1,21 @@
 """MCAP writing and reading for fleet logs: one channel per key, JSON messages, JSON Schemas.
 
-The writer's library string is pinned and log times are sim time, so the same messages in the
-same order always give the same file bytes.
+The writer's library string is pinned, log times are sim time and chunks close only on size
+(or when the caller asks), so the same calls always give the same file bytes.
 """
 
 from __future__ import annotations
 
+import functools
 import json
-from collections.abc import Iterator
+import struct
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import IO, Any
 
+import zstandard
 from mcap.reader import make_reader
+from mcap.summary import Summary
 from mcap.writer import CompressionType, Writer
 
 from schemas.codec import json_schema
@@ -21,51 +25,77 @@ from schemas.keys import type_for_key
 LIBRARY = "pioneer-fleet"
 PROFILE = ""
 CHUNK_SIZE = 64 * 1024
+RAW_SCHEMA_PREFIX = "fleet."
+MAGIC = b"\x89MCAP0\r\n"
+
+
+def schema_bytes(schema: dict[str, Any]) -> bytes:
+    """Canonical bytes of a JSON Schema: sorted keys, no spaces."""
+    return json.dumps(schema, sort_keys=True, separators=(",", ":")).encode()
+
+
+@functools.lru_cache(maxsize=64)
+def type_schema(typ: type) -> tuple[str, bytes]:
+    """(schema name, schema bytes) of a message Struct type: ``fleet.<Type>``, self-contained."""
+    return f"{RAW_SCHEMA_PREFIX}{typ.__name__}", schema_bytes(json_schema(typ))
 
 
 class LogWriter:
     """Writes keyed messages to an MCAP stream, registering schemas and channels on first use."""
 
-    def __init__(self, stream: IO[bytes], ns: str, chunk_size: int = CHUNK_SIZE) -> None:
+    def __init__(self, stream: IO[bytes], ns: str = "", chunk_size: int = CHUNK_SIZE) -> None:
         self.ns = ns
         self.stream = stream
         self._w = Writer(stream, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self._w.start(profile=PROFILE, library=LIBRARY)
-        self._schemas: dict[str, int] = {}
+        self._schemas: dict[tuple[str, bytes], int] = {}
         self._channels: dict[str, int] = {}
         self._seq: dict[str, int] = {}
         self.count = 0
 
-    def schema_id(self, name: str, schema: dict[str, Any]) -> int:
-        """Register (once) a JSON Schema under ``name``; returns its id."""
-        if name not in self._schemas:
-            data = json.dumps(schema, sort_keys=True, separators=(",", ":")).encode()
-            self._schemas[name] = self._w.register_schema(name=name, encoding="jsonschema", data=data)
-        return self._schemas[name]
+    def channel_id(self, topic: str, schema_name: str = "", schema: bytes = b"") -> int:
+        """Register (once) a channel for ``topic``; fleet keys get their message type's schema.
 
-    def channel_id(self, topic: str, schema_name: str = "", schema: dict[str, Any] | None = None) -> int:
-        """Register (once) a channel for ``topic``. Fleet keys get their message type's schema."""
-        if topic not in self._channels:
-            if schema is None:
-                typ = type_for_key(self.ns, topic)
-                if typ is None:
-                    raise FleetError(f"no schema known for topic {topic!r}")
-                schema_name, schema = f"fleet.{typ.__name__}", json_schema(typ)
-            sid = self.schema_id(schema_name, schema)
-            self._channels[topic] = self._w.register_channel(topic=topic, message_encoding="json", schema_id=sid)
-        return self._channels[topic]
+        Raises:
+            FleetError: no schema is given and ``topic`` is not a key of the namespace.
+        """
+        cid = self._channels.get(topic)
+        if cid is not None:
+            return cid
+        if not schema:
+            typ = type_for_key(self.ns, topic)
+            if typ is None:
+                raise FleetError(f"no schema known for topic {topic!r}")
+            schema_name, schema = type_schema(typ)
+        sid = self._schemas.get((schema_name, schema))
+        if sid is None:
+            sid = self._schemas[(schema_name, schema)] = self._w.register_schema(
+                name=schema_name, encoding="jsonschema", data=schema)
+        cid = self._channels[topic] = self._w.register_channel(topic=topic, message_encoding="json", schema_id=sid)
+        return cid
 
-    def write(self, topic: str, t_ns: int, data: bytes, schema_name: str = "", schema: dict[str, Any] | None = None) -> None:
-        """Append one message; log and publish time are sim time ``t_ns``."""
-        cid = self.channel_id(topic, schema_name, schema)
+    def write(self, topic: str, t_ns: int, data: bytes, schema_name: str = "", schema: bytes = b"",
+              sequence: int = -1) -> None:
+        """Append one message; log and publish time are sim time ``t_ns`` [ns].
+
+        ``sequence`` defaults to a per-topic counter from 0.
+        """
+        cid = self._channels.get(topic)
+        if cid is None:
+            cid = self.channel_id(topic, schema_name, schema)
         seq = self._seq.get(topic, 0)
         self._seq[topic] = seq + 1
-        self._w.add_message(channel_id=cid, log_time=t_ns, data=data, publish_time=t_ns, sequence=seq)
+        self._w.add_message(channel_id=cid, log_time=t_ns, data=data, publish_time=t_ns,
+                            sequence=seq if sequence < 0 else sequence)
         self.count += 1
 
     def metadata(self, name: str, data: dict[str, str]) -> None:
         """Add a metadata record (string to string)."""
         self._w.add_metadata(name, data)
+
+    def flush(self) -> None:
+        """Close the chunk in progress and flush the stream, so a crash cannot lose it."""
+        self._w.flush()
 
     def finish(self) -> None:
         """Write the summary and close the MCAP structure (the stream stays open)."""
@@ -75,36 +105,158 @@ class LogWriter:
 class Logged:
     """One message read back from a log."""
 
-    __slots__ = ("data", "log_time_ns", "schema_name", "sequence", "topic")
+    __slots__ = ("data", "log_time_ns", "schema", "schema_name", "sequence", "topic")
 
-    def __init__(self, topic: str, log_time_ns: int, sequence: int, data: bytes, schema_name: str) -> None:
-        self.topic, self.log_time_ns, self.sequence, self.data, self.schema_name = (
-            topic, log_time_ns, sequence, data, schema_name)
+    def __init__(self, topic: str, log_time_ns: int, sequence: int, data: bytes, schema_name: str,
+                 schema: bytes = b"") -> None:
+        self.topic, self.log_time_ns, self.sequence, self.data = topic, log_time_ns, sequence, data
+        self.schema_name, self.schema = schema_name, schema
 
 
-def read_log(path: str | Path) -> Iterator[Logged]:
-    """Every message of an MCAP file in file order.
+def _fail(path: str | Path, exc: Exception) -> FleetError:
+    if isinstance(exc, FleetError):
+        return exc
+    if isinstance(exc, OSError):
+        return FleetError(f"{path}: cannot read log: {exc.strerror or exc}")
+    return FleetError(f"{path}: not a readable MCAP log ({type(exc).__name__}: {exc}); "
+                      "if it was cut short, try `fleet replay recover`")
+
+
+def read_summary(path: str | Path) -> Summary:
+    """The summary section (schemas, channels, statistics, chunk indexes) of a finished log.
 
     Raises:
-        FleetError: the file cannot be opened or is not a readable MCAP file.
+        FleetError: unreadable file, not MCAP, or no summary (an unfinished recording).
     """
     try:
         with open(path, "rb") as f:
-            reader = make_reader(f)
-            for schema, channel, msg in reader.iter_messages(log_time_order=False):
-                yield Logged(channel.topic, msg.log_time, msg.sequence, msg.data, schema.name if schema else "")
-    except OSError as exc:
-        raise FleetError(f"{path}: cannot read log: {exc.strerror}") from None
+            head = f.read(len(MAGIC))
+            f.seek(max(0, f.seek(0, 2) - len(MAGIC)))
+            tail = f.read(len(MAGIC))
+            if head != MAGIC:
+                raise FleetError(f"{path}: not an MCAP file")
+            if tail != MAGIC:
+                raise FleetError(f"{path}: MCAP log is cut short (no footer; a recording that did not finish); "
+                                 f"salvage it with `fleet replay recover {path} -o FIXED`")
+            f.seek(0)
+            summary = make_reader(f).get_summary()
     except Exception as exc:  # mcap raises several unrelated types for a damaged file
-        if isinstance(exc, FleetError):
-            raise
-        raise FleetError(f"{path}: not a readable MCAP log ({type(exc).__name__}: {exc})") from None
+        raise _fail(path, exc) from None
+    if summary is None:
+        raise FleetError(f"{path}: MCAP log has no summary (unfinished recording?); try `fleet replay recover`")
+    return summary
+
+
+_LEN = struct.Struct("<Q")
+_MSG = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
+_CHUNK = struct.Struct("<QQQII")  # start, end, uncompressed size, crc, compression name length
+OP_MESSAGE = 0x05
+
+
+def _decompress(compression: str, data: bytes, size: int) -> bytes:
+    if compression == "zstd":
+        return zstandard.decompress(data, size)
+    if compression == "lz4":
+        import lz4.frame  # only for logs written by other tools
+
+        return lz4.frame.decompress(data)
+    if compression:
+        raise FleetError(f"unsupported chunk compression {compression!r}")
+    return data
+
+
+def _chunk_records(raw: bytes) -> bytes:
+    """The uncompressed records of one Chunk record (opcode and length included in ``raw``)."""
+    _start, _end, size, _crc, n = _CHUNK.unpack_from(raw, 9)
+    at = 9 + _CHUNK.size
+    compression = raw[at : at + n].decode()
+    (length,) = _LEN.unpack_from(raw, at + n)
+    return _decompress(compression, raw[at + n + 8 : at + n + 8 + length], size)
+
+
+def _messages(records: bytes, wanted: set[int] | None) -> Iterator[tuple[int, int, int, bytes]]:
+    """(channel id, sequence, log time, data) of every Message record among ``records``."""
+    pos, end = 0, len(records)
+    while pos < end:
+        (length,) = _LEN.unpack_from(records, pos + 1)
+        body = pos + 9
+        if records[pos] == OP_MESSAGE:
+            cid, seq, log_time, _pub = _MSG.unpack_from(records, body)
+            if wanted is None or cid in wanted:
+                yield cid, seq, log_time, records[body + _MSG.size : body + length]
+        pos = body + length
+
+
+def read_log(path: str | Path, topics: Iterable[str] | None = None, summary: Summary | None = None) -> Iterator[Logged]:
+    """Every message of a finished MCAP log (or only those of ``topics``) in file order.
+
+    Reads the chunks the summary indexes directly (a lean parser: replay check reads every
+    message of long logs); the mcap package reads everything else.
+
+    Raises:
+        FleetError: the file cannot be opened or is not a readable, finished MCAP log.
+    """
+    summary = summary or read_summary(path)
+    channels = summary.channels
+    chosen = None if topics is None else set(topics)
+    wanted = None if chosen is None else {cid for cid, ch in channels.items() if ch.topic in chosen}
+    names = {cid: summary.schemas.get(ch.schema_id) for cid, ch in channels.items()}
+    try:
+        with open(path, "rb") as f:
+            for ci in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
+                if wanted is not None and not wanted.intersection(ci.message_index_offsets):
+                    continue
+                f.seek(ci.chunk_start_offset)
+                for cid, seq, log_time, data in _messages(_chunk_records(f.read(ci.chunk_length)), wanted):
+                    sch = names[cid]
+                    yield Logged(channels[cid].topic, log_time, seq, data, sch.name if sch else "",
+                                 sch.data if sch else b"")
+    except Exception as exc:  # a damaged chunk raises struct, zstd or index errors
+        raise _fail(path, exc) from None
 
 
 def read_metadata(path: str | Path) -> dict[str, dict[str, str]]:
-    """Every metadata record of a log, by name."""
+    """Every metadata record of a log, by name, in file order.
+
+    Raises:
+        FleetError: the file cannot be read as an MCAP log.
+    """
     try:
         with open(path, "rb") as f:
             return {m.name: dict(m.metadata) for m in make_reader(f).iter_metadata()}
-    except OSError as exc:
-        raise FleetError(f"{path}: cannot read log: {exc.strerror}") from None
+    except Exception as exc:  # mcap raises several unrelated types for a damaged file
+        raise _fail(path, exc) from None
+
+
+def raw_topics(summary: Summary, ns: str) -> list[str]:
+    """Topics of the recorded fleet messages (keys of ``ns``, not derived channels), in channel order."""
+    return [ch.topic for ch in summary.channels.values() if type_for_key(ns, ch.topic) is not None]
+
+
+def log_ns(summary: Summary, meta: dict[str, str]) -> str:
+    """The fleet namespace of a log: from its run metadata, else from its tick channel's key.
+
+    Raises:
+        FleetError: neither is there.
+    """
+    if meta.get("ns"):
+        return meta["ns"]
+    for ch in summary.channels.values():
+        if ch.topic.endswith("/world/tick"):
+            return ch.topic[: -len("/world/tick")]
+    raise FleetError("log has no world/tick channel: cannot tell its namespace")
+
+
+def copy_canonical(src: str | Path, dst: IO[bytes], ns: str = "") -> int:
+    """Rewrite a finished log into canonical form: metadata first, then its messages in file order.
+
+    Chunk boundaries then depend only on the messages, not on when the recorder flushed, so
+    identical runs give identical files. Returns the number of messages written.
+    """
+    w = LogWriter(dst, ns)
+    for name, data in read_metadata(src).items():
+        w.metadata(name, data)
+    for m in read_log(src):
+        w.write(m.topic, m.log_time_ns, m.data, m.schema_name, m.schema, m.sequence)
+    w.finish()
+    return w.count

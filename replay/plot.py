@@ -8,13 +8,13 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-from matplotlib.patches import Circle as CirclePatch  # noqa: E402
-from matplotlib.patches import Rectangle  # noqa: E402
+import matplotlib.pyplot as plt
+from matplotlib.patches import Circle as CirclePatch
+from matplotlib.patches import Rectangle
 
-from replay.mcapio import read_log, read_metadata  # noqa: E402
-from schemas.codec import decode_as  # noqa: E402
-from schemas.messages import Pose, WorldMap  # noqa: E402
+from replay.mcapio import read_log, read_metadata
+from schemas.codec import decode_as
+from schemas.messages import Pose, WorldMap
 
 COLORS = ("tab:red", "tab:blue", "tab:green", "tab:orange", "tab:purple", "tab:brown", "tab:pink", "tab:olive")
 

@@ -1,48 +1,49 @@
 """Recorder process: subscribes to every key of the namespace and writes it, byte for byte, to MCAP.
 
-Messages are grouped by tick and a tick is written once the fleet is two ticks further on, in
-a canonical order (key, then the publisher's own order), so two lockstep runs with the same
-seed give byte-identical files whatever the arrival order across processes was.
+Messages are grouped by tick; a tick is written once the fleet is two ticks further on, in the
+canonical order of replay.canonical (the same writer resim uses), followed by its derived
+Foxglove channels.
+
+Crash safety: while recording, the chunk in progress is closed and flushed at least every
+``flush_s`` of wall time, so a killed recorder loses at most that much (``fleet replay
+recover`` salvages the rest). Those flushes depend on wall time, so on a clean stop the file
+is rewritten once into canonical form (chunks closed on size only, metadata first): two
+lockstep runs with the same seed then give byte-identical files.
 """
 
 from __future__ import annotations
 
 import json
 import logging
+import os
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
-from fleet.bus import BusOptions, Inbox, Publishers, StopFlag, fetch, open_session
-from replay.mcapio import LogWriter
+from fleet.bus import BusOptions, Inbox, StopFlag, fetch, open_session
+from replay.canonical import TickBuffer, TickWriter
+from replay.mcapio import LogWriter, copy_canonical
 from schemas import keys
-from schemas.messages import Event, Stamped
+from schemas.messages import Event
 
 log = logging.getLogger("fleet.record")
+END_GRACE_S = 0.5
 
 
-class TickBuffer:
-    """Holds messages until their tick can no longer receive more, then yields them in order."""
+@dataclass(frozen=True)
+class RecordStats:
+    """What a recording did: messages written (raw and derived), bad messages dropped, wall times.
 
-    def __init__(self, lag: int = 2) -> None:
-        self.lag = lag
-        self.groups: dict[int, list[tuple[str, int, int, bytes]]] = {}
-        self.max_tick = 0
-        self._arrival = 0
+    ``busy_s`` runs from the first message to the end event having been taken in: the
+    sustained rate is ``raw / busy_s``.
+    """
 
-    def add(self, key: str, msg: Stamped, data: bytes) -> None:
-        """Buffer one message (operators' tick -1 messages go to the newest tick)."""
-        tick = msg.tick if msg.tick >= 0 else self.max_tick
-        self.max_tick = max(self.max_tick, tick)
-        self._arrival += 1
-        self.groups.setdefault(tick, []).append((key, self._arrival, msg.t_ns, data))
-
-    def ready(self, everything: bool = False) -> list[tuple[str, int, bytes]]:
-        """Messages of every complete tick, canonical order: (tick, key, arrival within key)."""
-        out = []
-        for tick in sorted(t for t in self.groups if everything or t <= self.max_tick - self.lag):
-            group = sorted(self.groups.pop(tick), key=lambda m: (m[0], m[1]))
-            out += [(key, t_ns, data) for key, _, t_ns, data in group]
-        return out
+    raw: int
+    written: int
+    bad: int
+    busy_s: float
+    receive_s: float
+    finish_s: float
 
 
 def run_info(session, ns: str, timeout_s: float) -> dict[str, str]:
@@ -56,38 +57,80 @@ def run_info(session, ns: str, timeout_s: float) -> dict[str, str]:
         return {}
 
 
-def run_recorder(out: Path, bus: BusOptions, stop: StopFlag, flush_s: float = 1.0) -> int:
-    """Record until the world's end event (plus a short grace) or a stop signal. Returns messages written."""
+class _Live:
+    """The recording in progress: buffer, canonical writer and the wall-clock flush."""
+
+    def __init__(self, writer: LogWriter, flush_s: float) -> None:
+        self.writer = writer
+        self.ticks = TickWriter(writer)
+        self.buf = TickBuffer()
+        self.flush_s = flush_s
+        self.last_flush = time.monotonic()
+        self.raw = 0
+        self.first = self.end = 0.0
+
+    def take(self, key: str, msg, data: bytes) -> None:
+        if not self.raw:
+            self.first = time.monotonic()
+        self.buf.add(key, msg, data)
+        self.raw += 1
+
+    def write(self, everything: bool = False) -> None:
+        self.ticks.write_ready(self.buf.ready(everything))
+        if time.monotonic() - self.last_flush >= self.flush_s:
+            self.writer.flush()
+            self.last_flush = time.monotonic()
+
+
+def _receive(session, bus: BusOptions, live: _Live, stop: StopFlag) -> int:
+    """Record until the world's end event (plus a short grace) or a stop signal; returns bad messages."""
     ns = bus.ns
+    inbox = Inbox(session, ns, (keys.all_key(ns),))
+    token = session.liveliness().declare_token(keys.alive_key(ns, "recorder", "recorder"))
+    end_at: float | None = None
+    try:
+        while not stop and (end_at is None or time.monotonic() < end_at):
+            item = inbox.recv(0.05)
+            batch = [item, *inbox.drain()] if item is not None else []
+            for key, msg, data in batch:
+                if live.raw == 0:
+                    info = run_info(session, ns, 2.0) or {"unavailable": "world did not answer"}
+                    live.writer.metadata("run", info)
+                live.take(key, msg, data)
+                if isinstance(msg, Event) and msg.kind == "end":
+                    live.end = time.monotonic()
+                    end_at = live.end + END_GRACE_S
+            live.write()
+    finally:
+        token.undeclare()
+        inbox.close()
+    return inbox.bad
+
+
+def record(out: Path, bus: BusOptions, stop: StopFlag, flush_s: float = 0.5) -> RecordStats:
+    """Record the fleet of ``bus.ns`` into ``out``; on a clean stop rewrite it canonically."""
     out.parent.mkdir(parents=True, exist_ok=True)
+    t0 = time.monotonic()
     with open(out, "wb") as f, open_session(bus) as session:
-        writer = LogWriter(f, ns)
-        inbox = Inbox(session, ns, (keys.all_key(ns),))
-        token = session.liveliness().declare_token(keys.alive_key(ns, "recorder", "recorder"))
-        buf, info, end_at = TickBuffer(), {}, None
-        last_flush = time.monotonic()
-        try:
-            while not stop and (end_at is None or time.monotonic() < end_at):
-                item = inbox.recv(0.05)
-                if item is not None:
-                    key, msg, data = item
-                    buf.add(key, msg, data)
-                    if isinstance(msg, Event) and msg.kind == "end":
-                        end_at = time.monotonic() + 0.5
-                    if not info:
-                        info = run_info(session, ns, 2.0) or {"unavailable": "world did not answer"}
-                        writer.metadata("run", info)
-                for key, t_ns, data in buf.ready():
-                    writer.write(key, t_ns, data)
-                if time.monotonic() - last_flush >= flush_s:
-                    f.flush()
-                    last_flush = time.monotonic()
-            for key, t_ns, data in buf.ready(everything=True):
-                writer.write(key, t_ns, data)
-            if inbox.bad:
-                writer.metadata("recorder", {"dropped_bad_messages": str(inbox.bad)})
-            writer.finish()
-        finally:
-            token.undeclare()
-            inbox.close()
-    return writer.count
+        live = _Live(LogWriter(f, bus.ns), flush_s)
+        bad = _receive(session, bus, live, stop)
+        live.write(everything=True)
+        if bad:
+            live.writer.metadata("recorder", {"dropped_bad_messages": str(bad)})
+        live.writer.finish()
+    t1 = time.monotonic()
+    tmp = out.with_name(out.name + ".tmp")
+    with open(tmp, "wb") as f:
+        written = copy_canonical(out, f, bus.ns)
+    os.replace(tmp, out)
+    busy = (live.end or t1) - live.first if live.raw else 0.0
+    return RecordStats(raw=live.raw, written=written, bad=bad, busy_s=busy, receive_s=t1 - t0,
+                       finish_s=time.monotonic() - t1)
+
+
+def run_recorder(out: Path, bus: BusOptions, stop: StopFlag, flush_s: float = 0.5) -> int:
+    """Record until the run ends or a stop signal; returns the number of messages written."""
+    stats = record(out, bus, stop, flush_s)
+    log.info("recorded %d fleet messages (%d with derived channels), %d bad dropped, %.2f s + %.2f s rewrite",
+             stats.raw, stats.written, stats.bad, stats.receive_s, stats.finish_s)
+    return stats.written

@@ -66,6 +66,7 @@ class LeaderParams(Base, frozen=True, kw_only=True, forbid_unknown_fields=True):
     wall_speed_mps: PosFloat = 0.25
     leave_margin_m: PosFloat = 0.3
     stall_recover: bool = True
+    waypoint_tolerance_m: PosFloat = 0.3
 
 
 class FollowerParams(Base, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -80,7 +81,7 @@ class FollowerParams(Base, frozen=True, kw_only=True, forbid_unknown_fields=True
     cbf: bool = True
     cbf_d_obs_m: PosFloat = 0.65
     cbf_d_rob_m: PosFloat = 0.75
-    cbf_alpha_ps: PosFloat = 0.3
+    cbf_alpha_ps: PosFloat = 0.5  # CONTROL.md 7: 0.3; 0.5 keeps formations through passages
     cbf_range_m: PosFloat = 1.65
     memory_s: NonNegFloat = 1.0
     reverse_mode: bool = True
@@ -100,7 +101,7 @@ class RobotSpec(Base, frozen=True, kw_only=True, forbid_unknown_fields=True):
 
 
 class Goal(Base, frozen=True, kw_only=True, forbid_unknown_fields=True):
-    """The leader's goal point in the world frame."""
+    """The leader's goal point (or a waypoint before it) in the world frame."""
 
     x_m: float
     y_m: float
@@ -126,11 +127,16 @@ class FormationSwitch(Base, frozen=True, kw_only=True, forbid_unknown_fields=Tru
 
 
 class Scenario(Base, frozen=True, kw_only=True, forbid_unknown_fields=True):
-    """A whole run: robots, goal, obstacles, formation, parameters, clock and seed."""
+    """A whole run: robots, goal, obstacles, formation, parameters, clock and seed.
+
+    ``waypoints`` are visited by the leader in order before the final ``goal`` (each counts as
+    reached within ``leader.waypoint_tolerance_m``); the run ends on the final goal only.
+    """
 
     name: str
     robots: tuple[RobotSpec, ...]
     goal: Goal
+    waypoints: tuple[Goal, ...] = ()
     description: str = ""
     duration_s: PosFloat = 120.0
     seed: Annotated[int, Meta(ge=0)] = 0
@@ -174,6 +180,7 @@ class AgentConfig(Base, frozen=True, kw_only=True, forbid_unknown_fields=True):
     sonar: SonarParams
     leader: LeaderParams
     follower: FollowerParams
+    waypoints: tuple[Goal, ...] = ()
 
 
 def agent_config(scn: Scenario, robot_id: str) -> AgentConfig:
@@ -197,6 +204,7 @@ def agent_config(scn: Scenario, robot_id: str) -> AgentConfig:
         sonar=scn.sonar,
         leader=scn.leader,
         follower=scn.follower,
+        waypoints=scn.waypoints,
     )
 
 

@@ -382,3 +382,25 @@ def test_diamond_through_post_field_with_leader() -> None:
     assert clear > 0.1  # no follower touches a post
     assert centre > 0.7  # no two robots come close (2R = 0.5)
     assert max(errs) < 0.02  # everyone back in its slot at the end
+
+
+def test_filter_works_on_an_achievable_nominal_velocity() -> None:
+    """Far behind its slot the follower's k e is several m/s. It is limited to |u_h| <= v_max
+    before the CBF: through a corridor mouth (many wall points both sides) the follower then
+    drives straight in at the filter's speed instead of spinning on a huge projected velocity."""
+    from tests.test_leader import scan_of as scan_walls
+
+    walls = [(6.0, 0.85, 10.0, 0.85), (6.0, -0.85, 10.0, -0.85), (6.0, 0.85, 6.0, 4.0), (6.0, -0.85, 6.0, -4.0)]
+    cfg = make_cfg(DriveLimits())
+    lp = pose(12.0, 0.0, 0.0, 0.0, 0.0, "l")
+    x, y, th = 3.0, 0.1, 0.0
+    st, worst, seen = initial_follower_state(), 0.0, set()
+    for i in range(250):
+        scan = scan_walls(x, y, th, [], walls)
+        st, v, w, info = follower_step(st, i * DT, DT, pose(x, y, th), lp, (lp,), scan, (-1.0, 0.0, 0.0, 0.0), cfg)
+        seen.add(info.behaviour)
+        x, y, th = integrate(x, y, th, v, w, DT)
+        worst = max(worst, abs(th))
+    assert "filter" in seen
+    assert worst < math.radians(15.0)
+    assert info.formation_error_m < 0.02  # through the corridor and in its slot within 25 s

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import msgspec
 import numpy as np
 import pytest
 
@@ -21,12 +22,14 @@ FIG5: Circles = [(3.0, 0.3, 0.4), (5.5, -0.5, 0.5), (7.5, 0.6, 0.4)]
 U_TRAP: Segments = [(5.0, -1.5, 5.0, 1.5), (3.0, 1.5, 5.0, 1.5), (3.0, -1.5, 5.0, -1.5)]
 
 
-def make_cfg(goal: tuple[float, float], **leader: object) -> AgentConfig:
-    """Leader config with MobileSim limits and LeaderParams overrides."""
+def make_cfg(goal: tuple[float, float], waypoints: tuple[tuple[float, float], ...] = (),
+             **leader: object) -> AgentConfig:  # fmt: skip
+    """Leader config with MobileSim limits, optional waypoints and LeaderParams overrides."""
     return AgentConfig(
         robot_id="l", role="leader", leader_id="l", robots=("l",), dt_s=DT,
         goal=Goal(x_m=goal[0], y_m=goal[1]), robot_radius_m=R, limits=DriveLimits(),
         sonar=SonarParams(), leader=LeaderParams(**leader), follower=FollowerParams(),
+        waypoints=tuple(Goal(x_m=x, y_m=y) for x, y in waypoints),
     )  # fmt: skip
 
 
@@ -95,18 +98,20 @@ def simulate(
     t_max: float,
     start: tuple[float, float, float] = (0.0, 0.0, 0.0),
     slots: tuple[tuple[float, float], ...] = (),
+    waypoints: tuple[tuple[float, float], ...] = (),
     **leader: object,
 ) -> dict[str, object]:
     """Run the leader in a world of circles/segments until "done" or t_max [s]."""
-    cfg = make_cfg(goal, **leader)
+    cfg = make_cfg(goal, waypoints, **leader)
     x, y, th = start
     st = initial_leader_state()
-    clear, v_min, behaviours, t_done, cmds = math.inf, math.inf, set(), None, []
+    clear, v_min, behaviours, t_done, cmds, path = math.inf, math.inf, set(), None, [], []
     for i in range(round(t_max / DT)):
         own = pose(x, y, th, st.v_prev_mps, st.w_prev_radps)
         st, v, w, info = leader_step(st, i * DT, DT, own, scan_of(x, y, th, circles, segments), slots, cfg)
         behaviours.add(info.behaviour)
         cmds.append((v, w))
+        path.append((x, y, st.waypoint))
         v_min = min(v_min, v)
         if info.behaviour == "done":
             t_done = i * DT
@@ -116,7 +121,7 @@ def simulate(
             clear = min(clear, math.hypot(x - cx, y - cy) - r - R)
         for s in segments:
             clear = min(clear, segment_distance(x, y, *s) - R)
-    return {"t_done": t_done, "clear": clear, "v_min": v_min, "behaviours": behaviours,
+    return {"t_done": t_done, "clear": clear, "v_min": v_min, "behaviours": behaviours, "path": path,
             "pos": (x, y, th), "cmds": cmds, "goal_distance": math.hypot(goal[0] - x, goal[1] - y)}  # fmt: skip
 
 
@@ -302,3 +307,68 @@ def test_stall_recover_backs_up_then_resumes() -> None:
     off = make_cfg((10.0, 0.0), stall_recover=False)
     st, *_ = leader_step(initial_leader_state(), 0.0, DT, own, scan_of(x, y, th, [], wall), (), off)
     assert st.stall.count == 0
+
+
+def test_waypoints_are_passed_at_speed_then_the_goal_is_reached() -> None:
+    """Waypoints are targets in order, passed within waypoint_tolerance_m without slowing down
+    (the quadratic well of d_slow is for the final goal only); the goal ends the run."""
+    r = simulate(FIG5, [], (10.0, 0.0), 120.0, waypoints=((5.0, 2.5), (8.0, -2.0)))
+    assert r["t_done"] is not None
+    assert r["goal_distance"] <= 0.1
+    assert r["clear"] > 0.1
+    wps = [k for *_, k in r["path"]]
+    assert wps == sorted(wps)
+    assert wps[-1] == 2
+    for k, (wx, wy) in enumerate(((5.0, 2.5), (8.0, -2.0)), start=1):
+        i = wps.index(k)
+        x, y, _ = r["path"][i]
+        assert math.hypot(x - wx, y - wy) <= 0.3 + 0.05
+        v_there = r["cmds"][i - 1][0]
+        assert v_there > 0.3  # still near cruise speed when it passes
+    assert "done" in r["behaviours"]
+
+
+def test_a_waypoint_is_never_done_and_escape_resets_on_a_new_target() -> None:
+    cfg = make_cfg((10.0, 0.0), ((1.0, 0.0),))
+    st = initial_leader_state()
+    st, _, _, info = leader_step(st, 0.0, DT, pose(0.95, 0.0, 0.0), scan_of(0.95, 0.0, 0.0, []), (), cfg)
+    assert st.waypoint == 1  # within 0.3 m: passed
+    assert info.behaviour == "goal"
+    assert info.goal_distance_m == pytest.approx(9.05)  # reported to the final goal
+    st = msgspec.structs.replace(initial_leader_state(), mode="wall", d_hit_m=3.0, wall_side=1)
+    st, *_ = leader_step(st, 0.0, DT, pose(0.95, 0.0, 0.0), scan_of(0.95, 0.0, 0.0, []), (), cfg)
+    assert st.mode == "apf"
+
+
+def test_stall_refire_window_counts_from_the_last_active_cycle() -> None:
+    """ARIA sets myLastFired on every cycle of a running manoeuvre: a stall 4 s after a 5 s
+    manoeuvre ended takes the next entry, one 6 s after it restarts the sequence."""
+    from agents.stall import Recovery, start, step
+
+    none = np.zeros(0)
+    rec = start(Recovery(), 0.0, 0.0, none, none)
+    t = 0.0
+    while rec.count:
+        rec, *_ = step(rec, t, 0.0, none, none, R, 1.0)
+        t += DT
+    assert rec.fired_s == pytest.approx(4.9)
+    assert start(rec, 4.9 + 4.0, 0.0, none, none).index == 1
+    assert start(rec, 4.9 + 6.0, 0.0, none, none).index == 0
+
+
+def test_stall_translation_is_decided_every_cycle() -> None:
+    """BACK stops while a reading behind is 0-225 mm beyond the hull (second half of the cycles
+    only) and resumes when it clears, as ARIA's doit() re-evaluates both parts every cycle."""
+    from agents.stall import SEQUENCE, Recovery, step
+
+    rec = Recovery(index=2, count=20, fired_s=0.0, move=SEQUENCE[2][0], turning=False)
+    behind = (np.array([math.pi]), np.array([R + 0.1]))
+    rec2, v, _ = step(rec, 0.1, 0.0, *behind, R, 1.0)
+    assert (v, rec2.count) == (0.0, 0)  # no turn part either: the manoeuvre ends
+    rec = Recovery(index=6, count=20, fired_s=0.0, move=-1, turning=True, target_rad=1.0)
+    rec2, v, w = step(rec, 0.1, 0.0, *behind, R, 1.0)
+    assert v == 0.0
+    assert w > 0.0
+    rec3, v, _ = step(rec2, 0.2, 0.0, np.zeros(0), np.zeros(0), R, 1.0)
+    assert v == pytest.approx(-0.15)
+    assert rec3.count == rec2.count - 1

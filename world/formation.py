@@ -2,6 +2,9 @@
 
 Assignment uses the Hungarian algorithm on squared slot distances (scipy), the ramp
 duration follows CONTROL.md section 3.3: T_sw = max(4 s, 1.875 max_i |o_b - o_a| / v_rel).
+Among assignments of equal total squared distance (a column and a row of slots across it:
+every assignment ties) the one with the smallest sum of fourth powers is taken, which keeps the
+longest move, and so the ramp, short.
 """
 
 from __future__ import annotations
@@ -18,6 +21,25 @@ from schemas.messages import Formation, Slot
 V_REL_MPS = 0.25
 T_MIN_S = 4.0
 QUINTIC_PEAK = 1.875
+TIE_WEIGHT = 1e-3
+"""Weight of sum |o_b - o_a|^4 [1/m^2] in the tie-break; a result that does not keep the
+minimum sum of squares (to 1e-9 m^2) is not used."""
+
+
+def assign(cur: np.ndarray, tgt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Minimum total squared distance assignment of the rows of ``cur`` to the rows of ``tgt``
+    (n x 2 arrays [m]); ties are broken toward the smallest sum of fourth powers.
+
+    Returns:
+        (rows, cols) index arrays, rows in increasing order.
+    """
+    d2 = ((cur[:, None, :] - tgt[None, :, :]) ** 2).sum(axis=2)
+    rows, cols = linear_sum_assignment(d2)
+    best = d2[rows, cols].sum()
+    r2, c2 = linear_sum_assignment(d2 + TIE_WEIGHT * d2 * d2)
+    if d2[r2, c2].sum() <= best + 1e-9:
+        return r2, c2
+    return rows, cols
 
 
 def initial_formation(scn: Scenario, t_ns: int = 0) -> Formation:
@@ -43,8 +65,7 @@ def switch(f: Formation, name: str, n_robots: int, tick: int, t_ns: int) -> Form
     ids = [sl.robot_id for sl in f.slots]
     cur = np.array([now[i] for i in ids]).reshape(-1, 2)
     tgt = np.array(new).reshape(-1, 2)
-    cost = ((cur[:, None, :] - tgt[None, :, :]) ** 2).sum(axis=2)
-    rows, cols = linear_sum_assignment(cost)
+    rows, cols = assign(cur, tgt)
     dist = max((math.dist(cur[r], tgt[c]) for r, c in zip(rows, cols, strict=True)), default=0.0)
     ramp = max(T_MIN_S, QUINTIC_PEAK * dist / V_REL_MPS) if dist > 0 else 0.0
     slots = tuple(

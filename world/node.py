@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import logging
 import time
 from dataclasses import dataclass
@@ -89,7 +88,8 @@ class WorldShell:
                 return
             if time.monotonic() > deadline:
                 missing = sorted(k.rsplit("/", 2)[-1] for k in want - self.presence.alive)
-                raise FleetError(f"world: still waiting for {', '.join(missing)} after {self.opts.startup_timeout_s:.0f} s")
+                raise FleetError(
+                    f"world: still waiting for {', '.join(missing)} after {self.opts.startup_timeout_s:.0f} s")
             time.sleep(0.01)
 
     def collect_lockstep(self, tick: int) -> dict[str, tuple[float, float]]:
@@ -113,7 +113,9 @@ class WorldShell:
             self.publish([self.run.event("late-command", rid, f"no command for tick {tick}: zero command applied")])
         return got
 
-    def collect_realtime(self, latest: dict[str, tuple[int, float, float]], tick: int) -> dict[str, tuple[float, float]]:
+    def collect_realtime(
+        self, latest: dict[str, tuple[int, float, float]], tick: int
+    ) -> dict[str, tuple[float, float]]:
         """Latest command per robot; one older than 5 ticks is stale and replaced by a stop."""
         for _key, msg, _ in self.cmds.drain():
             if isinstance(msg, Command):
@@ -131,7 +133,7 @@ class WorldShell:
     def loop(self) -> None:
         """Run ticks until the run ends or a stop signal arrives."""
         run = self.run
-        self.publish([run.event("start", detail=json.dumps({"clock": self.opts.clock, "seed": run.seed}))])
+        self.publish([run.start_event(self.opts.clock)])
         latest: dict[str, tuple[int, float, float]] = {}
         next_t = time.monotonic()
         while not self.stop:
@@ -148,7 +150,7 @@ class WorldShell:
             if final:
                 break
             run.advance(cmds)
-        self.publish([run.event("end", detail=json.dumps(run.summary()))])
+        self.publish([run.end_event()])
 
     def close(self) -> None:
         self.token.undeclare()

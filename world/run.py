@@ -6,6 +6,7 @@ same sequence of messages whoever drives it. No I/O, no clock.
 
 from __future__ import annotations
 
+import json
 import math
 
 from agents.formations import current_offsets
@@ -39,6 +40,7 @@ class WorldRun:
         self._schedule_done: set[int] = set()
         self._formation_dirty = True
         self.end_reason = ""
+        self.waypoints_passed = 0
 
     @property
     def tick(self) -> int:
@@ -64,6 +66,14 @@ class WorldRun:
         if kind not in ("start", "end", "formation"):
             self.faults += 1
         return keys.event_key(self.ns), Event(tick=self.tick, t_ns=self.t_ns, kind=kind, robot_id=robot_id, detail=detail)
+
+    def start_event(self, clock: str) -> tuple[str, Event]:
+        """The run's start event (clock mode and seed), published just before tick 0."""
+        return self.event("start", detail=json.dumps({"clock": clock, "seed": self.seed}))
+
+    def end_event(self) -> tuple[str, Event]:
+        """The run's end event, carrying the summary, published after the last tick."""
+        return self.event("end", detail=json.dumps(self.summary()))
 
     def _leader_xy(self) -> tuple[float, float, float]:
         r = self.state.robots[self.robot_ids.index(self.scn.leader_id)]
@@ -134,9 +144,15 @@ class WorldRun:
             if r.id in offs:
                 errs.append(metrics.slot_error_m((r.x_m, r.y_m, r.theta_rad), lead, offs[r.id], self.scn.follower.offset_m))
         gd = math.hypot(lead[0] - self.scn.goal.x_m, lead[1] - self.scn.goal.y_m)
+        wps = self.scn.waypoints
+        while self.waypoints_passed < len(wps) and math.hypot(
+            lead[0] - wps[self.waypoints_passed].x_m, lead[1] - wps[self.waypoints_passed].y_m
+        ) <= self.scn.leader.waypoint_tolerance_m:
+            self.waypoints_passed += 1
+        # The goal only counts once the leader has passed every waypoint (a tour may end where it began).
+        goal_tol = self.scn.leader.goal_tolerance_m if self.waypoints_passed == len(wps) else -1.0
         self.metrics = metrics.update(
-            self.metrics, tuple(errs), gd, self.scn.leader.goal_tolerance_m, self.scn.follower.slot_tolerance_m,
-            self.window_ticks,
+            self.metrics, tuple(errs), gd, goal_tol, self.scn.follower.slot_tolerance_m, self.window_ticks,
         )
 
     def finished_after_this(self) -> bool:

@@ -1,0 +1,82 @@
+"""The canonical order of a log and the one writer of tick groups, shared by the recorder and resim.
+
+Messages are grouped by tick. Within a tick they are written sorted by key, keeping each
+key's own order (one publisher per key, and zenoh keeps a publisher's order), then the derived
+Foxglove channels of that tick. Log time is the message's sim time ``t_ns``. So a run gives the
+same file whatever order its messages crossed the network in, and whoever writes it.
+"""
+
+from __future__ import annotations
+
+import functools
+
+from replay import foxglove as fg
+from replay.derive import DeriveState, derive_tick
+from replay.mcapio import LogWriter, schema_bytes
+from schemas.codec import encode, json_schema
+from schemas.messages import Stamped
+
+Item = tuple[str, int, Stamped, bytes]
+"""(key, log time [ns], decoded message, raw bytes) of one buffered message."""
+
+
+class TickBuffer:
+    """Holds messages until their tick can no longer receive more, then hands them out in order."""
+
+    def __init__(self, lag: int = 2) -> None:
+        self.lag = lag
+        self.groups: dict[int, list[tuple[str, int, int, Stamped, bytes]]] = {}
+        self.max_tick = 0
+        self.max_t_ns = 0
+        self._arrival = 0
+
+    def add(self, key: str, msg: Stamped, data: bytes) -> None:
+        """Buffer one message. Operators' messages (tick -1) join the newest tick and its time."""
+        tick = msg.tick if msg.tick >= 0 else self.max_tick
+        t_ns = msg.t_ns if msg.t_ns >= 0 else self.max_t_ns
+        self.max_tick = max(self.max_tick, tick)
+        self.max_t_ns = max(self.max_t_ns, t_ns)
+        self._arrival += 1
+        self.groups.setdefault(tick, []).append((key, self._arrival, t_ns, msg, data))
+
+    def ready(self, everything: bool = False) -> list[tuple[int, list[Item]]]:
+        """Every complete tick (``lag`` ticks behind the newest, or all), as (tick, items) in order."""
+        out = []
+        for tick in sorted(t for t in self.groups if everything or t <= self.max_tick - self.lag):
+            group = sorted(self.groups.pop(tick), key=lambda m: (m[0], m[1]))
+            out.append((tick, [(key, t_ns, msg, data) for key, _, t_ns, msg, data in group]))
+        return out
+
+
+@functools.lru_cache(maxsize=32)
+def _derived_schema(typ: type) -> tuple[str, bytes]:
+    return fg.schema_name(typ), schema_bytes(json_schema(typ))
+
+
+class TickWriter:
+    """Writes tick groups to a LogWriter: raw messages byte for byte, then their derived channels."""
+
+    def __init__(self, writer: LogWriter, derive: bool = True) -> None:
+        self.writer = writer
+        self.derive = derive
+        self.state = DeriveState()
+        self.ticks = 0
+
+    def write_group(self, items: list[Item]) -> None:
+        """Write one tick's messages (already in canonical order) and what derives from them."""
+        w = self.writer
+        for key, t_ns, _msg, data in items:
+            w.write(key, t_ns, data)
+        self.ticks += 1
+        if not self.derive or not items:
+            return
+        t_ns = max(t for _, t, _, _ in items)
+        self.state, derived = derive_tick(self.state, t_ns, [m for _, _, m, _ in items])
+        for topic, struct in derived:
+            name, schema = _derived_schema(type(struct))
+            w.write(topic, t_ns, encode(struct), name, schema)  # type: ignore[arg-type]
+
+    def write_ready(self, groups: list[tuple[int, list[Item]]]) -> None:
+        """Write every group ``TickBuffer.ready`` handed out."""
+        for _tick, items in groups:
+            self.write_group(items)

@@ -1,0 +1,265 @@
+"""``replay check``: recompute every agent's outputs from a log's recorded inputs and compare bytes.
+
+Each agent core is rebuilt from the log's scenario (``replay.spec``, with ``--set`` overrides)
+and fed, tick by tick, the recorded poses, its own sonar, the ticks and the formation, through
+the same TickAssembler the agent process uses. Its Command and AgentState, encoded with
+schemas.codec.encode, must equal the recorded bytes. The report names the first divergence.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import msgspec
+from mcap.summary import Summary
+
+from agents.core import AgentCoreState, TickAssembler, agent_step, initial_state
+from replay.compare import first_difference
+from replay.mcapio import raw_topics, read_log, read_summary
+from replay.spec import RunSpec, load_spec
+from schemas import keys
+from schemas.codec import encode
+from schemas.config import AgentConfig, agent_config
+from schemas.errors import FleetError
+from schemas.messages import AgentState, Command, Formation, Pose, SonarScan, Stamped, Tick
+
+_HEAD = msgspec.json.Decoder(Stamped)  # reads tick and t_ns, skips the rest
+_DECODERS: dict[type, Any] = {t: msgspec.json.Decoder(t) for t in (Pose, SonarScan, Tick, Formation)}
+Key = tuple[int, str, str]  # (tick, robot id, channel)
+PARALLEL_MIN_TICKS = 3000  # below this, starting workers costs more than it saves
+
+
+class Divergence(msgspec.Struct, frozen=True, kw_only=True):
+    """The first output that differs from the recording."""
+
+    tick: int
+    robot_id: str
+    channel: str
+    topic: str
+    field: str
+    recorded: str
+    replayed: str
+
+    def line(self) -> str:
+        """The one-line report."""
+        return (f"first divergence at tick {self.tick}, robot {self.robot_id}, channel {self.channel} ({self.topic}), "
+                f"field {self.field}: recorded {self.recorded}, replayed {self.replayed}")
+
+
+@dataclass(frozen=True)
+class CheckResult:
+    """What a check compared and the first divergence (None: identical)."""
+
+    ticks: int
+    robots: int
+    compared: int
+    sim_s: float
+    divergence: Divergence | None
+
+
+class _Agent:
+    """One rebuilt agent core with its input assembler."""
+
+    def __init__(self, cfg: AgentConfig, ns: str) -> None:
+        self.cfg = cfg
+        self.state: AgentCoreState = initial_state(cfg)
+        self.asm = TickAssembler(cfg.robot_id, cfg.robots)
+        rid = cfg.robot_id
+        self.topics = (keys.cmd_key(ns, rid), keys.state_key(ns, rid))
+
+    def feed(self, msg: Stamped) -> list[tuple[Key, str, bytes]]:
+        """Outputs of every tick this message completes: ((tick, robot, channel), topic, bytes)."""
+        done = self.asm.add(msg)
+        if not done:
+            return []
+        out = []
+        rid = self.cfg.robot_id
+        for inp, _final in done:
+            self.state, cmd, report = agent_step(self.state, inp, self.cfg)
+            out += [((inp.tick, rid, "cmd"), self.topics[0], encode(cmd)),
+                    ((inp.tick, rid, "state"), self.topics[1], encode(report))]
+        return out
+
+
+SKIP, INPUT, OUTPUT = 0, 1, 2
+
+
+class Checker:
+    """Streams a log's messages through the rebuilt agents, pairing outputs with recordings.
+
+    ``robots`` limits the check to some of the scenario's agents (the parallel check splits them).
+    """
+
+    def __init__(self, spec: RunSpec, robots: Sequence[str] | None = None) -> None:
+        scn = spec.scenario
+        self.ns = spec.ns
+        self.all_robots = tuple(r.id for r in scn.robots)
+        mine = self.all_robots if robots is None else tuple(robots)
+        self.agents = {rid: _Agent(agent_config(scn, rid), spec.ns) for rid in mine}
+        self.recorded: dict[Key, tuple[str, bytes]] = {}
+        self.replayed: dict[Key, tuple[str, bytes]] = {}
+        self.compared = 0
+        self.ticks = 0
+        self.last_t_ns = 0
+        self._routes: dict[str, tuple[int, str, Any, list[_Agent]]] = {}
+
+    def _route(self, topic: str) -> tuple[int, str, Any, list[_Agent]]:
+        """How a topic's messages are handled: skipped, fed to some agents, or compared."""
+        typ = keys.type_for_key(self.ns, topic)
+        rid = keys.robot_of(topic)
+        if typ in (Command, AgentState):
+            if rid not in self.all_robots:
+                raise FleetError(f"log has outputs of robot {rid!r}, which its scenario does not have")
+            channel = "cmd" if typ is Command else "state"
+            route = (OUTPUT, rid, channel, []) if rid in self.agents else (SKIP, "", None, [])
+        elif typ is SonarScan:  # each agent hears only its own sonar
+            route = (INPUT, rid, _DECODERS[typ], [self.agents[rid]]) if rid in self.agents else (SKIP, "", None, [])
+        elif typ in _DECODERS:
+            route = (INPUT, rid, _DECODERS[typ], list(self.agents.values()))
+        else:
+            route = (SKIP, "", None, [])
+        self._routes[topic] = route
+        return route
+
+    def take(self, topic: str, data: bytes) -> Divergence | None:
+        """One recorded message; returns a divergence as soon as one is certain.
+
+        Raises:
+            msgspec.ValidationError, msgspec.DecodeError: a message that does not decode.
+        """
+        mode, rid, how, targets = self._routes.get(topic) or self._route(topic)
+        if mode == OUTPUT:
+            key = (_HEAD.decode(data).tick, rid, how)
+            self.recorded[key] = (topic, data)
+            return self._match(key)
+        if mode == SKIP:
+            return None
+        msg = how.decode(data)
+        if type(msg) is Tick:
+            self.ticks += 1
+            self.last_t_ns = msg.t_ns
+        for agent in targets:
+            for key, out_topic, out in agent.feed(msg):
+                self.replayed[key] = (out_topic, out)
+                if (div := self._match(key)) is not None:
+                    return div
+        return None
+
+    def _match(self, key: Key) -> Divergence | None:
+        if key not in self.recorded or key not in self.replayed:
+            return None
+        topic, rec = self.recorded.pop(key)
+        _, rep = self.replayed.pop(key)
+        self.compared += 1
+        if rec == rep:
+            return None
+        field, a, b = first_difference(rec, rep) or ("(message)", "", "")
+        return Divergence(tick=key[0], robot_id=key[1], channel=key[2], topic=topic, field=field,
+                          recorded=a, replayed=b)
+
+    def leftover(self) -> Divergence | None:
+        """An output recorded but never recomputed (inputs missing) or the reverse, lowest tick first."""
+        keys_left = sorted(set(self.recorded) | set(self.replayed), key=self.order)
+        if not keys_left:
+            return None
+        key = keys_left[0]
+        rec, rep = self.recorded.get(key), self.replayed.get(key)
+        topic = (rec or rep)[0]  # type: ignore[index]
+        return Divergence(tick=key[0], robot_id=key[1], channel=key[2], topic=topic, field="(message)",
+                          recorded="(none)" if rec is None else "(a message)",
+                          replayed="(none: its inputs are incomplete in the log)" if rep is None else "(a message)")
+
+    def order(self, key: Key) -> tuple[int, int, int]:
+        """Report order of outputs: tick, then scenario robot order, then cmd before state."""
+        return key[0], self.all_robots.index(key[1]), key[2] != "cmd"
+
+    def run(self, log: str | Path, summary: Summary, progress: Callable[[int], None] | None = None) -> CheckResult:
+        """Check the whole log."""
+        div = None
+        try:
+            for m in read_log(log, raw_topics(summary, self.ns), summary):
+                if (div := self.take(m.topic, m.data)) is not None:
+                    break
+                if progress and m.topic.endswith("/world/tick"):
+                    progress(1)
+        except (msgspec.ValidationError, msgspec.DecodeError) as exc:
+            raise FleetError(f"{log}: a recorded message does not decode: {exc}") from None
+        return CheckResult(ticks=self.ticks, robots=len(self.agents), compared=self.compared,
+                           sim_s=self.last_t_ns / 1e9, divergence=div or self.leftover())
+
+
+def _worker(log: str, spec: RunSpec, summary: Summary, robots: list[str], done: Any, conn: Any) -> None:
+    """One parallel part: check ``robots`` only; send back the result (or the error text)."""
+    def tick(n: int) -> None:
+        done.value += n
+
+    try:
+        conn.send(Checker(spec, robots).run(log, summary, tick))
+    except FleetError as exc:
+        conn.send(str(exc))
+    conn.close()
+
+
+def _parallel(log: str, spec: RunSpec, summary: Summary, jobs: int,
+              progress: Callable[[int], None] | None) -> CheckResult:
+    """Split the agents over ``jobs`` forked workers; merge their results (earliest divergence wins)."""
+    ctx = multiprocessing.get_context("fork")
+    robots = [r.id for r in spec.scenario.robots]
+    parts = [robots[i::jobs] for i in range(jobs)]
+    runs = []
+    for part in parts:
+        done, (rx, tx) = ctx.Value("q", 0, lock=False), ctx.Pipe(duplex=False)
+        proc = ctx.Process(target=_worker, args=(log, spec, summary, part, done, tx), daemon=True)
+        proc.start()
+        tx.close()
+        runs.append((proc, done, rx))
+    results, shown = [], 0
+    for proc, _done, rx in runs:
+        while not rx.poll(0.2):
+            if progress and (now := min(d.value for _, d, _ in runs)) > shown:
+                progress(now - shown)
+                shown = now
+            if not proc.is_alive() and not rx.poll(0):
+                raise FleetError(f"check worker exited with {proc.exitcode}")
+        results.append(rx.recv())
+        proc.join()
+    errors = [r for r in results if isinstance(r, str)]
+    if errors:
+        raise FleetError(errors[0])
+    order = Checker(spec, []).order
+    divs = [r.divergence for r in results if r.divergence is not None]
+    first = min(divs, key=lambda d: order((d.tick, d.robot_id, d.channel)), default=None)
+    r0 = results[0]
+    return CheckResult(ticks=r0.ticks, robots=len(robots), compared=sum(r.compared for r in results),
+                       sim_s=r0.sim_s, divergence=first)
+
+
+def check_log(log: str | Path, sets: Sequence[str] = (), jobs: int = 0,
+              progress: Callable[[int], None] | None = None) -> CheckResult:
+    """Replay every agent of ``log`` on its recorded inputs and compare outputs byte for byte.
+
+    Args:
+        log: the MCAP log.
+        sets: ``KEY=VALUE`` parameter overrides.
+        jobs: worker processes (0: one per CPU for long logs, 1: this process only).
+        progress: called with the number of ticks newly checked.
+
+    Raises:
+        FleetError: unreadable log, no scenario in it, a bad ``--set``, or a message that does not decode.
+    """
+    summary = read_summary(log)
+    spec = load_spec(log, sets, summary)
+    n_robots = len(spec.scenario.robots)
+    if jobs <= 0:
+        tick_counts = [summary.statistics.channel_message_counts.get(cid, 0) for cid, ch in summary.channels.items()
+                       if ch.topic.endswith("/world/tick")] if summary.statistics else []
+        jobs = os.cpu_count() or 1 if max(tick_counts, default=0) >= PARALLEL_MIN_TICKS else 1
+    jobs = max(1, min(jobs, n_robots))
+    if jobs == 1:
+        return Checker(spec).run(log, summary, progress)
+    return _parallel(str(log), spec, summary, jobs, progress)

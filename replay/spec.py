@@ -1,0 +1,203 @@
+"""What a log says about its run (scenario, seed, clock, namespace), and ``--set`` parameter overrides.
+
+A log is self-contained: its "run" metadata holds the scenario TOML text, the seed, the clock,
+the namespace and the package versions. Replay decodes the TOML again with today's code
+(``schemas.config.decode_scenario``), so a changed default is a behaviour change it can catch.
+"""
+
+from __future__ import annotations
+
+import difflib
+import json
+import re
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import msgspec
+from mcap.summary import Summary
+
+from replay.mcapio import log_ns, read_metadata, read_summary
+from schemas.config import Scenario, decode_scenario, load_scenario
+from schemas.errors import ConfigError, FleetError
+
+
+class RunSpec(msgspec.Struct, frozen=True, kw_only=True):
+    """Everything replay needs to rebuild a run."""
+
+    scenario: Scenario
+    seed: int
+    clock: str
+    ns: str
+    meta: dict[str, str]
+
+
+def load_spec(log: str | Path, sets: Sequence[str] = (), summary: Summary | None = None) -> RunSpec:
+    """The run of ``log``, with ``sets`` (``KEY=VALUE``) applied to its scenario.
+
+    Raises:
+        FleetError: unreadable log, no run metadata, a bad scenario or a bad ``--set``.
+    """
+    meta = read_metadata(log).get("run", {})
+    text = meta.get("scenario_toml", "")
+    if not text:
+        raise FleetError(f"{log}: no scenario in the log's run metadata: it cannot be replayed")
+    try:
+        scn = decode_scenario(text, f"{log} (run.scenario_toml)")
+        if meta.get("duration_s"):
+            scn = msgspec.structs.replace(scn, duration_s=float(meta["duration_s"]))
+        seed = int(meta.get("seed", scn.seed))
+    except (ConfigError, ValueError) as exc:
+        raise FleetError(f"{log}: bad run metadata: {exc}") from None
+    scn = apply_sets(scn, sets)
+    ns = log_ns(summary or read_summary(log), meta)
+    return RunSpec(scenario=scn, seed=seed, clock=meta.get("clock", scn.clock), ns=ns, meta=meta)
+
+
+def param_paths(node: Any, prefix: str = "") -> list[str]:
+    """Every leaf parameter path of a builtins tree: ``follower.k1_ps``, ``robots[1].x_m``, ..."""
+    if isinstance(node, dict):
+        out = []
+        for k, v in node.items():
+            out += param_paths(v, f"{prefix}.{k}" if prefix else k)
+        return out
+    if isinstance(node, list) and node and all(isinstance(v, dict) for v in node):
+        return [p for i, v in enumerate(node) for p in param_paths(v, f"{prefix}[{i}]")]
+    return [prefix]
+
+
+def _suggest(key: str, paths: list[str]) -> str:
+    near = [p for p in paths if p.startswith(key) or p.endswith("." + key)]
+    close = near[:1] or difflib.get_close_matches(key, paths, n=1, cutoff=0.6)
+    return f" (did you mean {close[0]!r}?)" if close else ""
+
+
+_KEY_RE = re.compile(r"^[A-Za-z_]\w*(\[\d+\])*(\.[A-Za-z_]\w*(\[\d+\])*)*$")
+_STEP_RE = re.compile(r"([A-Za-z_]\w*)|\[(\d+)\]")
+
+
+def _has(node: Any, step: str | int) -> bool:
+    if isinstance(node, dict):
+        return step in node
+    return isinstance(node, list) and isinstance(step, int) and step < len(node)
+
+
+def _locate(data: dict[str, Any], key: str) -> tuple[Any, str | int]:
+    """The container holding parameter ``key`` and the last step into it.
+
+    Raises:
+        FleetError: no such parameter (with the nearest name), or it is a table, not a value.
+    """
+    node: Any = data
+    steps: list[str | int] = [m.group(1) or int(m.group(2)) for m in _STEP_RE.finditer(key)]
+    for i, step in enumerate(steps):
+        if not _KEY_RE.fullmatch(key) or not _has(node, step):
+            raise FleetError(f"--set: unknown parameter {key!r}{_suggest(key, param_paths(data))}")
+        if i < len(steps) - 1:
+            node = node[step]
+    last = steps[-1]
+    if isinstance(node[last], dict):
+        example = param_paths(node[last], key)[0]
+        raise FleetError(f"--set: {key!r} is a table, not a value; set one of its fields, e.g. {example!r}")
+    return node, last
+
+
+def _value(raw: str, current: Any) -> Any:
+    """``raw`` as the type of ``current``: strings stay text, the rest is read as JSON (1.2, true, [0, 1])."""
+    if isinstance(current, str):
+        return raw
+    try:
+        return msgspec.json.decode(raw.encode())
+    except msgspec.DecodeError:
+        return raw  # the type check below reports it
+
+
+def _inline(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, dict):
+        return "{" + ", ".join(f"{k} = {_inline(x)}" for k, x in v.items()) + "}"
+    if isinstance(v, list):
+        return "[" + ", ".join(_inline(x) for x in v) + "]"
+    if isinstance(v, str):
+        return json.dumps(v)  # a JSON string is a valid TOML basic string
+    return repr(v)
+
+
+def to_toml(data: dict[str, Any]) -> str:
+    """A builtins tree (no None, finite floats) as TOML text, one ``key = inline value`` per line."""
+    return "".join(f"{k} = {_inline(v)}\n" for k, v in data.items())
+
+
+def apply_sets(scn: Scenario, sets: Sequence[str]) -> Scenario:
+    """``scn`` with each ``KEY=VALUE`` of ``sets`` applied, type-checked and validated.
+
+    Raises:
+        FleetError: a malformed item, an unknown key (with a suggestion) or a bad value.
+    """
+    if not sets:
+        return scn
+    data = msgspec.json.decode(msgspec.json.encode(scn))  # plain dicts and lists
+    for item in sets:
+        key, sep, raw = item.partition("=")
+        key, raw = key.strip(), raw.strip()
+        if not sep or not key:
+            raise FleetError(f"--set {item!r}: expected KEY=VALUE, e.g. follower.k1_ps=1.2")
+        node, last = _locate(data, key)
+        node[last] = _value(raw, node[last])
+        try:
+            msgspec.convert(data, Scenario)
+        except msgspec.ValidationError as exc:
+            what = re.sub(r"\s*- at `\$[^`]*`", "", str(exc))
+            raise FleetError(f"--set {key}={raw}: {what}") from None
+    try:
+        return decode_scenario(to_toml(data), "scenario with --set")
+    except ConfigError as exc:
+        raise FleetError("--set: " + re.sub(r"^scenario with --set(:\d+)?: ", "", str(exc))) from None
+
+
+def spec_from_scenario(path: str | Path, seed: int | None = None, ns: str = "fleet/default") -> RunSpec:
+    """A run of a scenario file described as ``fleet world`` describes it (for resim without a log).
+
+    Raises:
+        ConfigError: the scenario file is missing or invalid.
+    """
+    from fleet.cli import versions  # the same version table the world stores
+
+    p = Path(path)
+    scn = load_scenario(p)
+    seed = scn.seed if seed is None else seed
+    meta = {"scenario_name": scn.name, "scenario_file": p.name, "scenario_toml": p.read_text(), "seed": str(seed),
+            "clock": scn.clock, "versions": json.dumps(versions(), sort_keys=True), "ns": ns,
+            "duration_s": repr(scn.duration_s), "parameters": msgspec.json.encode(scn).decode()}
+    return RunSpec(scenario=scn, seed=seed, clock=scn.clock, ns=ns, meta=meta)
+
+
+def _leaves(node: Any) -> dict[str, Any]:
+    """Leaf path -> value of a builtins tree (paths as ``param_paths`` names them)."""
+    out: dict[str, Any] = {}
+    for path in param_paths(node):
+        value = node
+        for m in _STEP_RE.finditer(path):
+            value = value[m.group(1) or int(m.group(2))]
+        out[path] = value
+    return out
+
+
+def parameter_drift(spec: RunSpec, sets: Sequence[str] = ()) -> list[str]:
+    """Parameters that differ from those the log recorded (other than ``sets``): new code defaults.
+
+    Logs record every parameter as resolved at record time ("parameters" metadata); replay
+    decodes the scenario TOML with today's defaults. Returns ``path recorded->now`` items.
+    """
+    text = spec.meta.get("parameters", "")
+    if not text:
+        return []
+    try:
+        then = _leaves(msgspec.json.decode(text))
+    except msgspec.DecodeError:
+        return []
+    now = _leaves(msgspec.json.decode(msgspec.json.encode(spec.scenario)))
+    skip = {s.partition("=")[0].strip() for s in sets} | {"duration_s", "seed"}
+    return [f"{k} {then.get(k, '(none)')}->{now.get(k, '(none)')}" for k in sorted(set(then) | set(now))
+            if k not in skip and then.get(k) != now.get(k)]

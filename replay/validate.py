@@ -1,0 +1,141 @@
+"""Log validation: reads back with mcap's indexed reader, has a summary, every message fits its schema.
+
+``jsonschema`` is not a dependency, so this checks the structural subset our schemas use:
+``type``, ``properties``, ``required``, ``items``, ``enum``, ``minimum``/``maximum`` (and the
+exclusive forms). It also checks what Foxglove needs of a schema (every object has
+``properties``; no ``$ref``, no ``anyOf``) and of a message (unit quaternions, colours with
+alpha > 0), since a violation makes objects silently vanish.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import msgspec
+from mcap.reader import make_reader
+
+from schemas.errors import FleetError
+
+_TYPES: dict[str, tuple[type, ...]] = {
+    "object": (dict,), "array": (list,), "string": (str,), "number": (int, float), "integer": (int,),
+    "boolean": (bool,), "null": (type(None),),
+}
+
+
+def _type_ok(value: Any, types: str | list[str]) -> bool:
+    for t in [types] if isinstance(types, str) else types:
+        if isinstance(value, bool) and t in ("number", "integer"):
+            continue  # JSON true is not a number
+        if isinstance(value, _TYPES.get(t, ())):
+            return True
+    return False
+
+
+def _bounds(schema: dict[str, Any], value: Any, path: str) -> list[str]:
+    if not isinstance(value, (int, float)) or isinstance(value, bool):
+        return []
+    checks = (("minimum", lambda b: value >= b), ("maximum", lambda b: value <= b),
+              ("exclusiveMinimum", lambda b: value > b), ("exclusiveMaximum", lambda b: value < b))
+    return [f"{path}: {value} breaks {k} {schema[k]}" for k, ok in checks if k in schema and not ok(schema[k])]
+
+
+def validate(schema: dict[str, Any], value: Any, path: str = "$") -> list[str]:
+    """Every way ``value`` breaks ``schema`` (the subset above), as ``path: problem`` lines."""
+    if "type" in schema and not _type_ok(value, schema["type"]):
+        return [f"{path}: expected {schema['type']}, got {type(value).__name__}"]
+    if "enum" in schema and value not in schema["enum"]:
+        return [f"{path}: {value!r} is not one of {schema['enum']}"]
+    errs = _bounds(schema, value, path)
+    if isinstance(value, dict):
+        props = schema.get("properties", {})
+        errs += [f"{path}: missing required field {k!r}" for k in schema.get("required", []) if k not in value]
+        for k, v in value.items():
+            if k in props:
+                errs += validate(props[k], v, f"{path}.{k}")
+    if isinstance(value, list) and isinstance(schema.get("items"), dict):
+        for i, v in enumerate(value):
+            errs += validate(schema["items"], v, f"{path}[{i}]")
+    return errs
+
+
+def foxglove_schema_problems(schema: Any, path: str = "$") -> list[str]:
+    """What Foxglove's JSON Schema parser would not take: objects without properties, $ref, anyOf."""
+    if isinstance(schema, list):
+        return [p for i, s in enumerate(schema) for p in foxglove_schema_problems(s, f"{path}[{i}]")]
+    if not isinstance(schema, dict):
+        return []
+    errs = [f"{path}: has {k}" for k in ("$ref", "anyOf", "$defs") if k in schema]
+    if schema.get("type") == "object" and "properties" not in schema:
+        errs.append(f"{path}: object without properties")
+    for k, v in schema.items():
+        errs += foxglove_schema_problems(v, f"{path}.{k}")
+    return errs
+
+
+def visual_problems(value: Any, path: str = "$") -> list[str]:
+    """Quaternions that are not unit and colours with alpha <= 0, anywhere in a message."""
+    if isinstance(value, list):
+        return [p for i, v in enumerate(value) for p in visual_problems(v, f"{path}[{i}]")]
+    if not isinstance(value, dict):
+        return []
+    errs = []
+    if set(value) == {"x", "y", "z", "w"}:
+        norm = math.sqrt(sum(float(value[k]) ** 2 for k in "xyzw"))
+        if abs(norm - 1.0) > 1e-9:
+            errs.append(f"{path}: quaternion norm {norm}")
+    if set(value) == {"r", "g", "b", "a"} and not value["a"] > 0:
+        errs.append(f"{path}: colour alpha {value['a']}")
+    for k, v in value.items():
+        errs += visual_problems(v, f"{path}.{k}")
+    return errs
+
+
+@dataclass
+class LogReport:
+    """What validating a log found."""
+
+    messages: int = 0
+    channels: int = 0
+    problems: list[str] = field(default_factory=list)
+
+
+def validate_log(path: str | Path, limit: int = 20) -> LogReport:
+    """Read ``path`` with mcap's indexed reader; check summary, schemas and every message.
+
+    Raises:
+        FleetError: the file cannot be read as MCAP at all.
+    """
+    rep = LogReport()
+    try:
+        with open(path, "rb") as f:
+            reader = make_reader(f)
+            summary = reader.get_summary()
+            if summary is None:
+                return LogReport(problems=["no summary section"])
+            rep.channels = len(summary.channels)
+            schemas = {sid: json.loads(s.data) for sid, s in summary.schemas.items()}
+            for sid, sch in schemas.items():
+                rep.problems += [f"schema {summary.schemas[sid].name}: {p}" for p in foxglove_schema_problems(sch)]
+            for schema, channel, msg in reader.iter_messages(log_time_order=False):
+                rep.messages += 1
+                if len(rep.problems) >= limit:
+                    continue
+                where = f"{channel.topic} #{msg.sequence}"
+                try:
+                    value = msgspec.json.decode(msg.data)  # strict JSON: no NaN or Infinity
+                except msgspec.DecodeError as exc:
+                    rep.problems.append(f"{where}: not JSON: {exc}")
+                    continue
+                errs = validate(schemas[schema.id], value) if schema else ["no schema"]
+                rep.problems += [f"{where}: {e}" for e in errs + visual_problems(value)]
+            if summary.statistics and summary.statistics.message_count != rep.messages:
+                rep.problems.append(f"statistics say {summary.statistics.message_count} messages, read {rep.messages}")
+    except OSError as exc:
+        raise FleetError(f"{path}: cannot read log: {exc.strerror or exc}") from None
+    except Exception as exc:  # mcap raises several unrelated types for a damaged file
+        raise FleetError(f"{path}: not a readable MCAP log ({type(exc).__name__}: {exc})") from None
+    return rep

@@ -1,0 +1,139 @@
+"""Every log the project writes reads back with mcap's indexed reader, has a summary, and each JSON
+message validates against its channel's embedded schema; schemas stay inside what Foxglove parses."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import msgspec
+import pytest
+from mcap.reader import make_reader
+
+import replay
+from replay import foxglove as fg
+from replay.golden import GOLDEN, golden_path
+from replay.mcapio import LogWriter, read_summary
+from replay.recover import recover
+from replay.resim import resim
+from replay.spec import load_spec
+from replay.validate import foxglove_schema_problems, validate, validate_log, visual_problems
+from schemas.codec import json_schema
+from schemas.messages import MESSAGE_TYPES
+from tests.conftest import run_fleet
+
+NS = "fleet/default"
+SCHEMA = {"type": "object", "required": ["n", "kind"], "properties": {
+    "n": {"type": "integer", "minimum": 0}, "kind": {"enum": ["a", "b"]},
+    "xs": {"type": "array", "items": {"type": "number"}}, "ok": {"type": "boolean"}}}
+
+
+def test_validator_accepts_good_and_names_what_is_bad() -> None:
+    assert validate(SCHEMA, {"n": 1, "kind": "a", "xs": [1, 2.5], "ok": True}) == []
+    assert validate(SCHEMA, {"n": -1, "kind": "c"}) == ["$.n: -1 breaks minimum 0",
+                                                        "$.kind: 'c' is not one of ['a', 'b']"]
+    assert validate(SCHEMA, {"kind": "a", "xs": [1, "x"], "ok": 1}) == [
+        "$: missing required field 'n'", "$.xs[1]: expected number, got str", "$.ok: expected boolean, got int"]
+    assert validate(SCHEMA, {"n": True, "kind": "a"}) == ["$.n: expected integer, got bool"]
+    assert validate(SCHEMA, [1]) == ["$: expected object, got list"]
+
+
+def test_foxglove_checks_catch_what_makes_objects_vanish() -> None:
+    assert foxglove_schema_problems({"type": "object", "properties": {"a": {"$ref": "#/$defs/A"}}}) == [
+        "$.properties.a: has $ref"]
+    assert foxglove_schema_problems({"anyOf": [{"type": "object"}]}) == [
+        "$: has anyOf", "$.anyOf[0]: object without properties"]
+    assert visual_problems({"q": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 0.5}, "c": {"r": 1, "g": 1, "b": 1, "a": 0}}) == [
+        "$.q: quaternion norm 0.5", "$.c: colour alpha 0"]
+
+
+@pytest.mark.parametrize("typ", [*MESSAGE_TYPES, fg.SceneUpdate, fg.FrameTransforms, fg.PosesInFrame,
+                                 fg.FormationError], ids=lambda t: t.__name__)
+def test_every_schema_is_one_foxglove_parses(typ: type) -> None:
+    schema = json_schema(typ)
+    assert schema["type"] == "object"
+    assert foxglove_schema_problems(schema) == []
+
+
+def test_foxglove_schema_names_and_fields() -> None:
+    assert [fg.schema_name(t) for t in (fg.SceneUpdate, fg.FrameTransforms, fg.PosesInFrame)] == [
+        "foxglove.SceneUpdate", "foxglove.FrameTransforms", "foxglove.PosesInFrame"]
+    entity = json_schema(fg.SceneUpdate)["properties"]["entities"]["items"]["properties"]
+    assert list(entity) == ["timestamp", "frame_id", "id", "lifetime", "frame_locked", "metadata", "arrows", "cubes",
+                            "spheres", "cylinders", "lines", "triangles", "texts", "models"]
+    assert list(entity["timestamp"]["properties"]) == ["sec", "nsec"]
+    line = entity["lines"]["items"]["properties"]
+    assert line["type"]["enum"] == [0, 1, 2]
+    assert list(line)[:4] == ["type", "pose", "thickness", "scale_invariant"]
+    tf = json_schema(fg.FrameTransforms)["properties"]["transforms"]["items"]["properties"]
+    assert list(tf) == ["timestamp", "parent_frame_id", "child_frame_id", "translation", "rotation"]
+
+
+def assert_valid(path: Path) -> None:
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None
+        assert summary.statistics is not None
+        assert summary.chunk_indexes
+        assert sum(1 for _ in reader.iter_messages()) == summary.statistics.message_count > 0
+    rep = validate_log(path)
+    assert rep.problems == []
+    assert rep.messages == summary.statistics.message_count
+
+
+@pytest.mark.parametrize("name", sorted(GOLDEN))
+def test_golden_logs_are_valid(name: str) -> None:
+    assert_valid(golden_path(name))
+
+
+def test_resim_and_recover_outputs_are_valid(tmp_path: Path) -> None:
+    src = golden_path("leader_alone")
+    new = tmp_path / "resim.mcap"
+    with open(new, "wb") as f:
+        resim(load_spec(src), f)
+    assert_valid(new)
+    broken = tmp_path / "broken.mcap"
+    broken.write_bytes(src.read_bytes()[: src.stat().st_size // 2])
+    fixed = tmp_path / "fixed.mcap"
+    with open(fixed, "wb") as f:
+        recover(broken, f)
+    assert_valid(fixed)
+
+
+def test_validate_command_reports_a_message_that_breaks_its_schema(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.mcap"
+    with open(bad, "wb") as f:
+        w = LogWriter(f, NS)
+        w.write(f"{NS}/robot/r0/pose", 0, msgspec.json.encode({"type": "pose", "tick": 0, "t_ns": 0}))
+        w.finish()
+    proc = run_fleet("replay", "validate", str(golden_path("two_robot_line")), str(bad))
+    assert proc.returncode == 1
+    assert f"validate: {golden_path('two_robot_line')}: " in proc.stdout
+    assert ": ok\n" in proc.stdout
+    assert f"{NS}/robot/r0/pose #0: $: missing required field 'robot_id'" in proc.stdout
+    with pytest.raises(AssertionError):
+        assert_valid(bad)
+
+
+def test_foxglove_layout_shows_channels_the_logs_have() -> None:
+    layout = json.loads((Path(replay.__file__).parent / "foxglove_layout.json").read_text())
+    panels = layout["configById"]
+    three_d = next(v for k, v in panels.items() if k.startswith("3D!"))
+    plot = next(v for k, v in panels.items() if k.startswith("Plot!"))
+    raw = next(v for k, v in panels.items() if k.startswith("RawMessages!"))
+    assert three_d["followTf"] == "world"
+    assert three_d["cameraState"]["phi"] == 0
+    assert set(_layout_leaves(layout["layout"])) == set(panels)
+    topics = {ch.topic for ch in read_summary(golden_path("diamond")).channels.values()}
+    assert {t for t, cfg in three_d["topics"].items() if cfg["visible"]} & topics >= {
+        "/viz/scene/map", "/viz/scene/sonar", "/viz/path/r0"}
+    assert {p["value"].split(".")[0] for p in plot["paths"]} <= topics | {"/viz/formation_error/r4"}
+    assert raw["topicPath"] in topics
+
+
+def _layout_leaves(node: object) -> list[str]:
+    if isinstance(node, str):
+        return [node]
+    assert isinstance(node, dict)
+    return _layout_leaves(node["first"]) + _layout_leaves(node["second"])
