@@ -27,7 +27,7 @@ golden: $(STAMP)
 	$(BIN)/python -m replay.golden
 
 lint: $(STAMP)
-	$(BIN)/python -m pip install --quiet ruff && $(BIN)/ruff check .
+	$(BIN)/python -m pip install --quiet 'ruff==0.17.7' && $(BIN)/ruff check .
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache

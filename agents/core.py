@@ -76,7 +76,8 @@ def agent_step(
             return state, cmd, st
         slot = slot_motion(inp.formation, cfg.robot_id, inp.t_ns)
         others = tuple(p for p in inp.poses if p.robot_id != cfg.robot_id)
-        new, v, w, finfo = follower_step(cast(FollowerState, state), t_s, cfg.dt_s, own, leader, others, inp.sonar, slot, cfg)
+        new, v, w, finfo = follower_step(
+            cast(FollowerState, state), t_s, cfg.dt_s, own, leader, others, inp.sonar, slot, cfg)
         st = AgentState(
             tick=inp.tick, t_ns=inp.t_ns, robot_id=cfg.robot_id, role=cfg.role, behaviour=finfo.behaviour,
             formation_error_m=finfo.formation_error_m, nearest_obstacle_m=finfo.nearest_obstacle_m,

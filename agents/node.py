@@ -46,7 +46,7 @@ def run_agent(robot_id: str, bus: BusOptions, stop: StopFlag, config_timeout_s: 
         log.info("agent %s up as %s", robot_id, cfg.role)
         state = initial_state(cfg)
         assembler = TickAssembler(robot_id, cfg.robots)
-        served, seen_world, final = 0, False, False
+        served, seen_world, final = 0, False, False  # final: the world's last tick was answered
         try:
             while not stop and not final:
                 item = inbox.recv(0.2)
@@ -57,7 +57,8 @@ def run_agent(robot_id: str, bus: BusOptions, stop: StopFlag, config_timeout_s: 
                         log.warning("agent %s: world is gone, stopping", robot_id)
                         break
                     continue
-                for inp, final in assembler.add(item[1]):
+                for inp, is_final in assembler.add(item[1]):
+                    final = final or is_final
                     state, cmd, report = agent_step(state, inp, cfg)
                     pubs.put(keys.cmd_key(ns, robot_id), cmd)
                     pubs.put(keys.state_key(ns, robot_id), report)

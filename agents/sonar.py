@@ -14,31 +14,12 @@ import numpy as np
 
 from agents.geometry import EMPTY, frozen_array
 from schemas.messages import Pose, SonarScan
+from schemas.pioneer import P3DX_SONAR
 
 ROBOT_MASK_MARGIN_M = 0.15
 """Sonar points closer than R + this to another robot's broadcast centre are that robot's body."""
 
-SONAR_POSES: tuple[tuple[float, float, float], ...] = tuple(
-    (x_mm / 1000.0, y_mm / 1000.0, math.radians(th_deg))
-    for x_mm, y_mm, th_deg in (
-        (69, 136, 90),
-        (114, 119, 50),
-        (148, 78, 30),
-        (166, 27, 10),
-        (166, -27, -10),
-        (148, -78, -30),
-        (114, -119, -50),
-        (69, -136, -90),
-        (-157, -136, -90),
-        (-203, -119, -130),
-        (-237, -78, -150),
-        (-255, -27, -170),
-        (-255, 27, 170),
-        (-237, 78, 150),
-        (-203, 119, 130),
-        (-157, 136, 90),
-    )
-)
+SONAR_POSES = P3DX_SONAR
 """P3-DX transducers in the robot frame: (x forward [m], y left [m], axis [rad]), ids 0..15."""
 
 ALL_SONAR_IDS: tuple[int, ...] = tuple(range(16))

@@ -14,10 +14,10 @@ import logging
 import signal
 import socket
 import threading
-from queue import Empty, SimpleQueue
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+from queue import Empty, SimpleQueue
 from typing import Any
 
 import zenoh

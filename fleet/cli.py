@@ -31,10 +31,12 @@ def versions() -> dict[str, str]:
 
 def _bus_args(p: argparse.ArgumentParser, mode: str, listen: bool) -> None:
     p.add_argument("--ns", default="fleet/default", help="key namespace of the fleet (default: %(default)s)")
-    p.add_argument("--mode", default=mode, choices=("router", "peer", "client"), help="zenoh mode (default: %(default)s)")
+    p.add_argument("--mode", default=mode, choices=("router", "peer", "client"),
+                   help="zenoh mode (default: %(default)s)")
     if listen:
         p.add_argument("--listen", default="", help=f"endpoint to listen on (default: {DEFAULT_ENDPOINT})")
-    p.add_argument("--connect", default="", help="endpoint to connect to" + ("" if listen else f" (default: {DEFAULT_ENDPOINT})"))
+    p.add_argument("--connect", default="",
+                   help="endpoint to connect to" + ("" if listen else f" (default: {DEFAULT_ENDPOINT})"))
     p.add_argument("--zenoh-config", default="", metavar="FILE", help="zenoh JSON5 config file (TLS, auth, ...)")
 
 
@@ -217,7 +219,8 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
     w.add_argument("--duration", type=float, default=0.0, metavar="S", help="override the scenario's duration")
     w.add_argument("--summary", default="", metavar="FILE", help="write the run summary here (default: stdout)")
-    w.add_argument("--wait-for", action="append", default=[], metavar="ROLE", help="also wait for this process (recorder)")
+    w.add_argument("--wait-for", action="append", default=[], metavar="ROLE",
+                   help="also wait for this process (recorder)")
     w.add_argument("--startup-timeout", type=float, default=60.0, metavar="S", help="wait this long for agents")
     _backend_args(w)
     w.add_argument("--link-timeout", type=float, default=20.0, metavar="S",

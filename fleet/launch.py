@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import json
 import logging
@@ -22,10 +23,8 @@ PR_SET_PDEATHSIG = 1
 
 def _die_with_parent() -> None:  # pragma: no cover - runs in the child between fork and exec
     """Linux: the child gets SIGTERM if the launcher dies, so a killed launcher leaves no orphans."""
-    try:
+    with contextlib.suppress(OSError):
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
-    except OSError:
-        pass
 
 
 def _spawn(name: str, args: list[str], logs: Path) -> subprocess.Popen[bytes]:
@@ -71,7 +70,8 @@ def up(scn_path: str, scn: Scenario, out: Path, clock: str, seed: int, listen: s
     t0 = time.monotonic()
     procs: dict[str, subprocess.Popen[bytes]] = {"world": _spawn("world", world_args, logs)}
     if record:
-        procs["recorder"] = _spawn("recorder", ["record", "--out", str(out / "run.mcap"), "--connect", endpoint, *common], logs)
+        rec_args = ["record", "--out", str(out / "run.mcap"), "--connect", endpoint, *common]
+        procs["recorder"] = _spawn("recorder", rec_args, logs)
     for r in scn.robots:
         procs[r.id] = _spawn(r.id, ["agent", "--id", r.id, "--connect", endpoint, *common], logs)
     try:

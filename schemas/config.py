@@ -313,7 +313,8 @@ def _check_starts(scn: Scenario) -> list[tuple[str, str]]:
     for i, rb in enumerate(scn.robots):
         c = clearance(np.array([rb.x_m, rb.y_m]), obs)
         if c < r:
-            return [(f"robots[{i}].x_m", f"robot {rb.id} starts {c:.3f} m from an obstacle, closer than its radius {r} m")]
+            what = f"robot {rb.id} starts {c:.3f} m from an obstacle, closer than its radius {r} m"
+            return [(f"robots[{i}].x_m", what)]
         for j, other in enumerate(scn.robots[:i]):
             d = math.hypot(rb.x_m - other.x_m, rb.y_m - other.y_m)
             if d < 2 * r:

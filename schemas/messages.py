@@ -72,8 +72,9 @@ class Command(Stamped, frozen=True, kw_only=True, tag="cmd"):
 class AgentState(Stamped, frozen=True, kw_only=True, tag="state"):
     """What an agent did on this tick and why.
 
-    ``behaviour`` is one of goal, avoid, escape, stall-recover, follow, shell, filter, idle,
-    done. ``nearest_obstacle_m`` is the nearest sensed obstacle point from the robot centre
+    ``behaviour`` is, for the leader, one of goal, avoid, escape, stall-recover, done; for a
+    follower one of follow, shell, filter, reverse; idle when the agent lacks an input.
+    ``nearest_obstacle_m`` is the nearest sensed obstacle point from the robot centre
     (-1 when nothing is sensed). ``formation_error_m`` is the follower's slot error (0 for
     the leader).
     """
@@ -154,8 +155,15 @@ class Segment(msgspec.Struct, frozen=True, kw_only=True):
     y2_m: float
 
 
+class Point(msgspec.Struct, frozen=True, kw_only=True):
+    """A point in the world frame."""
+
+    x_m: float
+    y_m: float
+
+
 class WorldMap(Stamped, frozen=True, kw_only=True, tag="map"):
-    """Ground-truth obstacles and goal, for viewers and metrics only: agents never read it."""
+    """Ground-truth obstacles, waypoints and goal, for viewers and metrics only: agents never read it."""
 
     circles: tuple[Circle, ...] = ()
     boxes: tuple[Box, ...] = ()
@@ -163,6 +171,7 @@ class WorldMap(Stamped, frozen=True, kw_only=True, tag="map"):
     goal_x_m: float = 0.0
     goal_y_m: float = 0.0
     robot_radius_m: float = 0.25
+    waypoints: tuple[Point, ...] = ()
 
 
 class FormationRequest(Stamped, frozen=True, kw_only=True, tag="formation_request"):

@@ -9,7 +9,7 @@ import socket
 import threading
 import time
 import tty
-from typing import Callable, Iterator
+from collections.abc import Callable, Iterator
 
 import pytest
 
@@ -195,7 +195,7 @@ def test_send_velocity_clamps_and_rejects_nan() -> None:
     link = ArcosLink(Recorder())
     assert link.send_velocity(5.0, 20.0, now_s=0.0) == (2200, 500)
     assert link.send_velocity(-0.0004, -0.001, now_s=0.0) == (0, 0)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=r"^non-finite velocity command \(nan, 0\.0\)$"):
         link.send_velocity(float("nan"), 0.0)
 
 
@@ -251,7 +251,7 @@ def test_client_server_tcp_loopback() -> None:
             sips = _drive(link, 0.8)
             assert len(sips) > 20 and sips[-1].motors_enabled and len(sips[-1].sonar) == 16
             assert sips[-1].vel_mm_s > sips[0].vel_mm_s > -1
-            x, y, th = link.odometry.pose
+            x, _y, th = link.odometry.pose
             assert x > 0.04 and th < -0.05
         time.sleep(0.1)
         assert srv.session.received[-2:] == [P.ESTOP, P.CLOSE]

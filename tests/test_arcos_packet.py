@@ -6,6 +6,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from schemas.errors import FleetError
 from world.arcos import packet as P
 from world.arcos.packet import (
     ArcosError,
@@ -17,7 +18,6 @@ from world.arcos.packet import (
     encode_packet,
     encode_vel2,
 )
-from schemas.errors import FleetError
 
 VECTORS = [  # PIONEER.md 4.1, verified byte-for-byte against ARIA
     (P.SYNC0, None, "fa fb 03 00 00 00"),
@@ -65,16 +65,16 @@ def test_sign_magnitude(value: int, payload: str) -> None:
 
 @pytest.mark.parametrize("value", [32768, -32768, 10**6])
 def test_int_out_of_range(value: int) -> None:
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=rf"^int argument {value} outside \+-32767$"):
         encode_command(P.VEL, value)
 
 
 def test_string_and_bytes_args() -> None:
     assert encode_command(3, "ab")[3:-2] == bytes([3, 0x2B, 2]) + b"ab"
     assert encode_command(224, b"\x01\x02")[3:-2] == b"\xe0\x01\x02"
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=r"^string argument longer than 199 bytes$"):
         encode_command(3, "x" * 200)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=r"^command number 256 is not a byte$"):
         encode_command(256)
 
 
@@ -83,7 +83,7 @@ def test_vel2_two_bytes_rule() -> None:
     assert encode_vel2(10, 5)[3:-2] == bytes([P.VEL2, 0x3B, 0x05, 0x0A])
     # pattern >= 0x8000 goes out as 0x1B + (65536 - pattern): left -1, right 0 -> 0xFF00 -> 256
     assert encode_vel2(-1, 0)[3:-2] == bytes([P.VEL2, 0x1B, 0x00, 0x01])
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=r"^VEL2 wheel value 128 outside -128\.\.127$"):
         encode_vel2(128, 0)
 
 

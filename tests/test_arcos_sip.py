@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
 
 import pytest
@@ -86,7 +87,7 @@ def test_truncated_raises(cut: int) -> None:
 
 
 def test_stall_bits() -> None:
-    base = dict(x_raw=0, y_raw=0, th_raw=0, left_mm_s=0, right_mm_s=0)
+    base = {"x_raw": 0, "y_raw": 0, "th_raw": 0, "left_mm_s": 0, "right_mm_s": 0}
     assert Sip(**base, stall=0x0101).left_stall and Sip(**base, stall=0x0101).right_stall
     assert Sip(**base, stall=0x0100).right_stall and not Sip(**base, stall=0x0100).left_stall
 
@@ -162,7 +163,5 @@ def test_fuzz_decode_mutated_captured(data: st.DataObject) -> None:
     for _ in range(data.draw(st.integers(1, 4))):
         payload[data.draw(st.integers(0, len(payload) - 1))] = data.draw(st.integers(0, 255))
     cut = data.draw(st.integers(0, len(payload)))
-    try:
+    with contextlib.suppress(ArcosError):
         decode_sip(bytes(payload[:cut]))
-    except ArcosError:
-        pass

@@ -33,8 +33,10 @@ y_m = 0.0
 CASES = [
     # (replace this, with that, message must contain)
     ('x_m = -1.0', 'x_m = "far"', ["bad.toml:17", "robots[1].x_m", "Expected `float`, got `str`"]),
-    ('role = "follower"', 'rol = "follower"', ["bad.toml:16", "robots[1].rol", "unknown field 'rol'", "did you mean 'role'"]),
-    ('role = "follower"', 'role = "chief"', ["bad.toml:16", "robots[1].role", "Invalid enum value 'chief'; expected one of leader, follower"]),
+    ('role = "follower"', 'rol = "follower"',
+     ["bad.toml:16", "robots[1].rol", "unknown field 'rol'", "did you mean 'role'"]),
+    ('role = "follower"', 'role = "chief"',
+     ["bad.toml:16", "robots[1].role", "Invalid enum value 'chief'; expected one of leader, follower"]),
     ('name = "t"', 'name = "t"\nduration_s = -3', ["bad.toml:2", "duration_s", "Expected `float` >"]),
     ('formation = "line"', 'formation = "blob"', ["bad.toml:2", "formation", "unknown formation 'blob'"]),
     ('formation = "line"', 'formation = "diamond"', ["bad.toml:2", "formation", "takes 4 robots, not 2"]),

@@ -15,9 +15,9 @@ from agents.follower import (
     tracking_velocity,
 )
 from agents.geometry import rate_limit, rotate, saturate, wrap
-from agents.sonar import SONAR_POSES
 from schemas.config import AgentConfig, DriveLimits, FollowerParams, Goal, LeaderParams, SonarParams
 from schemas.messages import Pose, SonarScan
+from tests.refsim import integrate, scan_of
 
 BIG = DriveLimits(v_max_mps=100.0, w_max_radps=100.0, accel_mps2=1e6, decel_mps2=1e6, w_accel_radps2=1e6)
 DT = 0.1
@@ -40,38 +40,7 @@ def pose(x: float, y: float, th: float, v: float = 0.0, w: float = 0.0, rid: str
     return Pose(tick=0, t_ns=0, robot_id=rid, x_m=x, y_m=y, theta_rad=th, v_mps=v, w_radps=w)
 
 
-def integrate(x: float, y: float, th: float, v: float, w: float, dt: float) -> tuple[float, float, float]:
-    """Exact unicycle step for a zero-order-held (v, w) (CONTROL.md 1.2)."""
-    if abs(w) < 1e-9:
-        return x + v * dt * math.cos(th), y + v * dt * math.sin(th), th
-    return (
-        x + v / w * (math.sin(th + w * dt) - math.sin(th)),
-        y - v / w * (math.cos(th + w * dt) - math.cos(th)),
-        th + w * dt,
-    )
 
-
-def ray_circle(ox: float, oy: float, dx: float, dy: float, cx: float, cy: float, r: float) -> float:
-    """Distance along the unit ray (o, d) to the circle (c, r), inf if missed."""
-    fx, fy = ox - cx, oy - cy
-    b = dx * fx + dy * fy
-    disc = b * b - (fx * fx + fy * fy - r * r)
-    if disc < 0.0:
-        return math.inf
-    t = -b - math.sqrt(disc)
-    return t if t >= 0.0 else (0.0 if -b + math.sqrt(disc) >= 0.0 else math.inf)
-
-
-def scan_of(x: float, y: float, th: float, circles: list[tuple[float, float, float]]) -> SonarScan:
-    """Single-ray sonar of the 16 P3-DX transducers against circles, 5 m = no echo."""
-    out = []
-    for sx, sy, a in SONAR_POSES:
-        ox = x + math.cos(th) * sx - math.sin(th) * sy
-        oy = y + math.sin(th) * sx + math.cos(th) * sy
-        dx, dy = math.cos(th + a), math.sin(th + a)
-        r = min((ray_circle(ox, oy, dx, dy, *c) for c in circles), default=math.inf)
-        out.append(min(r, 5.0))
-    return SonarScan(tick=0, t_ns=0, robot_id="f1", ranges_m=tuple(out))
 
 
 def run_tracking(k: float, w_leader: float, o: tuple[float, float], n: int = 31) -> list[float]:
@@ -388,7 +357,7 @@ def test_filter_works_on_an_achievable_nominal_velocity() -> None:
     """Far behind its slot the follower's k e is several m/s. It is limited to |u_h| <= v_max
     before the CBF: through a corridor mouth (many wall points both sides) the follower then
     drives straight in at the filter's speed instead of spinning on a huge projected velocity."""
-    from tests.test_leader import scan_of as scan_walls
+    from tests.refsim import scan_of as scan_walls
 
     walls = [(6.0, 0.85, 10.0, 0.85), (6.0, -0.85, 10.0, -0.85), (6.0, 0.85, 6.0, 4.0), (6.0, -0.85, 6.0, -4.0)]
     cfg = make_cfg(DriveLimits())

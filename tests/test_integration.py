@@ -12,7 +12,8 @@ from tests.conftest import fleet_up
 @pytest.mark.parametrize("scenario", ["two_robot_line", "diamond"])
 def test_fleet_up_succeeds(tmp_path: Path, scenario: str) -> None:
     s = fleet_up(scenario, tmp_path)
-    print(scenario, {k: s[k] for k in ("success", "sim_s", "wall_s", "collisions", "min_clearance_m", "formation_rms_m")})
+    shown = ("success", "sim_s", "wall_s", "collisions", "min_clearance_m", "formation_rms_m")
+    print(scenario, {k: s[k] for k in shown})
     assert s["success"] is True, s
     assert s["collisions"] == 0
     assert s["faults"] == 0

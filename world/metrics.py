@@ -42,7 +42,7 @@ class RunMetrics(msgspec.Struct, frozen=True, kw_only=True):
 
 def update(
     m: RunMetrics, slot_errors: tuple[float, ...], goal_distance_m: float, goal_tol_m: float, slot_tol_m: float,
-    window_ticks: int,
+    window_ticks: int, goal_open: bool = True,
 ) -> RunMetrics:
     """Metrics after one more tick.
 
@@ -53,8 +53,9 @@ def update(
         goal_tol_m: goal tolerance [m].
         slot_tol_m: slot tolerance [m].
         window_ticks: ticks in the formation RMS window (last 10 s of sim time).
+        goal_open: whether the goal counts yet (false until every waypoint has been passed).
     """
-    done = goal_distance_m <= goal_tol_m and all(e <= slot_tol_m for e in slot_errors)
+    done = goal_open and goal_distance_m <= goal_tol_m and all(e <= slot_tol_m for e in slot_errors)
     sq = sum(e * e for e in slot_errors) / len(slot_errors) if slot_errors else 0.0
     window = (*m.sq_err_window, sq)[-window_ticks:]
     return RunMetrics(

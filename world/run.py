@@ -12,7 +12,7 @@ import math
 from agents.formations import current_offsets
 from schemas import keys
 from schemas.config import Scenario
-from schemas.messages import Event, Formation, Pose, SonarScan, Stamped, Tick, WorldMap
+from schemas.messages import Event, Formation, Point, Pose, SonarScan, Stamped, Tick, WorldMap
 from world import metrics
 from world.formation import initial_formation, switch
 from world.sim import ObstacleSet, WorldState, initial_state, sense, world_step
@@ -65,7 +65,8 @@ class WorldRun:
         """A keyed event message stamped with the current tick; faults are counted."""
         if kind not in ("start", "end", "formation"):
             self.faults += 1
-        return keys.event_key(self.ns), Event(tick=self.tick, t_ns=self.t_ns, kind=kind, robot_id=robot_id, detail=detail)
+        ev = Event(tick=self.tick, t_ns=self.t_ns, kind=kind, robot_id=robot_id, detail=detail)
+        return keys.event_key(self.ns), ev
 
     def start_event(self, clock: str) -> tuple[str, Event]:
         """The run's start event (clock mode and seed), published just before tick 0."""
@@ -86,7 +87,10 @@ class WorldRun:
         for i, sw in enumerate(self.scn.schedule):
             if i in self._schedule_done:
                 continue
-            due = math.hypot(lx - sw.x_m, ly - sw.y_m) <= sw.near_m if sw.near_m > 0 else self.t_ns >= sw.at_s * NS_PER_S
+            if sw.near_m > 0:
+                due = math.hypot(lx - sw.x_m, ly - sw.y_m) <= sw.near_m
+            else:
+                due = self.t_ns >= sw.at_s * NS_PER_S
             if due:
                 self._schedule_done.add(i)
                 names.append(sw.formation)
@@ -133,6 +137,7 @@ class WorldRun:
         return WorldMap(
             tick=self.tick, t_ns=self.t_ns, circles=o.circles, boxes=o.boxes, segments=o.segments,
             goal_x_m=self.scn.goal.x_m, goal_y_m=self.scn.goal.y_m, robot_radius_m=self.scn.robot_radius_m,
+            waypoints=tuple(Point(x_m=w.x_m, y_m=w.y_m) for w in self.scn.waypoints),
         )
 
     def _observe(self) -> None:
@@ -142,7 +147,8 @@ class WorldRun:
         errs = []
         for r in self.state.robots:
             if r.id in offs:
-                errs.append(metrics.slot_error_m((r.x_m, r.y_m, r.theta_rad), lead, offs[r.id], self.scn.follower.offset_m))
+                own = (r.x_m, r.y_m, r.theta_rad)
+                errs.append(metrics.slot_error_m(own, lead, offs[r.id], self.scn.follower.offset_m))
         gd = math.hypot(lead[0] - self.scn.goal.x_m, lead[1] - self.scn.goal.y_m)
         wps = self.scn.waypoints
         while self.waypoints_passed < len(wps) and math.hypot(
@@ -150,9 +156,9 @@ class WorldRun:
         ) <= self.scn.leader.waypoint_tolerance_m:
             self.waypoints_passed += 1
         # The goal only counts once the leader has passed every waypoint (a tour may end where it began).
-        goal_tol = self.scn.leader.goal_tolerance_m if self.waypoints_passed == len(wps) else -1.0
         self.metrics = metrics.update(
-            self.metrics, tuple(errs), gd, goal_tol, self.scn.follower.slot_tolerance_m, self.window_ticks,
+            self.metrics, tuple(errs), gd, self.scn.leader.goal_tolerance_m, self.scn.follower.slot_tolerance_m,
+            self.window_ticks, goal_open=self.waypoints_passed == len(wps),
         )
 
     def finished_after_this(self) -> bool:

@@ -8,38 +8,14 @@ Optional Gaussian noise comes from a generator keyed by (seed, robot, tick).
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from schemas.config import SonarParams
+from schemas.pioneer import P3DX_SONAR
 from world.geometry import ObstacleSet, ray_cast_xy
 
 __all__ = ["N_SONAR", "P3DX_SONAR", "cast_sonar", "finish_ranges", "noise_rng", "sonar_ranges"]
 
-_LAYOUT_MM_DEG: tuple[tuple[int, int, int], ...] = (
-    (69, 136, 90),
-    (114, 119, 50),
-    (148, 78, 30),
-    (166, 27, 10),
-    (166, -27, -10),
-    (148, -78, -30),
-    (114, -119, -50),
-    (69, -136, -90),
-    (-157, -136, -90),
-    (-203, -119, -130),
-    (-237, -78, -150),
-    (-255, -27, -170),
-    (-255, 27, 170),
-    (-237, 78, 150),
-    (-203, 119, 130),
-    (-157, 136, 90),
-)
-
-P3DX_SONAR: tuple[tuple[float, float, float], ...] = tuple(
-    (x / 1000.0, y / 1000.0, math.radians(th)) for x, y, th in _LAYOUT_MM_DEG
-)
-"""The 16 transducers as (x_m, y_m, axis_rad) in the robot frame; 0-7 front, 8-15 rear."""
 
 
 def _ro(a: np.ndarray) -> np.ndarray:

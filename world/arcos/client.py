@@ -106,7 +106,8 @@ class ArcosLink:
             ArcosError: ``max_no_reply`` consecutive silent tries, ``max_tries`` tries, or a lost link.
         """
         step, no_reply = 0, 0
-        for self.tries in range(1, self.max_tries + 1):
+        for tries in range(1, self.max_tries + 1):
+            self.tries = tries
             self.send(step)  # SYNC0/1/2 are the bare commands 0/1/2
             pkt = self._next_packet(self.sync_timeout_s)
             if pkt is None:

@@ -10,7 +10,8 @@ from __future__ import annotations
 
 import math
 import struct
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from typing import ClassVar
 
 from world.arcos import packet as P
 from world.arcos.packet import ArcosError, decode_int_arg, decode_vel2, encode_packet
@@ -90,32 +91,67 @@ class ServerSession:
         return [encode_packet(pid)]
 
     def _command(self, pid: int, payload: bytes) -> list[bytes]:
-        arg = (lambda: decode_int_arg(payload))
-        if pid == P.CLOSE:
-            self.closed = True
-            self.disconnect()
-        elif pid == P.ENABLE:
-            self.motors_enabled = arg() != 0
-            if not self.motors_enabled:
-                self.cmd_v = self.cmd_w = 0.0
-        elif pid in (P.VEL, P.RVEL, P.VEL2):
-            self._motion(pid, arg())
-        elif pid in (P.STOP, P.ESTOP):
+        handler = self._COMMANDS.get(pid)
+        if handler is None:
+            return []  # PULSE, SETV, SETRV (only MOVE/HEAD speeds) and unsupported ids: no-ops
+        return handler(self, pid, payload)
+
+    def _cmd_close(self, _pid: int, _payload: bytes) -> list[bytes]:
+        self.closed = True
+        self.disconnect()
+        return []
+
+    def _cmd_enable(self, _pid: int, payload: bytes) -> list[bytes]:
+        self.motors_enabled = decode_int_arg(payload) != 0
+        if not self.motors_enabled:
             self.cmd_v = self.cmd_w = 0.0
-            self.estopped = self.estopped or pid == P.ESTOP
-            self.halt_pending = self.halt_pending or pid == P.ESTOP
-        elif pid == P.SONAR:
-            self.sonar_on = arg() != 0
-        elif pid == P.SETO:
-            self.origin = self.true_pose
-        elif pid in (P.SETA, P.SETRA):
-            self._accel(pid, arg())
-        elif pid == P.CONFIG:
-            return [self.config_packet()]
-        elif pid == P.SIM_STAT:
-            self.sim_stat_mode = arg()
-            return [self.sim_stat_packet()] if self.sim_stat_mode == 1 else []
-        return []  # PULSE, SETV, SETRV (only MOVE/HEAD speeds) and unsupported ids: no-ops
+        return []
+
+    def _cmd_motion(self, pid: int, payload: bytes) -> list[bytes]:
+        self._motion(pid, decode_int_arg(payload))
+        return []
+
+    def _cmd_stop(self, pid: int, _payload: bytes) -> list[bytes]:
+        self.cmd_v = self.cmd_w = 0.0
+        self.estopped = self.estopped or pid == P.ESTOP
+        self.halt_pending = self.halt_pending or pid == P.ESTOP
+        return []
+
+    def _cmd_sonar(self, _pid: int, payload: bytes) -> list[bytes]:
+        self.sonar_on = decode_int_arg(payload) != 0
+        return []
+
+    def _cmd_seto(self, _pid: int, _payload: bytes) -> list[bytes]:
+        self.origin = self.true_pose
+        return []
+
+    def _cmd_accel(self, pid: int, payload: bytes) -> list[bytes]:
+        self._accel(pid, decode_int_arg(payload))
+        return []
+
+    def _cmd_config(self, _pid: int, _payload: bytes) -> list[bytes]:
+        return [self.config_packet()]
+
+    def _cmd_sim_stat(self, _pid: int, payload: bytes) -> list[bytes]:
+        self.sim_stat_mode = decode_int_arg(payload)
+        return [self.sim_stat_packet()] if self.sim_stat_mode == 1 else []
+
+    # Command id -> handler (after OPEN). Handlers may raise ArcosError for a bad argument.
+    _COMMANDS: ClassVar[dict[int, Callable[[ServerSession, int, bytes], list[bytes]]]] = {
+        P.CLOSE: _cmd_close,
+        P.ENABLE: _cmd_enable,
+        P.VEL: _cmd_motion,
+        P.RVEL: _cmd_motion,
+        P.VEL2: _cmd_motion,
+        P.STOP: _cmd_stop,
+        P.ESTOP: _cmd_stop,
+        P.SONAR: _cmd_sonar,
+        P.SETO: _cmd_seto,
+        P.SETA: _cmd_accel,
+        P.SETRA: _cmd_accel,
+        P.CONFIG: _cmd_config,
+        P.SIM_STAT: _cmd_sim_stat,
+    }
 
     def _motion(self, pid: int, value: int) -> None:
         if not self.motors_enabled or self.estopped:
