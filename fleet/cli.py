@@ -155,8 +155,12 @@ def cmd_agent(a: argparse.Namespace) -> int:
 
 
 def cmd_record(a: argparse.Namespace) -> int:
+    import os
+
     from replay.recorder import run_recorder
 
+    if a.nice:
+        os.nice(a.nice)  # off the lockstep critical path: world and agents never wait for the recorder
     n = run_recorder(Path(a.out), _bus(a), StopFlag())
     print(f"recorded {n} messages to {a.out}")
     return 0
@@ -236,6 +240,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     rec = sub.add_parser("record", help="record every message of the fleet to MCAP", epilog=EPILOG)
     rec.add_argument("--out", required=True, metavar="FILE", help="MCAP file to write")
+    rec.add_argument("--nice", type=int, default=0, metavar="N",
+                     help="lower the recorder's CPU priority by N (fleet up uses 10: nobody waits for it)")
     _bus_args(rec, "client", listen=False)
     rec.set_defaults(func=cmd_record)
 

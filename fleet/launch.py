@@ -70,7 +70,7 @@ def up(scn_path: str, scn: Scenario, out: Path, clock: str, seed: int, listen: s
     t0 = time.monotonic()
     procs: dict[str, subprocess.Popen[bytes]] = {"world": _spawn("world", world_args, logs)}
     if record:
-        rec_args = ["record", "--out", str(out / "run.mcap"), "--connect", endpoint, *common]
+        rec_args = ["record", "--out", str(out / "run.mcap"), "--connect", endpoint, "--nice", "10", *common]
         procs["recorder"] = _spawn("recorder", rec_args, logs)
     for r in scn.robots:
         procs[r.id] = _spawn(r.id, ["agent", "--id", r.id, "--connect", endpoint, *common], logs)
