@@ -198,7 +198,7 @@ def test_port_plus_i_and_port_in_use(serving) -> None:
         except FleetError:
             continue
     else:
-        pytest.skip("no two consecutive free ports")
+        pytest.fail("no two consecutive free ports in 20 tries")
     with pytest.raises(FleetError, match=rf"cannot listen on 127.0.0.1:{base} for robot r0"):
         SimServer(PioneerSim(scn, 0), base).open()
     with pytest.raises(FleetError, match="within 1-65535"):
