@@ -13,7 +13,9 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from fleet.bus import free_port
+from fleet.bus import BusOptions, free_port, make_config
+from schemas import keys
+from schemas.keys import DEFAULT_NS as NS
 from tests.conftest import ROOT, SCENARIOS, run_fleet
 
 
@@ -92,16 +94,13 @@ def test_malformed_messages_are_counted_and_dropped(tmp_path: Path) -> None:
     port = free_port()
     proc = _popen("up", str(SCENARIOS / "two_robot_line.toml"), "--out", str(tmp_path), "--no-plot",
                   "--listen", f"tcp/127.0.0.1:{port}", "--clock", "realtime", "--duration", "5")
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"client"')
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    conf.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
+    conf = make_config(BusOptions(mode="client", connect=(f"tcp/127.0.0.1:{port}",)))
     _wait_for(tmp_path / "logs" / "r1.log", 30)
     with _open_retrying(conf, 30) as session:
         time.sleep(0.5)  # let the router tell this new session who subscribes
         for _ in range(5):
-            session.put("fleet/default/robot/r1/cmd", b"{not json")
-            session.put("fleet/default/robot/r0/pose", b'{"type":"pose","tick":"x"}')
+            session.put(keys.cmd_key(NS, "r1"), b"{not json")
+            session.put(keys.pose_key(NS, "r0"), b'{"type":"pose","tick":"x"}')
             time.sleep(0.05)
     proc.communicate(timeout=120)
     s = json.loads((tmp_path / "summary.json").read_text())
