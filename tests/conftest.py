@@ -31,6 +31,16 @@ def fleet_up(scenario: str, out: Path, *extra: str, timeout: float = 300.0) -> d
     return json.loads(summary.read_text())
 
 
+def channels(log: Path) -> dict[str, list[bytes]]:
+    """Every channel of an MCAP log: topic -> its message bytes in file order."""
+    from replay.mcapio import read_log
+
+    out: dict[str, list[bytes]] = {}
+    for m in read_log(log):
+        out.setdefault(m.topic, []).append(m.data)
+    return out
+
+
 @pytest.fixture(scope="session")
 def scenarios_dir() -> Path:
     return SCENARIOS

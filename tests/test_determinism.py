@@ -2,18 +2,9 @@
 
 from __future__ import annotations
 
-from collections import defaultdict
 from pathlib import Path
 
-from replay.mcapio import read_log
-from tests.conftest import fleet_up
-
-
-def channels(log: Path) -> dict[str, list[bytes]]:
-    out: dict[str, list[bytes]] = defaultdict(list)
-    for m in read_log(log):
-        out[m.topic].append(m.data)
-    return out
+from tests.conftest import channels, fleet_up
 
 
 def test_same_seed_same_bytes(tmp_path: Path) -> None:

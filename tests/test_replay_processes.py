@@ -22,7 +22,7 @@ from replay.spec import load_spec
 from replay.validate import validate_log
 from schemas import keys
 from schemas.messages import FormationRequest, Tick
-from tests.conftest import ROOT, SCENARIOS, fleet_up, run_fleet
+from tests.conftest import ROOT, SCENARIOS, channels, fleet_up, run_fleet
 
 NS = "fleet/default"
 
@@ -78,29 +78,42 @@ def long_scenario(tmp_path: Path) -> Path:
     return scn
 
 
-def test_sigkill_recorder_loses_at_most_the_last_second(tmp_path: Path) -> None:
+@contextmanager
+def recorded_line_fleet(tmp_path: Path, *world_args: str) -> Iterator[tuple[object, Inbox, subprocess.Popen[bytes]]]:
+    """The long two-robot line run by hand: world, agents r0 and r1 and a recorder writing
+    ``tmp_path/run.mcap`` (logs in ``tmp_path/logs``). Yields this test's zenoh session, an
+    inbox of the world's ticks and the recorder process; everything still running is killed
+    on the way out."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    scn, log, logs = long_scenario(tmp_path), tmp_path / "run.mcap", tmp_path / "logs"
-    seen: list[tuple[float, int]] = []  # (wall time, tick) as ticks go by
+    scn, logs = long_scenario(tmp_path), tmp_path / "logs"
     with processes(logs) as start:
-        start("world", "world", str(scn), "--listen", endpoint, "--wait-for", "recorder",
+        start("world", "world", str(scn), "--listen", endpoint, "--wait-for", "recorder", *world_args,
               "--summary", str(tmp_path / "world.json"))
         with open_session(BusOptions(mode="client", connect=(endpoint,))) as session:
             ticks = Inbox(session, NS, (keys.tick_key(NS),))
-            for rid in ("r0", "r1"):
-                start(rid, "agent", "--id", rid, "--connect", endpoint)
-            recorder = start("recorder", "record", "--out", str(log), "--connect", endpoint)
-            deadline = time.monotonic() + 60
-            while (not seen or seen[-1][0] - seen[0][0] < 2.5) and time.monotonic() < deadline:
-                got = ticks.recv(0.1)  # kill 2.5 s of wall time into the run
-                if got is not None and isinstance(got[1], Tick):
-                    seen.append((time.monotonic(), got[1].tick))
-            assert seen, log_text(logs)
-            assert seen[-1][0] - seen[0][0] >= 2.5, log_text(logs)
-            killed_at = time.monotonic()
-            os.kill(recorder.pid, signal.SIGKILL)
-            recorder.wait(timeout=10)
-            ticks.close()
+            try:
+                for rid in ("r0", "r1"):
+                    start(rid, "agent", "--id", rid, "--connect", endpoint)
+                recorder = start("recorder", "record", "--out", str(tmp_path / "run.mcap"), "--connect", endpoint)
+                yield session, ticks, recorder
+            finally:
+                ticks.close()
+
+
+def test_sigkill_recorder_loses_at_most_the_last_second(tmp_path: Path) -> None:
+    log, logs = tmp_path / "run.mcap", tmp_path / "logs"
+    seen: list[tuple[float, int]] = []  # (wall time, tick) as ticks go by
+    with recorded_line_fleet(tmp_path) as (_session, ticks, recorder):
+        deadline = time.monotonic() + 60
+        while (not seen or seen[-1][0] - seen[0][0] < 2.5) and time.monotonic() < deadline:
+            got = ticks.recv(0.1)  # kill 2.5 s of wall time into the run
+            if got is not None and isinstance(got[1], Tick):
+                seen.append((time.monotonic(), got[1].tick))
+        assert seen, log_text(logs)
+        assert seen[-1][0] - seen[0][0] >= 2.5, log_text(logs)
+        killed_at = time.monotonic()
+        os.kill(recorder.pid, signal.SIGKILL)
+        recorder.wait(timeout=10)
     assert recorder.returncode == -signal.SIGKILL
     proc = run_fleet("replay", "recover", str(log), "-o", str(tmp_path / "fixed.mcap"))
     assert proc.returncode == 3, proc.stdout + proc.stderr  # lossy: the file was cut short
@@ -138,39 +151,25 @@ def test_play_drives_a_live_agent_and_a_recorder(tmp_path: Path) -> None:
     assert agent.returncode == 0, log_text(logs)
     assert read_metadata(out) == read_metadata(golden)  # the run description was served too
     assert validate_log(out).problems == []
-    channels: dict[str, list[bytes]] = {}
-    for topic, _t, data in messages(out):
-        channels.setdefault(topic, []).append(data)
-    want: dict[str, list[bytes]] = {}
-    for topic, _t, data in messages(golden):
-        want.setdefault(topic, []).append(data)
-    assert sorted(channels) == sorted(want)
+    got, want = channels(out), channels(golden)
+    assert sorted(got) == sorted(want)
     for topic in want:
-        assert channels[topic] == want[topic], topic  # r1's cmd and state were recomputed live
+        assert got[topic] == want[topic], topic  # r1's cmd and state were recomputed live
     n_played = sum(len(v) for k, v in want.items() if k.startswith(NS) and not k.endswith(("r1/cmd", "r1/state")))
     assert proc.stdout.strip() == f"play: published {n_played} messages of {golden} on {NS}"
 
 
 def test_resim_replays_an_operator_formation_request(tmp_path: Path) -> None:
     """A `formation set` sent mid-run is an input from outside the fleet: resim takes it from the log."""
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    scn, log, logs = long_scenario(tmp_path), tmp_path / "run.mcap", tmp_path / "logs"
-    with processes(logs) as start:
-        start("world", "world", str(scn), "--listen", endpoint, "--wait-for", "recorder", "--duration", "100",
-              "--summary", str(tmp_path / "world.json"))
-        with open_session(BusOptions(mode="client", connect=(endpoint,))) as session:
-            ticks = Inbox(session, NS, (keys.tick_key(NS),))
-            for rid in ("r0", "r1"):
-                start(rid, "agent", "--id", rid, "--connect", endpoint)
-            recorder = start("recorder", "record", "--out", str(log), "--connect", endpoint)
-            got = None
-            while got is None or got[1].tick < 100:
-                got = ticks.recv(30.0)
-                assert got is not None, log_text(logs)
-            pubs = Publishers(session)  # what `fleet formation set abreast` sends
-            pubs.put(keys.formation_request_key(NS), FormationRequest(tick=-1, t_ns=-1, name="abreast"))
-            pubs.close()
-            ticks.close()
+    log, logs = tmp_path / "run.mcap", tmp_path / "logs"
+    with recorded_line_fleet(tmp_path, "--duration", "100") as (session, ticks, recorder):
+        got = None
+        while got is None or got[1].tick < 100:
+            got = ticks.recv(30.0)
+            assert got is not None, log_text(logs)
+        pubs = Publishers(session)  # what `fleet formation set abreast` sends
+        pubs.put(keys.formation_request_key(NS), FormationRequest(tick=-1, t_ns=-1, name="abreast"))
+        pubs.close()
         recorder.wait(timeout=60)
     assert recorder.returncode == 0, log_text(logs)
     topics = [t for t, _, _ in messages(log)]
