@@ -11,6 +11,7 @@ import math
 import numpy as np
 
 from agents.geometry import wrap
+from fleetmath import trig
 from schemas.config import LeaderParams
 
 Cluster = tuple[float, float, float]
@@ -21,7 +22,7 @@ def components(x: np.ndarray, y: np.ndarray, gap_m: float, seeds: int | None = N
     """Heads of the single-linkage clusters of the points (x, y) [m] for the linking distance gap_m.
 
     A head is the smallest index in its cluster. Breadth-first growth on the gap graph, one
-    matrix-vector product per hop. Only clusters containing one of the points 0..seeds-1 are
+    boolean row-reduction per hop. Only clusters containing one of the points 0..seeds-1 are
     grown (default: all points).
 
     Returns:
@@ -30,7 +31,7 @@ def components(x: np.ndarray, y: np.ndarray, gap_m: float, seeds: int | None = N
     todo = x.size if seeds is None else seeds
     dx = x[:, None] - x
     dy = y[:, None] - y
-    adj = (dx * dx + dy * dy <= gap_m * gap_m).astype(float)
+    adj = dx * dx + dy * dy <= gap_m * gap_m
     done = np.zeros(todo, dtype=bool)
     heads, seed = [], 0
     while True:
@@ -38,12 +39,12 @@ def components(x: np.ndarray, y: np.ndarray, gap_m: float, seeds: int | None = N
         comp = adj[seed]
         cnt = np.count_nonzero(comp)
         while True:
-            grown = adj.dot(comp)
+            grown = (adj & comp).any(axis=1)  # boolean reachability: no BLAS (docs/NUMERICS.md)
             c2 = np.count_nonzero(grown)
             if c2 == cnt:
                 break
             comp, cnt = grown, c2
-        done |= comp[:todo] > 0.0
+        done |= comp[:todo]
         seed = int(done.argmin())
         if done[seed]:
             return heads
@@ -139,7 +140,10 @@ def obstacle_force(
                 side = 1 if cross > 0.0 else -1
             k = lp.vortex_kappa * mag * side
             fx, fy = fx - k * ny, fy + k * nx
-    scale = min(1.0, dg / lp.rho0_m) ** 2 if lp.goal_scaling and final else 1.0
+    scale = 1.0
+    if lp.goal_scaling and final:
+        ratio = min(1.0, dg / lp.rho0_m)
+        scale = ratio * ratio  # not ** 2: libm pow is not x * x (docs/NUMERICS.md)
     return scale * fx, scale * fy, latch, active
 
 
@@ -151,9 +155,9 @@ def force_to_command(fx: float, fy: float, theta_rad: float, speed_mps: float, l
     """
     if fx == 0.0 and fy == 0.0:
         return 0.0, 0.0
-    e = wrap(math.atan2(fy, fx) - theta_rad)
+    e = wrap(trig.atan2(fy, fx) - theta_rad)
     w = min(max(lp.k_theta_ps * e, -lp.w_lead_max_radps), lp.w_lead_max_radps)
-    c = max(0.0, math.cos(e))
+    c = max(0.0, trig.cos(e))
     return min(speed_mps, math.hypot(fx, fy)) * c * c, w
 
 

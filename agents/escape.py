@@ -9,6 +9,7 @@ import math
 
 import numpy as np
 
+from fleetmath import trig
 from schemas.config import LeaderParams
 
 History = tuple[tuple[float, float, float], ...]
@@ -46,7 +47,7 @@ def is_stuck(hist: History, lp: LeaderParams) -> bool:
 
 def choose_side(theta_rad: float, x: float, y: float, gx: float, gy: float) -> int:
     """+1 (obstacle on the right, turn left around it) if the goal lies left of the heading, else -1."""
-    cross = math.cos(theta_rad) * (gy - y) - math.sin(theta_rad) * (gx - x)
+    cross = trig.cos(theta_rad) * (gy - y) - trig.sin(theta_rad) * (gx - x)
     return 1 if cross > 0.0 else -1
 
 
@@ -57,7 +58,7 @@ def wall_direction(
     t = side * J n). Without a remembered point: curve toward the wall side (+-60 deg)."""
     if near is None:
         a = theta_rad - side * math.pi / 3.0
-        return math.cos(a), math.sin(a)
+        return trig.cos(a), trig.sin(a)
     ox, oy, d = near
     nx, ny = (ox - x) / d, (oy - y) / d
     tx, ty = -side * ny, side * nx

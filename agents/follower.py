@@ -16,9 +16,11 @@ import math
 import msgspec
 import numpy as np
 
-from agents.geometry import rate_limit, saturate, wrap
+from agents.geometry import wrap
 from agents.safety import cbf_filter, nearest_point, shell_shift
 from agents.sonar import ALL_SONAR_IDS, EMPTY_MEMORY, beam_points, update_memory
+from fleetmath import trig
+from fleetmath.drive import rate_limit, saturate
 from schemas.config import AgentConfig, FollowerParams
 from schemas.messages import Pose, SonarScan
 
@@ -71,9 +73,9 @@ def slot_error(own: Pose, leader: Pose, o_fwd: float, o_left: float, offset_m: f
         o_fwd, o_left: slot offset in the leader frame [m].
         offset_m: L [m] (negative in reverse mode).
     """
-    c, s = math.cos(leader.theta_rad), math.sin(leader.theta_rad)
-    ex = leader.x_m + c * o_fwd - s * o_left - own.x_m - offset_m * math.cos(own.theta_rad)
-    ey = leader.y_m + s * o_fwd + c * o_left - own.y_m - offset_m * math.sin(own.theta_rad)
+    c, s = trig.cos(leader.theta_rad), trig.sin(leader.theta_rad)
+    ex = leader.x_m + c * o_fwd - s * o_left - own.x_m - offset_m * trig.cos(own.theta_rad)
+    ey = leader.y_m + s * o_fwd + c * o_left - own.y_m - offset_m * trig.sin(own.theta_rad)
     return math.hypot(ex, ey)
 
 
@@ -87,11 +89,11 @@ def tracking_velocity(
         o, od: slot offset (forward, left) [m] and its rate [m/s], leader frame.
         offset_m: L [m]; k1, k2: gains [1/s] on the follower-frame errors e_x, e_y.
     """
-    cl, sl = math.cos(leader.theta_rad), math.sin(leader.theta_rad)
+    cl, sl = trig.cos(leader.theta_rad), trig.sin(leader.theta_rad)
     owx, owy = cl * o[0] - sl * o[1], sl * o[0] + cl * o[1]
     vvx = leader.v_mps * cl - leader.w_radps * owy + cl * od[0] - sl * od[1]
     vvy = leader.v_mps * sl + leader.w_radps * owx + sl * od[0] + cl * od[1]
-    cf, sf = math.cos(own.theta_rad), math.sin(own.theta_rad)
+    cf, sf = trig.cos(own.theta_rad), trig.sin(own.theta_rad)
     big_ex = leader.x_m + owx - own.x_m - offset_m * cf
     big_ey = leader.y_m + owy - own.y_m - offset_m * sf
     ex, ey = k1 * (cf * big_ex + sf * big_ey), k2 * (-sf * big_ex + cf * big_ey)
@@ -117,7 +119,7 @@ def _shifted_slot(
     of, ol, odf, odl = slot
     if shift == 0.0 and shift_rate == 0.0:
         return (of, ol), (odf, odl)
-    c, s = math.cos(shift), math.sin(shift)
+    c, s = trig.cos(shift), trig.sin(shift)
     ax, ay = odf - shift_rate * ol, odl + shift_rate * of
     return (c * of - s * ol, s * of + c * ol), (c * ax - s * ay, s * ax + c * ay)
 
@@ -135,7 +137,7 @@ def _shell(
     if not fp.shell:
         return 0, 0.0, 0.0
     rho_d = math.hypot(slot[0], slot[1])
-    phi_d = math.atan2(-slot[1], -slot[0])
+    phi_d = trig.atan2(-slot[1], -slot[0])
     gamma = wrap(bearing - leader.theta_rad)
     sign, shift = shell_shift(state.shell_sign, state.shell_shift_rad, l_m, gamma, rho_d, phi_d, dt_s, fp)
     rate = (shift - state.shell_shift_rad) / dt_s if dt_s > 0.0 else 0.0
@@ -179,7 +181,7 @@ def follower_step(
     sign, shift, rate = _shell(state, leader, l_m, bearing, slot, dt_s, fp)
     o, od = _shifted_slot(slot, shift, rate)
     ux, uy = tracking_velocity(own, leader, o, od, ell, fp.k1_ps, fp.k2_ps)
-    cf, sf = math.cos(own.theta_rad), math.sin(own.theta_rad)
+    cf, sf = trig.cos(own.theta_rad), trig.sin(own.theta_rad)
     filt = False
     if fp.cbf:
         # Filter an achievable nominal velocity: |u_h| <= v_max, same direction. Far from the

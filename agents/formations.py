@@ -113,8 +113,9 @@ def ramp_fraction(f: Formation, t_ns: int) -> tuple[float, float]:
         return 0.0, 0.0
     if tau >= 1.0:
         return 1.0, 0.0
-    s = tau**3 * (10.0 - 15.0 * tau + 6.0 * tau * tau)
-    ds = 30.0 * tau * tau * (1.0 - tau) ** 2 / f.ramp_s
+    s = tau * tau * tau * (10.0 - 15.0 * tau + 6.0 * tau * tau)
+    rest = 1.0 - tau
+    ds = 30.0 * tau * tau * rest * rest / f.ramp_s
     return s, ds
 
 

@@ -13,11 +13,13 @@ import numpy as np
 
 from agents.apf import Cluster, attraction, cluster_nearest, force_to_command, governor, obstacle_force
 from agents.escape import History, choose_side, corridor_free, is_stuck, may_leave, update_history, wall_direction
-from agents.geometry import TWO_PI, rate_limit, saturate
+from agents.geometry import TWO_PI
 from agents.sonar import ALL_SONAR_IDS, EMPTY_MEMORY, beam_points, update_memory
 from agents.stall import Recovery
 from agents.stall import start as stall_start
 from agents.stall import step as stall_step
+from fleetmath import trig
+from fleetmath.drive import rate_limit, saturate
 from schemas.config import AgentConfig
 from schemas.messages import Pose, SonarScan
 
@@ -169,7 +171,8 @@ def _stall(
         return None
     px, py = beam_points(own, sonar, ALL_SONAR_IDS, cfg.sonar.min_range_m, cfg.sonar.max_range_m)
     dx, dy = px - own.x_m, py - own.y_m
-    rel = np.mod(np.arctan2(dy, dx) - own.theta_rad + math.pi, TWO_PI) - math.pi
+    bearing = np.array([trig.atan2(b, a) for a, b in zip(dx.tolist(), dy.tolist(), strict=True)])
+    rel = np.mod(bearing - own.theta_rad + math.pi, TWO_PI) - math.pi
     dist = np.sqrt(dx * dx + dy * dy)
     if rec.count == 0:
         rec = stall_start(rec, t_s, own.theta_rad, rel, dist)

@@ -12,6 +12,7 @@ import math
 import numpy as np
 
 from agents.geometry import wrap
+from fleetmath import trig
 from schemas.config import FollowerParams
 from schemas.messages import Pose
 
@@ -36,14 +37,14 @@ def nearest_point(
     for a, b in zip(px.tolist(), py.tolist(), strict=True):
         d = math.hypot(a - x, b - y)
         if d < best:
-            best, bearing = d, math.atan2(b - y, a - x)
+            best, bearing = d, trig.atan2(b - y, a - x)
     if best < math.inf:
         sonar_best = best
     for k in others:
         dx, dy = k.x_m - x, k.y_m - y
         d = math.hypot(dx, dy) - radius_m
         if d < best:
-            best, bearing = d, math.atan2(dy, dx)
+            best, bearing = d, trig.atan2(dy, dx)
     return best, bearing, sonar_best
 
 
@@ -80,7 +81,7 @@ def shell_shift(
             sign = -1 if wrap(phi_d_rad - gamma_rad) < 0.0 else 1
         c = fp.shell_radius_m - l_m
         arg = min(1.0, max(-1.0, 1.0 - c * c / (2.0 * rho_d_m * rho_d_m)))
-        target = -sign * math.acos(arg)
+        target = -sign * trig.acos(arg)
     else:
         sign = 0
     step = fp.shell_rate_radps * dt_s
@@ -108,7 +109,7 @@ def _robot_constraints(
         d = math.hypot(dx, dy)
         if d > 1e-9:
             nx, ny = dx / d, dy / d
-            vk = k.v_mps * (nx * math.cos(k.theta_rad) + ny * math.sin(k.theta_rad))
+            vk = k.v_mps * (nx * trig.cos(k.theta_rad) + ny * trig.sin(k.theta_rad))
             out.append((nx, ny, vk - fp.cbf_alpha_ps * (d - fp.cbf_d_rob_m)))
     return out
 

@@ -8,11 +8,10 @@ rotate with the robot.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from agents.geometry import EMPTY, frozen_array
+from fleetmath import trig
 from schemas.messages import Pose, SonarScan
 from schemas.pioneer import P3DX_SONAR
 
@@ -24,7 +23,7 @@ SONAR_POSES = P3DX_SONAR
 
 ALL_SONAR_IDS: tuple[int, ...] = tuple(range(16))
 
-_TABLE = tuple((x, y, math.cos(a), math.sin(a)) for x, y, a in SONAR_POSES)
+_TABLE = tuple((x, y, trig.cos(a), trig.sin(a)) for x, y, a in SONAR_POSES)
 
 EMPTY_MEMORY = frozen_array(np.zeros((3, 0)))
 """An empty sonar memory: rows x [m], y [m], t [s]."""
@@ -52,7 +51,7 @@ def beam_points(
     ranges = scan.ranges_m
     n = len(ranges)
     r_max = min(max_range_m, scan.max_range_m)
-    c, s = math.cos(own.theta_rad), math.sin(own.theta_rad)
+    c, s = trig.cos(own.theta_rad), trig.sin(own.theta_rad)
     xs, ys = [], []
     for i in ids:
         if i < n and min_range_m <= ranges[i] < r_max:
@@ -61,7 +60,7 @@ def beam_points(
             xs.append(own.x_m + c * bx - s * by)
             ys.append(own.y_m + s * bx + c * by)
     if xs and others:
-        xs, ys = _unmasked(xs, ys, others, (radius_m + ROBOT_MASK_MARGIN_M) ** 2)
+        xs, ys = _unmasked(xs, ys, others, (radius_m + ROBOT_MASK_MARGIN_M) * (radius_m + ROBOT_MASK_MARGIN_M))
     if not xs:
         return EMPTY, EMPTY
     return np.array(xs), np.array(ys)

@@ -20,6 +20,7 @@ import math
 
 import msgspec
 
+from fleetmath import trig
 from replay import foxglove as fg
 from schemas.messages import AgentState, Pose, SonarScan, Stamped, Tick, WorldMap
 from world.sonar import P3DX_SONAR
@@ -75,7 +76,7 @@ def _obstacles(t: fg.Time, world: WorldMap) -> fg.SceneEntity:
              for b in world.boxes]
     for s in world.segments:
         length = math.hypot(s.x2_m - s.x1_m, s.y2_m - s.y1_m)
-        heading = math.atan2(s.y2_m - s.y1_m, s.x2_m - s.x1_m)
+        heading = trig.atan2(s.y2_m - s.y1_m, s.x2_m - s.x1_m)
         cubes.append(fg.CubePrimitive(pose=fg.pose((s.x1_m + s.x2_m) / 2, (s.y1_m + s.y2_m) / 2, 0.25, heading),
                                       size=fg.vec(max(length, 0.02), 0.05, 0.5), color=OBSTACLE))
     return _entity(t, WORLD_FRAME, "obstacles", False, cylinders=cyl, cubes=tuple(cubes))
@@ -125,7 +126,7 @@ def sonar_scene(t_ns: int, scans: list[SonarScan]) -> fg.SceneUpdate:
         for (sx, sy, axis), r in zip(P3DX_SONAR, s.ranges_m, strict=False):
             if r >= s.max_range_m:
                 continue
-            ex, ey = sx + r * math.cos(axis), sy + r * math.sin(axis)
+            ex, ey = sx + r * trig.cos(axis), sy + r * trig.sin(axis)
             pts += [fg.vec(sx, sy, 0.2), fg.vec(ex, ey, 0.2)]
         rays = fg.LinePrimitive(type=2, pose=fg.pose(0.0, 0.0), thickness=0.02, scale_invariant=False,
                                 points=tuple(pts), color=ECHO)

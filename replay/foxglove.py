@@ -9,10 +9,11 @@ Enums are plain integers (LineType: 0 strip, 1 loop, 2 list; deletion type: 0 id
 
 from __future__ import annotations
 
-import math
 from typing import Literal
 
 import msgspec
+
+from fleetmath import trig
 
 NS_PER_S = 1_000_000_000
 
@@ -235,7 +236,7 @@ def stamp(t_ns: int) -> Time:
 
 def yaw(theta_rad: float) -> Quaternion:
     """The unit quaternion of a rotation by ``theta_rad`` about z."""
-    return Quaternion(x=0.0, y=0.0, z=math.sin(theta_rad / 2.0), w=math.cos(theta_rad / 2.0))
+    return Quaternion(x=0.0, y=0.0, z=trig.sin(theta_rad / 2.0), w=trig.cos(theta_rad / 2.0))
 
 
 IDENTITY = Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)

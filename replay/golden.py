@@ -24,8 +24,10 @@ def golden_path(name: str) -> Path:
     return GOLDEN_DIR / f"{name}.mcap"
 
 
-def record(name: str, duration_s: float, out: Path) -> Path:
+def record(name: str, duration_s: float, out: Path, env: dict[str, str] | None = None) -> Path:
     """Record scenario ``name`` for ``duration_s`` with the real ``fleet up``; returns the log.
+
+    ``env``: the environment of ``fleet up`` and so of every process of the run (default: ours).
 
     Raises:
         RuntimeError: ``fleet up`` wrote no log.
@@ -34,7 +36,7 @@ def record(name: str, duration_s: float, out: Path) -> Path:
         proc = subprocess.run(
             [sys.executable, "-m", "fleet", "up", str(ROOT / "scenarios" / f"{name}.toml"), "--out", tmp,
              "--duration", str(duration_s), "--no-plot"],
-            cwd=ROOT, capture_output=True, text=True, timeout=300, check=False)
+            cwd=ROOT, capture_output=True, text=True, timeout=300, check=False, env=env)
         log = Path(tmp) / "run.mcap"
         if not log.exists():
             raise RuntimeError(f"fleet up {name} wrote no log (rc {proc.returncode}): {proc.stderr.strip()}")

@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 
 import matplotlib
+
+from fleetmath import trig
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
@@ -45,7 +46,7 @@ def _draw_map(ax: plt.Axes, world: WorldMap) -> None:
 
 def _draw_robot(ax: plt.Axes, p: Pose, radius: float, color: str, alpha: float) -> None:
     ax.add_patch(CirclePatch((p.x_m, p.y_m), radius, fill=False, ec=color, alpha=alpha, lw=1))
-    ax.plot([p.x_m, p.x_m + radius * math.cos(p.theta_rad)], [p.y_m, p.y_m + radius * math.sin(p.theta_rad)],
+    ax.plot([p.x_m, p.x_m + radius * trig.cos(p.theta_rad)], [p.y_m, p.y_m + radius * trig.sin(p.theta_rad)],
             color=color, alpha=alpha, lw=1)
 
 

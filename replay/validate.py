@@ -84,7 +84,7 @@ def visual_problems(value: Any, path: str = "$") -> list[str]:
         return []
     errs = []
     if set(value) == {"x", "y", "z", "w"}:
-        norm = math.sqrt(sum(float(value[k]) ** 2 for k in "xyzw"))
+        norm = math.sqrt(sum(float(value[k]) * float(value[k]) for k in "xyzw"))
         if abs(norm - 1.0) > 1e-9:
             errs.append(f"{path}: quaternion norm {norm}")
     if set(value) == {"r", "g", "b", "a"} and not value["a"] > 0:

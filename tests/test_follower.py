@@ -14,7 +14,7 @@ from agents.follower import (
     slot_error,
     tracking_velocity,
 )
-from agents.geometry import rate_limit, rotate, saturate, wrap
+from agents.geometry import rotate, wrap
 from schemas.config import AgentConfig, DriveLimits, FollowerParams, Goal, LeaderParams, SonarParams
 from schemas.messages import Pose, SonarScan
 from tests.refsim import integrate, scan_of
@@ -130,10 +130,7 @@ def test_feedforward_matches_component_form() -> None:
         assert w == pytest.approx(w_ref, abs=1e-9)
 
 
-def test_saturation_keeps_direction() -> None:
-    assert saturate(1.5, 0.5, 0.75, 1.745) == pytest.approx((0.75, 0.25))
-    assert saturate(0.3, -3.49, 0.75, 1.745) == pytest.approx((0.15, -1.745))
-    assert saturate(0.2, 0.1, 0.75, 1.745) == (0.2, 0.1)
+def test_follower_saturation_keeps_direction() -> None:
     # Through the controller: a far slot saturates, the (v, w) direction is kept.
     own, lp = pose(-4.0, 3.0, 0.3), pose(0.0, 0.0, 0.0, 0.4, 0.1)
     args = (0.0, DT, own, lp, (lp,), NO_ECHO, (-1.0, 0.0, 0.0, 0.0))
@@ -150,15 +147,6 @@ def test_wrap_and_rotate() -> None:
     assert wrap(3 * math.pi) == math.pi
     assert wrap(-0.5 - 4 * math.pi) == pytest.approx(-0.5)
     assert rotate(1.0, 0.0, math.pi / 2) == pytest.approx((0.0, 1.0))
-
-
-def test_rate_limit_rules() -> None:
-    lim = DriveLimits()
-    assert rate_limit(0.0, 0.0, 0.5, 1.0, 0.1, lim) == pytest.approx((0.03, 0.174))
-    assert rate_limit(0.5, 0.0, 0.0, -1.0, 0.1, lim) == pytest.approx((0.44, -0.174))
-    assert rate_limit(0.1, 0.0, -0.5, 0.0, 0.1, lim) == pytest.approx((0.04, 0.0))  # sign change: decel
-    assert rate_limit(-0.2, 0.0, -0.5, 0.0, 0.1, lim) == pytest.approx((-0.23, 0.0))  # growing backwards
-    assert rate_limit(0.2, 0.1, 0.21, 0.12, 0.1, lim) == pytest.approx((0.21, 0.12))
 
 
 def test_follower_respects_rate_limits() -> None:

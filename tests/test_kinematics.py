@@ -1,4 +1,4 @@
-"""Tests of world.kinematics: saturation, acceleration limits and exact unicycle motion."""
+"""Tests of world.kinematics: exact unicycle motion."""
 
 from __future__ import annotations
 
@@ -7,50 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from schemas.config import DriveLimits
-from world.kinematics import rate_limit, saturate, unicycle_step
-
-LIM = DriveLimits()
-
-
-def test_saturate_keeps_ratio() -> None:
-    v, w = saturate(1.5, 1.0, LIM)
-    assert v == pytest.approx(0.75)
-    assert v / w == pytest.approx(1.5)
-    v, w = saturate(0.5, -4.0, LIM)
-    assert w == pytest.approx(-LIM.w_max_radps)
-    assert v / w == pytest.approx(0.5 / -4.0)
-    assert saturate(0.3, 0.2, LIM) == (0.3, 0.2)
-    assert saturate(-2.0, 0.0, LIM) == (-0.75, 0.0)
-
-
-def test_accel_limit_reached_exactly() -> None:
-    v, w = rate_limit(0.0, 0.0, 0.75, 1.0, 0.1, LIM)
-    assert v == pytest.approx(0.03, abs=1e-15)
-    assert w == pytest.approx(0.174, abs=1e-15)
-    v, _ = rate_limit(0.2, 0.0, 0.21, 0.0, 0.1, LIM)
-    assert v == 0.21  # command within reach is met
-    v, _ = rate_limit(0.0, 0.0, -0.5, 0.0, 0.1, LIM)
-    assert v == pytest.approx(-0.03, abs=1e-15)
-
-
-def test_decel_limit_and_sign_change() -> None:
-    v, _ = rate_limit(0.5, 0.0, 0.0, 0.0, 0.1, LIM)
-    assert v == pytest.approx(0.44, abs=1e-15)
-    v, _ = rate_limit(-0.5, 0.0, -0.1, 0.0, 0.1, LIM)
-    assert v == pytest.approx(-0.44, abs=1e-15)
-    v, _ = rate_limit(0.3, 0.0, -0.3, 0.0, 0.1, LIM)
-    assert v == pytest.approx(0.24, abs=1e-15)  # decel applies through a reversal
-    # 0.02 m/s: 1/30 s decelerating to 0, then 2/30 s accelerating at 0.3 -> -0.02
-    v, _ = rate_limit(0.02, 0.0, -0.3, 0.0, 0.1, LIM)
-    assert v == pytest.approx(-0.02, abs=1e-12)
-
-
-def test_rotational_limit_both_ways() -> None:
-    _, w = rate_limit(0.0, 1.0, 0.0, -1.0, 0.1, LIM)
-    assert w == pytest.approx(1.0 - 0.174, abs=1e-15)
-    _, w = rate_limit(0.0, -0.1, 0.0, -1.0, 0.1, LIM)
-    assert w == pytest.approx(-0.274, abs=1e-15)
+from world.kinematics import unicycle_step
 
 
 @pytest.mark.parametrize(("v", "w"), [(0.5, 1.0), (0.4, -0.3), (-0.3, 1.7), (0.6, 0.0)])

@@ -7,10 +7,11 @@ import math
 import numpy as np
 import pytest
 
+from fleetmath.drive import rate_limit, saturate
 from schemas.config import Goal, Obstacles, RobotSpec, Scenario, SonarParams
 from schemas.messages import Box, Circle, Segment
 from world.geometry import ObstacleSet, clearance
-from world.kinematics import rate_limit, saturate, unicycle_step
+from world.kinematics import unicycle_step
 from world.sim import WorldState, initial_state, obstacles_of, sense, world_step
 
 WALL = Segment(x1_m=2.0, y1_m=-5.0, x2_m=2.0, y2_m=5.0)
@@ -169,8 +170,9 @@ def _reference_step(
 ) -> list[tuple[float, float, bool]]:
     """Brute force: every sub-step of every moving robot against every obstacle and robot."""
     radius, steps, dt = scn.robot_radius_m, scn.substeps, scn.dt_s
+    vmax = (scn.limits.v_max_mps, scn.limits.w_max_radps)
     vw = [
-        rate_limit(r.v_mps, r.w_radps, *saturate(*cmds.get(r.id, (0.0, 0.0)), scn.limits), dt, scn.limits)
+        rate_limit(r.v_mps, r.w_radps, *saturate(*cmds.get(r.id, (0.0, 0.0)), *vmax), dt, scn.limits)
         for r in state.robots
     ]
     pos = [(r.x_m, r.y_m) for r in state.robots]

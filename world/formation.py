@@ -33,11 +33,13 @@ def assign(cur: np.ndarray, tgt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     Returns:
         (rows, cols) index arrays, rows in increasing order.
     """
-    d2 = ((cur[:, None, :] - tgt[None, :, :]) ** 2).sum(axis=2)
+    dx = cur[:, None, 0] - tgt[None, :, 0]
+    dy = cur[:, None, 1] - tgt[None, :, 1]
+    d2 = dx * dx + dy * dy
     rows, cols = linear_sum_assignment(d2)
-    best = d2[rows, cols].sum()
+    best = math.fsum(d2[rows, cols].tolist())  # exactly rounded, whatever the order (docs/NUMERICS.md)
     r2, c2 = linear_sum_assignment(d2 + TIE_WEIGHT * d2 * d2)
-    if d2[r2, c2].sum() <= best + 1e-9:
+    if math.fsum(d2[r2, c2].tolist()) <= best + 1e-9:
         return r2, c2
     return rows, cols
 

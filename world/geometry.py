@@ -132,7 +132,7 @@ def _ray_circles(
     fx = ox - circles[:, 0]
     fy = oy - circles[:, 1]
     b = fx * dx + fy * dy
-    c = fx * fx + fy * fy - circles[:, 2] ** 2
+    c = fx * fx + fy * fy - circles[:, 2] * circles[:, 2]
     t = -b - np.sqrt(b * b - c)  # nan when the line misses the circle
     hit, inside = t >= 0.0, c < 0.0
     if mask is not None:
@@ -220,6 +220,11 @@ def ray_cast(
     )
 
 
+def _norm(dx: np.ndarray, dy: np.ndarray) -> np.ndarray:
+    """Element-wise sqrt(dx^2 + dy^2) with IEEE-exact operations (np.hypot is not in the contract)."""
+    return np.sqrt(dx * dx + dy * dy)
+
+
 def clearances(points: np.ndarray, obstacles: ObstacleSet) -> np.ndarray:
     """Distance from each point to the nearest obstacle surface, vectorised.
 
@@ -235,12 +240,12 @@ def clearances(points: np.ndarray, obstacles: ObstacleSet) -> np.ndarray:
     best = np.full(len(points), np.inf)
     c = obstacles.circles
     if len(c):
-        best = np.minimum(best, (np.hypot(px - c[:, 0], py - c[:, 1]) - c[:, 2]).min(axis=1))
+        best = np.minimum(best, (_norm(px - c[:, 0], py - c[:, 1]) - c[:, 2]).min(axis=1))
     b = obstacles.boxes
     if len(b):
         qx = np.maximum(b[:, 0] - px, px - b[:, 2])
         qy = np.maximum(b[:, 1] - py, py - b[:, 3])
-        d = np.hypot(np.maximum(qx, 0.0), np.maximum(qy, 0.0)) + np.minimum(np.maximum(qx, qy), 0.0)
+        d = _norm(np.maximum(qx, 0.0), np.maximum(qy, 0.0)) + np.minimum(np.maximum(qx, qy), 0.0)
         best = np.minimum(best, d.min(axis=1))
     s = obstacles.segments
     if len(s):
@@ -249,7 +254,7 @@ def clearances(points: np.ndarray, obstacles: ObstacleSet) -> np.ndarray:
         wx, wy = px - s[:, 0], py - s[:, 1]
         with np.errstate(divide="ignore", invalid="ignore"):
             u = np.clip(np.where(len2 > 0.0, (wx * ex + wy * ey) / len2, 0.0), 0.0, 1.0)
-        best = np.minimum(best, np.hypot(wx - u * ex, wy - u * ey).min(axis=1))
+        best = np.minimum(best, _norm(wx - u * ex, wy - u * ey).min(axis=1))
     return best
 
 

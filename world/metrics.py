@@ -6,10 +6,12 @@ import math
 
 import msgspec
 
+from fleetmath import trig
+
 
 def slot_point(xl: float, yl: float, thl: float, fwd_m: float, left_m: float) -> tuple[float, float]:
     """World position of a leader-frame slot offset (forward, left) [m]."""
-    c, s = math.cos(thl), math.sin(thl)
+    c, s = trig.cos(thl), trig.sin(thl)
     return xl + c * fwd_m - s * left_m, yl + s * fwd_m + c * left_m
 
 
@@ -25,8 +27,8 @@ def slot_error_m(
         offset_m: the follower's offset point distance L [m].
     """
     px, py = slot_point(*leader, *slot)
-    hx = follower[0] + offset_m * math.cos(follower[2])
-    hy = follower[1] + offset_m * math.sin(follower[2])
+    hx = follower[0] + offset_m * trig.cos(follower[2])
+    hy = follower[1] + offset_m * trig.sin(follower[2])
     return math.hypot(px - hx, py - hy)
 
 

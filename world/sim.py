@@ -16,10 +16,11 @@ import math
 import msgspec
 import numpy as np
 
+from fleetmath.drive import rate_limit, saturate
 from schemas.config import Scenario
 from world.geometry import ObstacleSet, Shape, clearance_near, near_shapes, shape_clearance, wrap_angle
-from world.kinematics import rate_limit, saturate, unicycle_step
-from world.sonar import N_SONAR, cast_sonar, finish_ranges, noise_rng
+from world.kinematics import unicycle_step
+from world.sonar import cast_sonar, finish_ranges, gaussian_noise, noise_rng
 
 __all__ = ["ObstacleSet", "RobotState", "WorldState", "initial_state", "obstacles_of", "sense", "world_step"]
 
@@ -123,7 +124,7 @@ def _resolve(
     n = len(paths)
     steps = max((len(p) for p in paths), default=1) - 1
     idx, blocked = [0] * n, [False] * n
-    lim2 = (2.0 * radius) ** 2
+    lim2 = (2.0 * radius) * (2.0 * radius)
     for k in range(1, steps + 1):
         for i in range(n):
             if blocked[i] or len(paths[i]) == 1:
@@ -134,7 +135,7 @@ def _resolve(
                 if hit:
                     break
                 xj, yj = paths[j][idx[j]]
-                hit = (xi - xj) ** 2 + (yi - yj) ** 2 < lim2
+                hit = (xi - xj) * (xi - xj) + (yi - yj) * (yi - yj) < lim2
             if hit:
                 blocked[i] = True
             else:
@@ -144,7 +145,7 @@ def _resolve(
 
 def _limited(r: RobotState, cmd: tuple[float, float], scn: Scenario) -> tuple[float, float]:
     """Command -> saturation -> rate limit from the last executed (v, w)."""
-    v, w = saturate(float(cmd[0]), float(cmd[1]), scn.limits)
+    v, w = saturate(float(cmd[0]), float(cmd[1]), scn.limits.v_max_mps, scn.limits.w_max_radps)
     return rate_limit(r.v_mps, r.w_radps, v, w, scn.dt_s, scn.limits)
 
 
@@ -257,5 +258,5 @@ def sense(state: WorldState, scn: Scenario, obstacles: ObstacleSet, seed: int) -
     noise = None
     if scn.sonar.noise_std_m > 0.0:
         std = scn.sonar.noise_std_m
-        noise = np.stack([noise_rng(seed, i, state.tick).normal(0.0, std, N_SONAR) for i in range(n)])
+        noise = np.stack([gaussian_noise(noise_rng(seed, i, state.tick), std) for i in range(n)])
     return tuple(tuple(row) for row in finish_ranges(raw, scn.sonar, noise).tolist())

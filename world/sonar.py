@@ -8,13 +8,16 @@ Optional Gaussian noise comes from a generator keyed by (seed, robot, tick).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
+from fleetmath import trig
 from schemas.config import SonarParams
 from schemas.pioneer import P3DX_SONAR
 from world.geometry import ObstacleSet, ray_cast_xy
 
-__all__ = ["N_SONAR", "P3DX_SONAR", "cast_sonar", "finish_ranges", "noise_rng", "sonar_ranges"]
+__all__ = ["N_SONAR", "P3DX_SONAR", "cast_sonar", "finish_ranges", "gaussian_noise", "noise_rng", "sonar_ranges"]
 
 
 
@@ -28,8 +31,9 @@ N_SONAR = len(P3DX_SONAR)
 _SX = _ro(np.array([s[0] for s in P3DX_SONAR]))
 _SY = _ro(np.array([s[1] for s in P3DX_SONAR]))
 _SA = _ro(np.array([s[2] for s in P3DX_SONAR]))
-_ROT = _ro(np.block([[_SX, _SY, np.cos(_SA), np.sin(_SA)], [-_SY, _SX, -np.sin(_SA), np.cos(_SA)]]))
-"""(cos th, sin th) @ _ROT = rotated transducer offsets x, y and axis directions x, y (4 x 16)."""
+_CA = _ro(np.array([trig.cos(s[2]) for s in P3DX_SONAR]))
+_SNA = _ro(np.array([trig.sin(s[2]) for s in P3DX_SONAR]))
+"""Transducer axis directions in the robot frame (scalar ``math``: the numeric contract)."""
 
 
 def noise_rng(seed: int, robot_index: int, tick: int) -> np.random.Generator:
@@ -44,6 +48,30 @@ def noise_rng(seed: int, robot_index: int, tick: int) -> np.random.Generator:
         ``np.random.default_rng([seed, robot_index, tick])``.
     """
     return np.random.default_rng([seed, robot_index, tick])
+
+
+def gaussian_noise(rng: np.random.Generator, std_m: float, n: int = N_SONAR) -> np.ndarray:
+    """``n`` normal deviates of standard deviation ``std_m`` [m], the same bits on every machine.
+
+    Box-Muller on ``rng.random`` uniforms (exact: 53 random bits each), with ``fleetmath.trig``'s
+    log, sin and cos. ``Generator.normal`` is not used: its ziggurat calls the platform libm's
+    exp and log1p on the rare slow path (docs/NUMERICS.md).
+
+    Args:
+        rng: the generator of one robot and tick (:func:`noise_rng`).
+        std_m: standard deviation [m] (>= 0).
+        n: how many deviates.
+
+    Returns:
+        (n,) deviates [m].
+    """
+    u = rng.random(2 * ((n + 1) // 2)).tolist()
+    out: list[float] = []
+    for u1, u2 in zip(u[0::2], u[1::2], strict=True):
+        r = std_m * math.sqrt(-2.0 * trig.log(1.0 - u1))  # 1 - u1 in (0, 1]: log is finite
+        s, c = trig.sincos(2.0 * math.pi * u2)
+        out += (r * c, r * s)
+    return np.array(out[:n])
 
 
 def cast_sonar(
@@ -67,12 +95,15 @@ def cast_sonar(
     Returns:
         (N, 16) distances from each transducer [m]; inf when there is no echo.
     """
-    x, y, th = poses[:, 0:1], poses[:, 1:2], poses[:, 2:3]
-    a = np.concatenate((np.cos(th), np.sin(th)), axis=1) @ _ROT  # (N, 64): rotated layout
-    ox = (x + a[:, :N_SONAR]).reshape(-1, 1)
-    oy = (y + a[:, N_SONAR : 2 * N_SONAR]).reshape(-1, 1)
-    dx = a[:, 2 * N_SONAR : 3 * N_SONAR].reshape(-1, 1)
-    dy = a[:, 3 * N_SONAR :].reshape(-1, 1)
+    x, y = poses[:, 0:1], poses[:, 1:2]
+    # Rotate the layout element by element (no BLAS product: docs/NUMERICS.md); cos and sin of
+    # each heading are scalar math calls.
+    c = np.array([[trig.cos(t)] for t in poses[:, 2].tolist()]).reshape(-1, 1)
+    s = np.array([[trig.sin(t)] for t in poses[:, 2].tolist()]).reshape(-1, 1)
+    ox = (x + (c * _SX - s * _SY)).reshape(-1, 1)
+    oy = (y + (s * _SX + c * _SY)).reshape(-1, 1)
+    dx = (c * _CA - s * _SNA).reshape(-1, 1)
+    dy = (s * _CA + c * _SNA).reshape(-1, 1)
     circles = mask = None
     if len(bodies):
         circles = np.empty((len(bodies), 3))
@@ -130,5 +161,5 @@ def sonar_ranges(
     raw = cast_sonar(poses, obstacles, bodies, robot_radius_m, np.array([-1]), params.max_range_m)
     noise = None
     if params.noise_std_m > 0.0 and rng is not None:
-        noise = rng.normal(0.0, params.noise_std_m, N_SONAR)
+        noise = gaussian_noise(rng, params.noise_std_m)
     return tuple(finish_ranges(raw[0], params, noise).tolist())

@@ -13,6 +13,7 @@ resynchronised and counted by the link, anything else ends the session as a lost
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 from collections.abc import Callable
@@ -40,7 +41,7 @@ class Backoff:
 
     def delay(self, attempt: int) -> float:
         """Delay before retry number ``attempt`` (1-based)."""
-        return min(self.max_s, self.first_s * 2.0 ** max(0, attempt - 1))
+        return min(self.max_s, math.ldexp(self.first_s, max(0, attempt - 1)))
 
 
 class RobotLink:

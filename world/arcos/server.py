@@ -15,6 +15,7 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 
+from fleetmath import trig
 from world.arcos.packet import ArcosError, PacketReader
 from world.arcos.session import NO_ECHO_MM, ServerSession
 from world.arcos.sip import wrap_pi
@@ -52,8 +53,8 @@ class DiffDriveModel:
         w = max(-self.w_max, min(self.w_max, w))
         self.v = self._ramp(self.v, v, lim["accel"], lim["decel"], dt)
         self.w = self._ramp(self.w, w, lim["rot_accel"], lim["rot_decel"], dt)
-        self.x += self.v * math.cos(self.th) * dt
-        self.y += self.v * math.sin(self.th) * dt
+        self.x += self.v * trig.cos(self.th) * dt
+        self.y += self.v * trig.sin(self.th) * dt
         self.th = wrap_pi(self.th + self.w * dt)
         return self.x, self.y, self.th, False, [NO_ECHO_MM] * 16
 
@@ -148,7 +149,7 @@ class ArcosServer:
         s.halt_pending = False
         x, y, th, stalled, sonar = self.step(s.cmd_v, s.cmd_w, self.cycle_s)
         x0, y0, th0 = s.true_pose or (x, y, th)
-        v = ((x - x0) * math.cos(th0) + (y - y0) * math.sin(th0)) / self.cycle_s
+        v = ((x - x0) * trig.cos(th0) + (y - y0) * trig.sin(th0)) / self.cycle_s
         w = wrap_pi(th - th0) / self.cycle_s
         s.observe((x, y, th), v, w)
         if s.streaming:

@@ -13,6 +13,7 @@ import struct
 from collections.abc import Callable, Sequence
 from typing import ClassVar
 
+from fleetmath import trig
 from world.arcos import packet as P
 from world.arcos.packet import ArcosError, decode_int_arg, decode_vel2, encode_packet
 from world.arcos.sip import ANGLE_CONV_RAD, DIFF_CONV, DIST_CONV_MM, Sip, encode_sip, wrap_pi
@@ -186,7 +187,7 @@ class ServerSession:
         zero = (0.0, 0.0, 0.0)
         (x, y, th), (x0, y0, th0) = self.true_pose or zero, self.origin or self.true_pose or zero
         dx, dy = x - x0, y - y0
-        c, s = math.cos(th0), math.sin(th0)
+        c, s = trig.cos(th0), trig.sin(th0)
         return c * dx + s * dy, -s * dx + c * dy, wrap_pi(th - th0)
 
     def _heading_raw(self, th: float) -> int:

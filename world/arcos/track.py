@@ -21,6 +21,7 @@ from collections.abc import Sequence
 
 import msgspec
 
+from fleetmath import trig
 from schemas.config import SonarParams
 from world.arcos.session import NO_ECHO_MM
 from world.arcos.sip import Sip, wrap_pi
@@ -77,7 +78,7 @@ def compose(anchor_world: Pose3, anchor_odom: Pose3, odom: Pose3) -> Pose3:
     ax, ay, ath = anchor_odom
     ox, oy, oth = odom
     rot = wth - ath
-    c, s = math.cos(rot), math.sin(rot)
+    c, s = trig.cos(rot), trig.sin(rot)
     dx, dy = ox - ax, oy - ay
     return wx + c * dx - s * dy, wy + s * dx + c * dy, wrap_pi(wth + oth - ath)
 
