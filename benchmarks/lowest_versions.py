@@ -18,9 +18,10 @@ import tempfile
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-LOWEST = ["numpy==1.26.0", "msgspec==0.18.0", "mcap==1.2.1", "scipy==1.11.0", "eclipse-zenoh==1.0.0",
+LOWEST = ["numpy==1.26.0", "msgspec==0.18.0", "mcap==1.2.1", "scipy==1.11.1", "eclipse-zenoh==1.0.0",
           "matplotlib==3.8.0", "pyserial==3.5", "tqdm==4.66.0"]
-"""The lower bound of every runtime dependency in pyproject.toml."""
+"""The lower bound of every runtime dependency in pyproject.toml (scipy 1.11.0 is yanked; mcap 1.2.0 was never
+released, so 1.2.1 and 1.11.1 are the lowest installable)."""
 
 FLOATS = """
 import hashlib, json, random, sys

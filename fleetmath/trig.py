@@ -11,7 +11,8 @@ The algorithms are the classic fdlibm ones (Cody-Waite reduction by pi/2 in thre
 even minimax kernels on [-pi/4, pi/4], atan by range reduction to four breakpoints, log by
 ``f - f^2/2 + s R(s^2)``); errors are below 1 ulp on the ranges the project uses (tested against
 the platform libm in ``tests/test_trig.py``). Arguments beyond |x| = 2^19 pi/2 lose accuracy but
-stay deterministic.
+stay deterministic; beyond 2^51 pi/2 the reduction is meaningless (but
+still deterministic). Angles here are wrapped headings and sums of a few of them.
 """
 
 from __future__ import annotations
@@ -28,6 +29,8 @@ _PIO2_HI = 1.57079632679489655800e00
 _PIO2_LO = 6.12323399573676603587e-17
 _PI = 3.14159265358979311600e00
 _PI_LO = 1.2246467991473532e-16
+_PIO4 = 0.7853981633974483
+_ROUNDER = 6755399441055744.0  # 1.5 * 2^52
 
 _S1, _S2, _S3 = -1.66666666666666324348e-01, 8.33333333332248946124e-03, -1.98412698298579493134e-04
 _S4, _S5, _S6 = 2.75573137070700676789e-06, -2.50507602534068634195e-08, 1.58969099521155010221e-10
@@ -49,11 +52,19 @@ _LG = (6.666666666666735130e-01, 3.999999999940941908e-01, 2.857142874366239149e
 _SQRT2 = 1.4142135623730951
 
 
+def _reduce(x: float) -> tuple[float, float]:
+    """(n mod 4, r) with x = n pi/2 + r, |r| <= pi/4 (about); n mod 4 as a float in {0, 1, 2, 3}.
+
+    n = x 2/pi rounded to nearest with the 1.5 * 2^52 trick (exact for |x 2/pi| < 2^51).
+    """
+    fn = (x * _INV_PIO2 + _ROUNDER) - _ROUNDER
+    return fn % 4.0, ((x - fn * _PIO2_1) - fn * _PIO2_2) - fn * _PIO2_3
+
+
 def _ksin(x: float) -> float:
     """sin(x) for |x| <= pi/4."""
     z = x * x
-    r = _S2 + z * (_S3 + z * (_S4 + z * (_S5 + z * _S6)))
-    return x + z * x * (_S1 + z * r)
+    return x + z * x * (_S1 + z * (_S2 + z * (_S3 + z * (_S4 + z * (_S5 + z * _S6)))))
 
 
 def _kcos(x: float) -> float:
@@ -65,39 +76,49 @@ def _kcos(x: float) -> float:
     return w + (((1.0 - w) - hz) + z * r)
 
 
-def _reduce(x: float) -> tuple[int, float]:
-    """(n mod 4, r) with x = n pi/2 + r, |r| <= pi/4 (about)."""
-    if -0.7853981633974483 <= x <= 0.7853981633974483:
-        return 0, x
-    n = round(x * _INV_PIO2)
-    fn = float(n)
-    r = ((x - fn * _PIO2_1) - fn * _PIO2_2) - fn * _PIO2_3
-    return n & 3, r
-
-
 def sincos(x: float) -> tuple[float, float]:
     """(sin x, cos x) of an angle [rad], with one shared argument reduction."""
+    if -_PIO4 <= x <= _PIO4:
+        return _ksin(x), _kcos(x)
     if not math.isfinite(x):
         return math.nan, math.nan
     q, r = _reduce(x)
     s, c = _ksin(r), _kcos(r)
-    if q == 0:
+    if q == 0.0:
         return s, c
-    if q == 1:
+    if q == 1.0:
         return c, -s
-    if q == 2:
+    if q == 2.0:
         return -s, -c
     return -c, s
 
 
 def sin(x: float) -> float:
     """sin of an angle [rad]."""
-    return sincos(x)[0]
+    if -_PIO4 <= x <= _PIO4:
+        return _ksin(x)
+    if not math.isfinite(x):
+        return math.nan
+    q, r = _reduce(x)
+    if q == 0.0:
+        return _ksin(r)
+    if q == 1.0:
+        return _kcos(r)
+    return -_ksin(r) if q == 2.0 else -_kcos(r)
 
 
 def cos(x: float) -> float:
     """cos of an angle [rad]."""
-    return sincos(x)[1]
+    if -_PIO4 <= x <= _PIO4:
+        return _kcos(x)
+    if not math.isfinite(x):
+        return math.nan
+    q, r = _reduce(x)
+    if q == 0.0:
+        return _kcos(r)
+    if q == 1.0:
+        return -_ksin(r)
+    return -_kcos(r) if q == 2.0 else _ksin(r)
 
 
 def atan(x: float) -> float:

@@ -8,6 +8,7 @@ the wrong type on a key fails to decode.
 from __future__ import annotations
 
 import copy
+import inspect
 from typing import Any, TypeVar
 
 import msgspec
@@ -59,7 +60,8 @@ def _inline(node: Any, defs: dict[str, Any]) -> Any:
         if "$ref" in node:
             name = node["$ref"].rsplit("/", 1)[-1]
             return _inline(copy.deepcopy(defs[name]), defs)
-        return {k: _inline(v, defs) for k, v in node.items()}
+        return {k: inspect.cleandoc(v) if k == "description" and isinstance(v, str) else _inline(v, defs)
+                for k, v in node.items()}
     if isinstance(node, list):
         return [_inline(v, defs) for v in node]
     return node
@@ -70,6 +72,8 @@ def json_schema(typ: type) -> dict[str, Any]:
 
     Foxglove's schema parser wants every object to carry ``properties`` and takes neither
     ``$ref`` nor ``anyOf``; messages are designed without Optional fields for that reason.
+    Descriptions are dedented here (msgspec < 0.19 keeps the docstring's indentation), so every
+    allowed msgspec version writes the same schema bytes into a log.
     """
     raw = msgspec.json.schema(typ)
     defs = raw.pop("$defs", {})
