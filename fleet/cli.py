@@ -13,7 +13,7 @@ from pathlib import Path
 import msgspec
 
 from fleet.bus import DEFAULT_ENDPOINT, BusOptions, StopFlag
-from schemas.errors import FleetError
+from schemas.errors import EXIT_FAILED, EXIT_INTERRUPTED, FleetError
 
 EPILOG = "Every process listens on or connects to loopback unless told otherwise."
 
@@ -113,8 +113,8 @@ def cmd_up(a: argparse.Namespace) -> int:
     print(f"summary: {out / 'summary.json'}" + (f"  plot: {s['plot']}" if s.get("plot") else "")
           + (f"  log: {s['log']}" if s.get("log") else ""))
     if s.get("interrupted"):
-        return 130
-    return 0 if ok else 2
+        return EXIT_INTERRUPTED
+    return 0 if ok else EXIT_FAILED
 
 
 def cmd_world(a: argparse.Namespace) -> int:

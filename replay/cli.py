@@ -6,10 +6,10 @@ import argparse
 import json
 from pathlib import Path
 
-from schemas.errors import FleetError
+from schemas.errors import EXIT_FAILED, FleetError
 
-DIVERGED = 2
-LOSSY = 3
+DIVERGED = EXIT_FAILED
+LOSSY = EXIT_FAILED
 
 
 def cmd_info(a: argparse.Namespace) -> int:
@@ -39,7 +39,7 @@ def cmd_info(a: argparse.Namespace) -> int:
 
 
 def cmd_check(a: argparse.Namespace) -> int:
-    """Replay every agent on the recorded inputs; one line; exit 0 identical, 2 diverged."""
+    """Replay every agent on the recorded inputs; one line; exit 0 identical, 3 diverged."""
     from replay.check import check_log
     from replay.mcapio import read_summary
     from replay.progress import bar

@@ -15,3 +15,16 @@ class SchemaMismatch(FleetError):
 
 class ReplayDivergence(FleetError):
     """A replayed output differs from the recorded one."""
+
+
+EXIT_OK = 0
+"""The command did what was asked: the run succeeded, the logs are identical, nothing was lost."""
+EXIT_ERROR = 1
+"""An error: bad input, an unreadable or unwritable file, a process or a peer that failed."""
+EXIT_USAGE = 2
+"""The command line itself is wrong (argparse's own code)."""
+EXIT_FAILED = 3
+"""The command ran and the answer is no: the run failed (goal not reached or a collision), a
+replay diverged, a log failed validation or lost messages in recovery."""
+EXIT_INTERRUPTED = 130
+"""Ctrl-C (SIGINT) or SIGTERM, at any point."""

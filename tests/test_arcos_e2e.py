@@ -158,7 +158,7 @@ def test_fleet_up_on_pioneer_sim_survives_a_dropped_link(tmp_path: Path, procs: 
     proc = run_fleet("up", LINE, "--backend", "arcos", *robots, "--duration", "6", "--out", str(tmp_path),
                      "--no-plot", timeout=55)
     s = json.loads((tmp_path / "summary.json").read_text())
-    assert proc.returncode == 2  # 6 s is too short for the goal: a clean, reported failure
+    assert proc.returncode == 3  # 6 s is too short for the goal: a clean, reported failure
     assert all(rc == 0 for rc in s["exit_codes"].values()) and s["ticks"] == 61
     r0 = s["links"]["r0"]
     assert r0["sessions"] == 2 and r0["reconnects"] == 1 and s["links"]["r1"]["reconnects"] == 0

@@ -129,7 +129,7 @@ def test_realtime_clock_runs_at_10_hz(tmp_path: Path) -> None:
                      "--duration", "4", "--no-plot", timeout=120)
     wall = time.monotonic() - t0
     s = json.loads((tmp_path / "summary.json").read_text())
-    assert proc.returncode == 2  # 4 s is too short to reach the goal: a clean, reported failure
+    assert proc.returncode == 3  # 4 s is too short to reach the goal: a clean, reported failure
     assert s["clock"] == "realtime" and s["ticks"] == 41
     assert s["loop_wall_s"] >= 3.9 and wall >= 4.0
     assert s["collisions"] == 0

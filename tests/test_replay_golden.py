@@ -74,7 +74,7 @@ def tick0_inputs(path: Path, robot_id: str) -> TickInputs:
 def test_changed_gain_names_first_divergence() -> None:
     path = golden_path("two_robot_line")
     proc = run_fleet("replay", "check", str(path), "--set", "follower.k1_ps=1.2")
-    assert proc.returncode == 2, proc.stdout + proc.stderr
+    assert proc.returncode == 3, proc.stdout + proc.stderr
     lines = proc.stdout.strip().splitlines()
     assert len(lines) == 1
     recorded = next(decode_as(m.data, Command) for m in read_log(path, [f"{NS}/robot/r1/cmd"]))
@@ -90,7 +90,7 @@ def test_changed_gain_names_first_divergence() -> None:
 def test_leader_speed_change_diverges_on_the_leader_and_default_value_does_not() -> None:
     path = str(golden_path("two_robot_line"))
     changed = run_fleet("replay", "check", path, "--set", "leader.cruise_mps=0.3")
-    assert changed.returncode == 2
+    assert changed.returncode == 3
     assert ", robot r0, channel cmd " in changed.stdout
     same = run_fleet("replay", "check", path, "--set", "leader.cruise_mps=0.4", "--set", "follower.k1_ps=1")
     assert same.returncode == 0, same.stdout + same.stderr
@@ -131,7 +131,7 @@ def test_parallel_check_reports_what_one_process_reports() -> None:
         assert ok.returncode == 0, ok.stdout + ok.stderr
         assert "968 outputs compared" in ok.stdout
         bad = run_fleet("replay", "check", path, "--jobs", jobs, "--set", "follower.k2_ps=1.5")
-        assert bad.returncode == 2
+        assert bad.returncode == 3
         lines.append(bad.stdout)
     assert lines[0] == lines[1]
     assert "robot r1, channel cmd" in lines[0]

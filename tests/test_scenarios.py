@@ -112,7 +112,7 @@ def test_cbf_filter_is_what_saves_the_follower(fleet_run: Runner, tmp_path: Path
     paper = json.loads((out / "summary.json").read_text())
     print(f"\nshell_post  default: collisions {s['collisions']}, min clearance {s['min_clearance_m']} m; "
           f"paper (cbf = false): collisions {paper['collisions']}, min clearance {paper['min_clearance_m']} m")
-    assert proc.returncode == 2  # fleet up: a collision is a failed run
+    assert proc.returncode == 3  # fleet up: a collision is a failed run
     assert paper["collisions"] >= 1
     assert paper["min_clearance_m"] < 0.01
 
@@ -275,7 +275,7 @@ def test_stall_recovery_in_a_fleet_run(tmp_path: Path) -> None:
     out = tmp_path / "run"
     proc = run_fleet("up", str(scn), "--out", str(out))
     summary = json.loads((out / "summary.json").read_text())
-    assert proc.returncode == 2  # a stall is a contact
+    assert proc.returncode == 3  # a stall is a contact
     assert summary["success"] is True
     assert summary["collisions"] >= 1
     poses, _, states, _, _ = _log(out / "run.mcap")
