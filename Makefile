@@ -14,7 +14,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/fleet up scenarios/diamond.toml --out runs/diamond
+	$(BIN)/fleet up scenarios/diamond.toml
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q

@@ -23,7 +23,10 @@ def get_config(session, ns: str, robot_id: str, timeout_s: float, stop: StopFlag
     """
     deadline = time.monotonic() + timeout_s
     while not stop and time.monotonic() < deadline:
-        data = fetch(session, keys.config_key(ns, robot_id), timeout_s=1.0)
+        try:
+            data = fetch(session, keys.config_key(ns, robot_id), timeout_s=1.0)
+        except FleetError as exc:  # the world answered, and refused (an unknown robot id)
+            raise FleetError(f"agent {robot_id}: the world refused: {exc}") from None
         if data is not None:
             try:
                 return decode_as(data, AgentConfig)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import logging
+import re
 import signal
 import socket
 import threading
@@ -29,6 +30,9 @@ from schemas.messages import Stamped
 log = logging.getLogger("fleet.bus")
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+CONNECT_TIMEOUT_MS = 2000
+"""How long a client or peer tries to reach its endpoints before it gives up [ms]."""
+_RUST_PATH = re.compile(r"\s+at\s+\S+\.rs:\d+\.?")
 
 
 @dataclass(frozen=True)
@@ -62,11 +66,23 @@ def make_config(opts: BusOptions) -> zenoh.Config:
         conf.insert_json5("listen/endpoints", json.dumps(list(opts.listen)))
         conf.insert_json5("connect/endpoints", json.dumps(list(opts.connect)))
         if opts.mode != "router":
-            # A client or peer that cannot reach its endpoint fails fast instead of waiting.
-            conf.insert_json5("connect/timeout_ms", "10000")
+            # A client or peer that cannot reach its endpoint fails fast (2 s) instead of waiting.
+            conf.insert_json5("connect/timeout_ms", str(CONNECT_TIMEOUT_MS))
     except (zenoh.ZError, OSError, ValueError) as exc:
         raise FleetError(f"bad zenoh configuration: {exc}") from None
     return conf
+
+
+def describe_open_error(opts: BusOptions, exc: Exception) -> str:
+    """One line for a session that zenoh refused to open, naming the endpoint, without Rust paths."""
+    text = _RUST_PATH.sub("", str(exc)).strip()
+    if opts.listen and ("address already in use" in text.lower() or "can not create a new" in text.lower()
+                        or "bind" in text.lower()):
+        return f"cannot listen on {', '.join(opts.listen)}: the port is in use (another fleet?): {text}"
+    if opts.connect and not opts.listen:
+        return (f"cannot reach {', '.join(opts.connect)} within {CONNECT_TIMEOUT_MS / 1000:.0f} s: is a world "
+                f"(fleet up, fleet world) or a router running there? ({text})")
+    return f"cannot open zenoh session ({opts.mode} on {', '.join(opts.listen or opts.connect)}): {text}"
 
 
 @contextmanager
@@ -79,8 +95,7 @@ def open_session(opts: BusOptions) -> Iterator[zenoh.Session]:
     try:
         session = zenoh.open(make_config(opts))
     except zenoh.ZError as exc:
-        where = ", ".join(opts.listen or opts.connect)
-        raise FleetError(f"cannot open zenoh session ({opts.mode} on {where}): {exc}") from None
+        raise FleetError(describe_open_error(opts, exc)) from None
     with session:
         yield session
 
@@ -231,7 +246,11 @@ class Server:
         self._q = session.declare_queryable(key_expr, self._queue.put)
 
     def serve(self, answer: Any) -> int:
-        """Answer every pending query with ``answer(key) -> bytes | None``; returns how many."""
+        """Answer every pending query with ``answer(key) -> bytes | str | None``; returns how many.
+
+        Bytes are the reply; a string is an error reply with that text; None an error saying
+        nothing is known for the key.
+        """
         n = 0
         while True:
             try:
@@ -240,8 +259,8 @@ class Server:
                 return n
             key = str(query.key_expr)
             data = answer(key)
-            if data is None:
-                query.reply_err(f"nothing known for {key}")
+            if data is None or isinstance(data, str):
+                query.reply_err(data or f"nothing known for {key}")
             else:
                 query.reply(key, data)
             query.drop()
@@ -253,8 +272,17 @@ class Server:
 
 
 def fetch(session: zenoh.Session, key: str, timeout_s: float) -> bytes | None:
-    """Ask a queryable for ``key``; the first good answer's bytes, or None."""
+    """Ask a queryable for ``key``; the first good answer's bytes, or None.
+
+    Raises:
+        FleetError: the queryable answered with an error (its text is the message).
+    """
+    error = None
     for reply in session.get(key, timeout=timeout_s):
         if reply.ok is not None:
             return reply.ok.payload.to_bytes()
+        if reply.err is not None:
+            error = reply.err.payload.to_string()
+    if error is not None:
+        raise FleetError(error)
     return None

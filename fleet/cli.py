@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
+import os
 import platform
 import sys
 from importlib import metadata
@@ -13,7 +15,7 @@ from pathlib import Path
 import msgspec
 
 from fleet.bus import DEFAULT_ENDPOINT, BusOptions, StopFlag
-from schemas.errors import EXIT_FAILED, EXIT_INTERRUPTED, FleetError
+from schemas.errors import EXIT_BROKEN_PIPE, EXIT_ERROR, EXIT_FAILED, EXIT_INTERRUPTED, FleetError
 
 EPILOG = "Every process listens on or connects to loopback unless told otherwise."
 
@@ -60,11 +62,35 @@ def _ns(ns: str) -> str:
         raise FleetError(str(exc)) from None
 
 
+def _positive(text: str) -> float:
+    """argparse type: a finite number > 0."""
+    try:
+        x = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not math.isfinite(x) or x <= 0.0:
+        raise argparse.ArgumentTypeError(f"must be a number > 0, not {text}")
+    return x
+
+
+def _seed(text: str) -> int:
+    """argparse type: an integer >= 0."""
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if n < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, not {n}")
+    return n
+
+
 def _backend_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--backend", choices=("sim", "arcos"), default="sim",
                    help="sim: simulated Pioneers; arcos: P3-DX robots or MobileSim over ARCOS (default: %(default)s)")
     p.add_argument("--robot", action="append", default=[], metavar="ID=URL",
                    help="arcos: where robot ID is, once per robot: tcp://HOST:PORT or serial:///dev/DEVICE[?baud=N]")
+    p.add_argument("--link-timeout", type=_positive, default=20.0, metavar="S",
+                   help="arcos: wait this long for every robot's first ARCOS session (default: %(default)s)")
 
 
 def _robot_specs(a: argparse.Namespace, scn: object) -> tuple[str, ...]:
@@ -93,28 +119,54 @@ def _clock(a: argparse.Namespace, scn: object) -> str:
     return a.clock or scn.clock  # type: ignore[attr-defined]
 
 
+def _verdict(s: dict) -> str:
+    """SUCCESS / FAILED (why) / INTERRUPTED, for the one-line result."""
+    if s.get("interrupted"):
+        return "INTERRUPTED"
+    if s["success"] and s["collisions"] == 0:
+        return "success"
+    why = []
+    if not s["success"]:
+        gd = s.get("goal_distance_m")
+        why.append(f"goal not reached ({s.get('end_reason')}; leader {gd} m from the goal)"
+                   if s.get("end_reason") == "duration" else f"goal not reached ({s.get('end_reason')})")
+    if s["collisions"]:
+        why.append(f"{s['collisions']} collision(s)")
+    return "FAILED: " + ", ".join(why)
+
+
 def cmd_up(a: argparse.Namespace) -> int:
-    from fleet.launch import up
+    from fleet.launch import Launch, up
+    from fleet.rundir import claim, default_out, point_latest
     from schemas.config import load_scenario
 
     scn = load_scenario(a.scenario)
     robots = _robot_specs(a, scn)
-    out = Path(a.out or f"runs/{scn.name}")
+    clock, ns = _clock(a, scn), _ns(a.ns)
+    out = Path(a.out) if a.out else default_out(scn.name)
+    lock = claim(out, a.force)
+    if not a.out:
+        point_latest(out)
     extra = ["--duration", str(a.duration)] if a.duration else []
     if robots:
-        extra += ["--backend", "arcos", *(x for spec in robots for x in ("--robot", spec))]
-    s = up(a.scenario, scn, out, _clock(a, scn), scn.seed if a.seed is None else a.seed,
-           a.listen, a.connect, _ns(a.ns), not a.no_record, not a.no_plot, StopFlag(), extra)
-    ok = s["success"] and s["collisions"] == 0
-    verdict = "INTERRUPTED" if s.get("interrupted") else ("success" if s["success"] else "FAILED")
-    print(f"{scn.name}: {verdict} in {s['sim_s']} s sim ({s['wall_s']} s wall, "
+        extra += ["--backend", "arcos", "--link-timeout", str(a.link_timeout),
+                  *(x for spec in robots for x in ("--robot", spec))]
+    lc = Launch(a.scenario, out, clock, scn.seed if a.seed is None else a.seed, ns, a.listen, a.connect,
+                not a.no_record, not a.no_plot, extra)
+    try:
+        s = up(scn, lc, StopFlag())
+    finally:
+        lock.release()
+    faults = s.get("faults_by_kind") or {}
+    print(f"{scn.name}: {_verdict(s)} in {s['sim_s']} s sim ({s['wall_s']} s wall, "
           f"{s['ticks']} ticks), collisions {s['collisions']}, min clearance {s['min_clearance_m']} m, "
-          f"formation RMS {s['formation_rms_m']} m, faults {s['faults']}")
+          f"formation RMS {s['formation_rms_m']} m (last 10 s; whole run {s.get('formation_rms_run_m')} m), "
+          f"faults {s['faults']}" + (f" ({', '.join(f'{k} {v}' for k, v in faults.items())})" if faults else ""))
     print(f"summary: {out / 'summary.json'}" + (f"  plot: {s['plot']}" if s.get("plot") else "")
           + (f"  log: {s['log']}" if s.get("log") else ""))
     if s.get("interrupted"):
         return EXIT_INTERRUPTED
-    return 0 if ok else EXIT_FAILED
+    return 0 if s["success"] and s["collisions"] == 0 else EXIT_FAILED
 
 
 def cmd_world(a: argparse.Namespace) -> int:
@@ -137,7 +189,7 @@ def cmd_world(a: argparse.Namespace) -> int:
         info.update(backend="arcos", robots=json.dumps(robots))
     opts = WorldOptions(clock=clock, seed=seed, wait_for=tuple(a.wait_for),
                         run_info=json.dumps(info, sort_keys=True).encode(), startup_timeout_s=a.startup_timeout,
-                        backend=a.backend, robots=robots, link_timeout_s=a.link_timeout)
+                        backend=a.backend, robots=robots, link_timeout_s=a.link_timeout, ready_file=a.ready_file)
     summary = run_world(scn, _bus(a), opts, StopFlag())
     text = json.dumps(summary, indent=2)
     if a.summary:
@@ -155,31 +207,37 @@ def cmd_agent(a: argparse.Namespace) -> int:
 
 
 def cmd_record(a: argparse.Namespace) -> int:
-    import os
-
     from replay.recorder import run_recorder
 
+    out = Path(a.out)
+    if out.exists() and not a.force:
+        raise FleetError(f"{out} exists: record into a new file, or --force to replace it")
     if a.nice:
         os.nice(a.nice)  # off the lockstep critical path: world and agents never wait for the recorder
-    n = run_recorder(Path(a.out), _bus(a), StopFlag())
+    n = run_recorder(out, _bus(a), StopFlag())
     print(f"recorded {n} messages to {a.out}")
     return 0
 
 
 def cmd_formation(a: argparse.Namespace) -> int:
     from agents.formations import FORMATIONS
-    from fleet.bus import Publishers, open_session
-    from schemas.keys import formation_request_key
-    from schemas.messages import FormationRequest
+    from fleet.operator import request_formation
+    from fleet.rundir import find_run
 
     if a.name not in FORMATIONS:
         raise FleetError(f"unknown formation {a.name!r}; expected one of {', '.join(sorted(FORMATIONS))}")
+    if a.out:
+        if a.connect:
+            raise FleetError("give --out (a fleet up directory) or --connect, not both")
+        run = find_run(Path(a.out))
+        a.connect, a.ns = str(run["endpoint"]), str(run["ns"])
     bus = _bus(a)
-    with open_session(bus) as session:
-        pubs = Publishers(session)
-        pubs.put(formation_request_key(bus.ns), FormationRequest(tick=-1, t_ns=-1, name=a.name))
-        pubs.close()
-    print(f"requested formation {a.name} on {bus.ns}")
+    accepted, text = request_formation(bus, a.name, a.timeout)
+    where = f"{bus.ns} at {bus.connect[0]}"
+    if not accepted:
+        print(f"fleet: formation {a.name} rejected by the world on {where}: {text}", file=sys.stderr)
+        return EXIT_FAILED
+    print(f"formation {a.name}: accepted by the world on {where} at {text}")
     return 0
 
 
@@ -201,45 +259,52 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="fleet", description="Run, record and replay a Pioneer 3 formation fleet.",
                                 epilog=EPILOG)
     p.add_argument("-v", "--verbose", action="store_true", help="log debug messages")
+    p.add_argument("--version", action="version", version=f"%(prog)s {versions()['pioneer-fleet']}")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     up = sub.add_parser("up", help="run a scenario: world, recorder and one process per robot", epilog=EPILOG)
     up.add_argument("scenario", help="scenario TOML file")
-    up.add_argument("--out", default="", metavar="DIR", help="output folder (default: runs/<scenario name>)")
+    up.add_argument("--out", default="", metavar="DIR",
+                    help="run directory (default: a new runs/<scenario>/<YYYYmmdd-HHMMSS>, linked as "
+                         "runs/<scenario>/latest); an existing one is refused without --force")
     up.add_argument("--clock", choices=("lockstep", "realtime"), default="", help="override the scenario's clock")
-    up.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
+    up.add_argument("--seed", type=_seed, default=None, help="override the scenario's seed (>= 0)")
     up.add_argument("--listen", default="", help="endpoint the world listens on (default: a free loopback port)")
     up.add_argument("--connect", default="", help="join an existing zenoh router instead of listening")
     up.add_argument("--ns", default="fleet/default", help="key namespace (default: %(default)s)")
-    up.add_argument("--duration", type=float, default=0.0, metavar="S", help="override the scenario's duration")
+    up.add_argument("--duration", type=_positive, default=0.0, metavar="S",
+                    help="override the scenario's duration [s sim] (> 0)")
     up.add_argument("--no-record", action="store_true", help="do not write run.mcap")
     up.add_argument("--no-plot", action="store_true", help="do not write trajectories.png")
+    up.add_argument("--force", action="store_true", help="replace the run already in --out DIR")
     _backend_args(up)
     up.set_defaults(func=cmd_up)
 
     w = sub.add_parser("world", help="start the world process alone", epilog=EPILOG)
     w.add_argument("scenario", help="scenario TOML file")
     w.add_argument("--clock", choices=("lockstep", "realtime"), default="", help="override the scenario's clock")
-    w.add_argument("--seed", type=int, default=None, help="override the scenario's seed")
-    w.add_argument("--duration", type=float, default=0.0, metavar="S", help="override the scenario's duration")
+    w.add_argument("--seed", type=_seed, default=None, help="override the scenario's seed (>= 0)")
+    w.add_argument("--duration", type=_positive, default=0.0, metavar="S",
+                   help="override the scenario's duration [s sim] (> 0)")
     w.add_argument("--summary", default="", metavar="FILE", help="write the run summary here (default: stdout)")
     w.add_argument("--wait-for", action="append", default=[], metavar="ROLE",
                    help="also wait for this process (recorder)")
-    w.add_argument("--startup-timeout", type=float, default=60.0, metavar="S", help="wait this long for agents")
+    w.add_argument("--startup-timeout", type=_positive, default=60.0, metavar="S", help="wait this long for agents")
+    w.add_argument("--ready-file", default="", help=argparse.SUPPRESS)  # fleet up: written once listening
     _backend_args(w)
-    w.add_argument("--link-timeout", type=float, default=20.0, metavar="S",
-                   help="arcos: wait this long for every robot's first ARCOS session (default: %(default)s)")
     _bus_args(w, "router", listen=True)
     w.set_defaults(func=cmd_world)
 
     ag = sub.add_parser("agent", help="start one robot's agent process", epilog=EPILOG)
     ag.add_argument("--id", required=True, help="robot id, as in the scenario (e.g. r1)")
-    ag.add_argument("--config-timeout", type=float, default=60.0, metavar="S", help="wait this long for the world")
+    ag.add_argument("--config-timeout", type=_positive, default=60.0, metavar="S",
+                    help="wait this long for the world to answer (default: %(default)s)")
     _bus_args(ag, "client", listen=False)
     ag.set_defaults(func=cmd_agent)
 
     rec = sub.add_parser("record", help="record every message of the fleet to MCAP", epilog=EPILOG)
-    rec.add_argument("--out", required=True, metavar="FILE", help="MCAP file to write")
+    rec.add_argument("--out", required=True, metavar="FILE", help="MCAP file to write (a new file)")
+    rec.add_argument("--force", action="store_true", help="replace FILE if it exists")
     rec.add_argument("--nice", type=int, default=0, metavar="N",
                      help="lower the recorder's CPU priority by N (fleet up uses 10: nobody waits for it)")
     _bus_args(rec, "client", listen=False)
@@ -249,6 +314,9 @@ def build_parser() -> argparse.ArgumentParser:
     fsub = fm.add_subparsers(dest="action", required=True, metavar="ACTION")
     fs = fsub.add_parser("set", help="request a formation switch while the fleet runs")
     fs.add_argument("name", help="formation name (line, abreast, triangle, diamond, trapezoid, wedge)")
+    fs.add_argument("--out", default="", metavar="DIR", help="the run to steer: its fleet up directory")
+    fs.add_argument("--timeout", type=_positive, default=5.0, metavar="S",
+                    help="wait this long for the world's answer (default: %(default)s)")
     _bus_args(fs, "client", listen=False)
     fs.set_defaults(func=cmd_formation)
 
@@ -273,7 +341,14 @@ def main(argv: list[str] | None = None) -> int:
         return int(args.func(args) or 0)
     except FleetError as exc:
         print(f"fleet: error: {exc}", file=sys.stderr)
-        return 1
+        return EXIT_ERROR
     except KeyboardInterrupt:
         print("fleet: interrupted", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
+    except BrokenPipeError:  # the reader went away (`fleet replay info LOG | head`): stop quietly
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return EXIT_BROKEN_PIPE
+    except OSError as exc:  # unwritable --out, a full disk, a missing file: one line, no traceback
+        where = f": {exc.filename}" if exc.filename else ""
+        print(f"fleet: error: {exc.strerror or exc}{where}", file=sys.stderr)
+        return EXIT_ERROR

@@ -1,4 +1,10 @@
-"""``fleet up``: start the world, the recorder and one agent process per robot; wait; stop; summarise."""
+"""``fleet up``: start the world, the recorder and one agent process per robot; wait; stop; summarise.
+
+The world starts first and the rest only once it listens (it writes a ready file), so a world
+that cannot bind or reach its robots starts nothing else, and its own error line is what the
+operator reads. While the run goes, ``fleet.monitor`` prints warnings as they happen and, on a
+terminal, a live status line.
+"""
 
 from __future__ import annotations
 
@@ -11,14 +17,19 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from fleet.bus import StopFlag, free_port
+from fleet.rundir import RUN_FILE
 from schemas.config import Scenario
 from schemas.errors import FleetError
 
 log = logging.getLogger("fleet.up")
 PR_SET_PDEATHSIG = 1
+READY_FILE = ".world-ready"
+START_TIMEOUT_S = 90.0
+"""How long the world may take to listen (the arcos backend first connects every robot)."""
 
 
 def _die_with_parent() -> None:  # pragma: no cover - runs in the child between fork and exec
@@ -50,62 +61,166 @@ def _stop_all(procs: dict[str, subprocess.Popen[bytes]], grace_s: float) -> None
             p.wait()
 
 
-def up(scn_path: str, scn: Scenario, out: Path, clock: str, seed: int, listen: str, connect: str,
-       ns: str, record: bool, plot: bool, stop: StopFlag, extra_world: list[str] | None = None) -> dict[str, object]:
-    """Run a whole fleet; returns the summary that is also written to ``out/summary.json``.
+def error_line(log_file: Path) -> str:
+    """The line a process's log blames: its last ``fleet: error:`` line, else its last line."""
+    try:
+        lines = log_file.read_text(errors="replace").strip().splitlines()
+    except OSError:
+        return "(no log)"
+    errors = [ln.split("fleet: error: ", 1)[1] for ln in lines if "fleet: error: " in ln]
+    if errors:
+        return errors[-1]
+    return lines[-1] if lines else "(empty log)"
+
+
+@dataclass
+class Launch:
+    """What ``up`` needs beyond the scenario."""
+
+    scn_path: str
+    out: Path
+    clock: str
+    seed: int
+    ns: str
+    listen: str = ""
+    connect: str = ""
+    record: bool = True
+    plot: bool = True
+    extra_world: list[str] = field(default_factory=list)
+    monitor: bool = True
+
+
+def _world_args(lc: Launch, endpoint: str) -> list[str]:
+    args = ["world", lc.scn_path, "--clock", lc.clock, "--seed", str(lc.seed), "--summary",
+            str(lc.out / "world.json"), "--ns", lc.ns, "--ready-file", str(lc.out / READY_FILE), *lc.extra_world]
+    args += ["--connect", lc.connect, "--mode", "peer"] if lc.connect else ["--listen", endpoint]
+    if lc.record:
+        args += ["--wait-for", "recorder"]
+    return args
+
+
+def _wait_listening(world: subprocess.Popen[bytes], lc: Launch, stop: StopFlag) -> bool:
+    """Block until the world listens (True) or a stop arrives (False).
+
+    Raises:
+        FleetError: the world exited first (its own error line is the message) or took too long.
+    """
+    ready = lc.out / READY_FILE
+    deadline = time.monotonic() + START_TIMEOUT_S
+    while not ready.exists():
+        if world.poll() is not None:
+            raise FleetError(f"world exited with {world.returncode} before the run started: "
+                             f"{error_line(lc.out / 'logs' / 'world.log')}")
+        if stop:
+            return False
+        if time.monotonic() > deadline:
+            raise FleetError(f"world did not start listening within {START_TIMEOUT_S:.0f} s: "
+                             f"see {lc.out / 'logs' / 'world.log'}")
+        time.sleep(0.02)
+    return True
+
+
+def _watch(procs: dict[str, subprocess.Popen[bytes]], lc: Launch, stop: StopFlag, mon: object) -> None:
+    """Wait for the world to end, reporting processes that exit early; then give the rest 15 s."""
+    reported: set[str] = set()
+    while procs["world"].poll() is None and not stop:
+        time.sleep(0.05)
+        if mon is not None:
+            mon.poll()  # type: ignore[attr-defined]
+        for name, p in procs.items():
+            if name != "world" and name not in reported and p.poll() not in (None, 0):
+                reported.add(name)
+                line = error_line(lc.out / "logs" / f"{name}.log")
+                print(f"fleet up: warning: {name} exited with {p.returncode}: {line}", file=sys.stderr, flush=True)
+                if name == "recorder":
+                    raise FleetError(f"recorder exited with {p.returncode}: {line}")
+    grace = time.monotonic() + 15.0
+    while any(p.poll() is None for p in procs.values()) and time.monotonic() < grace and not stop:
+        time.sleep(0.05)
+
+
+def _start_monitor(endpoint: str, lc: Launch, scn: Scenario) -> object:
+    if not lc.monitor:
+        return None
+    from fleet.monitor import Monitor
+
+    try:
+        return Monitor(endpoint, lc.ns, scn, live=sys.stderr.isatty())
+    except FleetError as exc:
+        print(f"fleet up: warning: no live monitor: {exc}", file=sys.stderr)
+        return None
+
+
+def _announce(scn: Scenario, endpoint: str, lc: Launch) -> None:
+    (lc.out / RUN_FILE).write_text(json.dumps({"endpoint": endpoint, "ns": lc.ns, "pid": os.getpid(),
+                                               "scenario": scn.name, "clock": lc.clock}, indent=1) + "\n")
+    steer = f"fleet formation set NAME --out {lc.out}"
+    print(f"fleet up: {scn.name} ({lc.clock}, seed {lc.seed}) on {endpoint}, namespace {lc.ns}, into {lc.out}/",
+          file=sys.stderr, flush=True)
+    print(f"fleet up: steer it with: {steer}", file=sys.stderr, flush=True)
+
+
+def up(scn: Scenario, lc: Launch, stop: StopFlag) -> dict[str, object]:
+    """Run a whole fleet; returns the summary that is also written to ``lc.out/summary.json``.
 
     Raises:
         FleetError: a process failed to start or the world failed.
     """
-    out.mkdir(parents=True, exist_ok=True)
-    logs = out / "logs"
-    logs.mkdir(exist_ok=True)
-    endpoint = connect or listen or f"tcp/127.0.0.1:{free_port()}"
-    common = ["--ns", ns]
-    world_args = ["world", scn_path, "--clock", clock, "--seed", str(seed), "--summary", str(out / "world.json"),
-                  *common, *(extra_world or [])]
-    world_args += ["--connect", connect, "--mode", "peer"] if connect else ["--listen", endpoint]
-    if record:
-        world_args += ["--wait-for", "recorder"]
+    logs = lc.out / "logs"
+    logs.mkdir(parents=True, exist_ok=True)
+    endpoint = lc.connect or lc.listen or f"tcp/127.0.0.1:{free_port()}"
     t0 = time.monotonic()
-    procs: dict[str, subprocess.Popen[bytes]] = {"world": _spawn("world", world_args, logs)}
-    if record:
-        rec_args = ["record", "--out", str(out / "run.mcap"), "--connect", endpoint, "--nice", "10", *common]
-        procs["recorder"] = _spawn("recorder", rec_args, logs)
-    for r in scn.robots:
-        procs[r.id] = _spawn(r.id, ["agent", "--id", r.id, "--connect", endpoint, *common], logs)
+    procs: dict[str, subprocess.Popen[bytes]] = {"world": _spawn("world", _world_args(lc, endpoint), logs)}
+    mon = None
     try:
-        while procs["world"].poll() is None and not stop:
-            time.sleep(0.05)
-            crashed = [n for n, p in procs.items() if p.poll() not in (None, 0) and n != "world"]
-            if crashed and any(n == "recorder" for n in crashed):
-                raise FleetError(f"recorder exited with {procs['recorder'].returncode}: see {logs / 'recorder.log'}")
-        grace = time.monotonic() + 15.0
-        while any(p.poll() is None for p in procs.values()) and time.monotonic() < grace and not stop:
-            time.sleep(0.05)
+        if _wait_listening(procs["world"], lc, stop):
+            _announce(scn, endpoint, lc)
+            if lc.record:
+                rec = ["record", "--out", str(lc.out / "run.mcap"), "--connect", endpoint, "--nice", "10",
+                       "--ns", lc.ns, "--force"]
+                procs["recorder"] = _spawn("recorder", rec, logs)
+            for r in scn.robots:
+                procs[r.id] = _spawn(r.id, ["agent", "--id", r.id, "--connect", endpoint, "--ns", lc.ns], logs)
+            mon = _start_monitor(endpoint, lc, scn)
+            _watch(procs, lc, stop, mon)
     finally:
+        if mon is not None:
+            mon.close()  # type: ignore[attr-defined]
         _stop_all(procs, 5.0)
-    wall_s = time.monotonic() - t0
-    world_rc = procs["world"].returncode
-    summary_file = out / "world.json"
-    if not summary_file.exists():
-        tail = (logs / "world.log").read_text(errors="replace").strip().splitlines()[-3:]
-        raise FleetError(f"world exited with {world_rc} and wrote no summary: " + " | ".join(tail))
-    summary: dict[str, object] = json.loads(summary_file.read_text())
+    return _finish(scn, lc, procs, endpoint, time.monotonic() - t0, stop, mon)
+
+
+def _finish(scn: Scenario, lc: Launch, procs: dict[str, subprocess.Popen[bytes]], endpoint: str, wall_s: float,
+            stop: StopFlag, mon: object) -> dict[str, object]:
+    """Collect the world's summary, add the launcher's part, plot, write summary.json."""
+    summary_file = lc.out / "world.json"
+    if summary_file.exists():
+        summary: dict[str, object] = json.loads(summary_file.read_text())
+    elif stop:
+        summary = {"scenario": scn.name, "success": False, "end_reason": "interrupted", "sim_s": 0.0, "ticks": 0,
+                   "collisions": 0, "min_clearance_m": None, "formation_rms_m": None, "faults": 0}
+    else:
+        raise FleetError(f"world exited with {procs['world'].returncode} and wrote no summary: "
+                         f"{error_line(lc.out / 'logs' / 'world.log')}")
     summary["interrupted"] = bool(summary.get("interrupted")) or bool(stop)
+    if summary["interrupted"]:
+        summary["end_reason"] = "interrupted"
     summary.update({
         "world_pid": procs["world"].pid,
-        "agent_pids": {r.id: procs[r.id].pid for r in scn.robots},
-        "recorder_pid": procs["recorder"].pid if record else None,
+        "agent_pids": {r.id: procs[r.id].pid for r in scn.robots if r.id in procs},
+        "recorder_pid": procs["recorder"].pid if "recorder" in procs else None,
         "exit_codes": {n: p.returncode for n, p in procs.items()},
         "wall_s": round(wall_s, 3),
         "endpoint": endpoint,
-        "log": str(out / "run.mcap") if record else None,
+        "log": str(lc.out / "run.mcap") if "recorder" in procs else None,
     })
-    if plot and record:
+    if mon is not None:
+        summary["warnings"] = mon.warnings  # type: ignore[attr-defined]
+    if lc.plot and "recorder" in procs and (lc.out / "run.mcap").exists():
         from replay.plot import plot_run  # matplotlib only loads when a plot is asked for
 
-        plot_run(out / "run.mcap", out / "trajectories.png")
-        summary["plot"] = str(out / "trajectories.png")
-    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+        plot_run(lc.out / "run.mcap", lc.out / "trajectories.png")
+        summary["plot"] = str(lc.out / "trajectories.png")
+    (lc.out / READY_FILE).unlink(missing_ok=True)
+    (lc.out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     return summary

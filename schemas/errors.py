@@ -28,3 +28,5 @@ EXIT_FAILED = 3
 replay diverged, a log failed validation or lost messages in recovery."""
 EXIT_INTERRUPTED = 130
 """Ctrl-C (SIGINT) or SIGTERM, at any point."""
+EXIT_BROKEN_PIPE = 141
+"""The reader of our output went away (``| head``): we stop quietly, as a shell's SIGPIPE would."""

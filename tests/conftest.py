@@ -3,14 +3,30 @@
 from __future__ import annotations
 
 import json
+import socket
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIOS = ROOT / "scenarios"
+
+
+def wait_listening(endpoint: str, timeout_s: float = 60.0) -> None:
+    """Block until something accepts TCP connections at ``tcp/127.0.0.1:PORT`` (a world or router
+    just started: clients give up after 2 s, so a test connects only once it listens)."""
+    host, port = endpoint.removeprefix("tcp/").rsplit(":", 1)
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            with socket.create_connection((host, int(port)), timeout=0.5):
+                return
+        except OSError:
+            assert time.monotonic() < deadline, f"nothing listens on {endpoint} after {timeout_s:.0f} s"
+            time.sleep(0.05)
 
 
 def run_fleet(*args: str, timeout: float = 300.0, cwd: Path = ROOT) -> subprocess.CompletedProcess[str]:

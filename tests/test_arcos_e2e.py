@@ -21,7 +21,7 @@ import zenoh
 from mcap.reader import make_reader
 
 from fleet.bus import free_port
-from tests.conftest import ROOT, SCENARIOS, run_fleet
+from tests.conftest import ROOT, SCENARIOS, run_fleet, wait_listening
 
 LINE = str(SCENARIOS / "two_robot_line.toml")
 
@@ -59,6 +59,7 @@ def _world(procs: list[subprocess.Popen[str]], robots: list[str], summary: Path,
     ep = f"tcp/127.0.0.1:{free_port()}"
     args = ["--listen", ep, "--summary", str(summary), *extra]
     procs.append(_popen("world", LINE, "--backend", "arcos", *robots, *args))
+    wait_listening(ep)
     return ep
 
 

@@ -16,7 +16,7 @@ import zenoh
 from fleet.bus import BusOptions, free_port, make_config
 from schemas import keys
 from schemas.keys import DEFAULT_NS as NS
-from tests.conftest import ROOT, SCENARIOS, run_fleet
+from tests.conftest import ROOT, SCENARIOS, run_fleet, wait_listening
 
 
 def _alive(pid: int) -> bool:
@@ -70,6 +70,7 @@ def test_killed_agent_is_a_fault_and_the_run_goes_on(tmp_path: Path) -> None:
     ep = f"tcp/127.0.0.1:{free_port()}"
     world = _popen("world", str(SCENARIOS / "two_robot_line.toml"), "--listen", ep, "--summary",
                    str(tmp_path / "w.json"), "--duration", "8", "--clock", "realtime")
+    wait_listening(ep)
     agents = {r: _popen("agent", "--id", r, "--connect", ep) for r in ("r0", "r1")}
     try:
         _wait_for_text(tmp_path, world, "agent r1 up", agents["r1"])

@@ -22,7 +22,7 @@ from replay.spec import load_spec
 from replay.validate import validate_log
 from schemas import keys
 from schemas.messages import FormationRequest, Tick
-from tests.conftest import ROOT, SCENARIOS, channels, fleet_up, run_fleet
+from tests.conftest import ROOT, SCENARIOS, channels, fleet_up, run_fleet, wait_listening
 
 NS = "fleet/default"
 
@@ -89,6 +89,7 @@ def recorded_line_fleet(tmp_path: Path, *world_args: str) -> Iterator[tuple[obje
     with processes(logs) as start:
         start("world", "world", str(scn), "--listen", endpoint, "--wait-for", "recorder", *world_args,
               "--summary", str(tmp_path / "world.json"))
+        wait_listening(endpoint)
         with open_session(BusOptions(mode="client", connect=(endpoint,))) as session:
             ticks = Inbox(session, NS, (keys.tick_key(NS),))
             try:
@@ -138,6 +139,7 @@ def test_play_drives_a_live_agent_and_a_recorder(tmp_path: Path) -> None:
     out, logs = tmp_path / "replayed.mcap", tmp_path / "logs"
     with processes(logs) as start:
         start("router", "router", "--listen", endpoint)
+        wait_listening(endpoint)
         recorder = start("recorder", "record", "--out", str(out), "--connect", endpoint)
         agent = start("r1", "agent", "--id", "r1", "--connect", endpoint)
         proc = run_fleet("replay", "play", str(golden), "--connect", endpoint, "--rate", "10",

@@ -225,7 +225,7 @@ def test_operator_requests_a_switch_while_the_fleet_runs(tmp_path: Path) -> None
         time.sleep(0.3)  # the world is ticking by now
         req = run_fleet("formation", "set", "triangle", "--connect", ep, timeout=60.0)
         assert req.returncode == 0, req.stdout + req.stderr
-        assert "requested formation triangle" in req.stdout
+        assert "formation triangle: accepted by the world" in req.stdout
         text = up.communicate(timeout=120.0)[0]
     finally:
         if up.poll() is None:

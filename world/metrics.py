@@ -38,6 +38,10 @@ class RunMetrics(msgspec.Struct, frozen=True, kw_only=True):
     ticks: int = 0
     settled_ticks: int = 0
     sq_err_window: tuple[float, ...] = ()
+    sq_err_total: float = 0.0
+    """Sum over every tick with followers of the mean squared slot error [m^2]."""
+    err_ticks: int = 0
+    """Ticks that had followers (the whole-run RMS divides by this)."""
     final_slot_errors_m: tuple[float, ...] = ()
     goal_distance_m: float = -1.0
 
@@ -64,6 +68,8 @@ def update(
         ticks=m.ticks + 1,
         settled_ticks=m.settled_ticks + 1 if done else 0,
         sq_err_window=window,
+        sq_err_total=m.sq_err_total + sq,
+        err_ticks=m.err_ticks + (1 if slot_errors else 0),
         final_slot_errors_m=slot_errors,
         goal_distance_m=goal_distance_m,
     )
@@ -73,4 +79,9 @@ def formation_rms_m(m: RunMetrics) -> float:
     """RMS slot error [m] over the window (all followers, all ticks of the window)."""
     if not m.sq_err_window:
         return 0.0
-    return math.sqrt(sum(m.sq_err_window) / len(m.sq_err_window))
+    return math.sqrt(math.fsum(m.sq_err_window) / len(m.sq_err_window))
+
+
+def formation_rms_run_m(m: RunMetrics) -> float:
+    """RMS slot error [m] over the whole run (all followers, every tick; 0 without followers)."""
+    return math.sqrt(m.sq_err_total / m.err_ticks) if m.err_ticks else 0.0

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import json
 import logging
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 from fleet.bus import BusOptions, Inbox, Presence, Publishers, Server, StopFlag, open_session
 from schemas import keys
@@ -15,6 +17,7 @@ from schemas.messages import Command, FormationRequest
 from world.run import WorldRun
 
 log = logging.getLogger("fleet.world")
+PROGRESS_LOG_S = 5.0
 
 
 @dataclass(frozen=True)
@@ -29,6 +32,7 @@ class WorldOptions:
     backend: str = "sim"  # "sim": simulated Pioneers; "arcos": robots over ARCOS links (realtime only)
     robots: tuple[str, ...] = ()  # arcos: one "ID=URL" per robot (tcp://HOST:PORT, serial:///dev/X?baud=N)
     link_timeout_s: float = 20.0  # arcos: how long to wait for every robot's first session
+    ready_file: str = ""  # written once the session listens, so a launcher starts agents only then
 
 
 class WorldShell:
@@ -44,16 +48,19 @@ class WorldShell:
         self.presence = Presence(session, f"{ns}/alive/**")
         self.token = session.liveliness().declare_token(keys.alive_key(ns, "world", "world"))
         self.lost: set[str] = set()
+        self._announced: set[str] = set()
 
-    def answer(self, key: str) -> bytes | None:
+    def answer(self, key: str) -> bytes | str | None:
+        """A query's reply: bytes, or the text of an error reply (an unknown robot id)."""
         if key == keys.run_key(self.ns):
             return self.opts.run_info
         rid = keys.config_key(self.ns, "")
         if key.startswith(rid):
             try:
                 return encode(agent_config(self.run.scn, key[len(rid):]))
-            except FleetError:
-                return None
+            except FleetError as exc:
+                log.warning("refused a config query: %s", exc)
+                return str(exc)
         return None
 
     def service(self) -> None:
@@ -67,6 +74,7 @@ class WorldShell:
             rid = key.rsplit("/", 1)[-1]
             if f"/alive/agent/{rid}" in key and rid not in self.lost:
                 self.lost.add(rid)
+                log.warning("agent %s lost (liveliness token gone): robot held stopped", rid)
                 self.publish([self.run.event("agent-lost", rid, "liveliness token gone; robot held stopped")])
 
     def publish(self, msgs) -> None:
@@ -81,10 +89,15 @@ class WorldShell:
         """
         want = {keys.alive_key(self.ns, "agent", r) for r in self.run.robot_ids}
         want |= {keys.alive_key(self.ns, role, role) for role in self.opts.wait_for}
+        log.info("waiting for %s", ", ".join(sorted(k.rsplit("/", 1)[-1] for k in want)))
         deadline = time.monotonic() + self.opts.startup_timeout_s
         while not self.stop:
             self.service()
+            for key in sorted(self.presence.alive & want - self._announced):
+                log.info("%s is up", key.rsplit("/", 1)[-1])
+                self._announced.add(key)
             if want <= self.presence.alive:
+                log.info("all %d up: running", len(want))
                 return
             if time.monotonic() > deadline:
                 missing = sorted(k.rsplit("/", 2)[-1] for k in want - self.presence.alive)
@@ -135,8 +148,11 @@ class WorldShell:
         run = self.run
         self.publish([run.start_event(self.opts.clock)])
         latest: dict[str, tuple[int, float, float]] = {}
-        next_t = time.monotonic()
+        next_t = next_log = time.monotonic()
         while not self.stop:
+            if time.monotonic() >= next_log:  # a sign of life in the log every 5 s of wall time
+                next_log += PROGRESS_LOG_S
+                log.info("tick %d, t = %.1f s sim, faults %d", run.tick, run.tick * run.scn.dt_s, run.faults)
             self.service()
             outs = run.outputs()
             self.publish(outs)
@@ -190,7 +206,11 @@ def run_world(scn: Scenario, bus: BusOptions, opts: WorldOptions, stop: StopFlag
 def _run_world(run: WorldRun, bus: BusOptions, opts: WorldOptions, stop: StopFlag) -> dict[str, object]:
     loop_s = 0.0
     with open_session(bus) as session:
+        where = ", ".join(bus.listen) if bus.listen else "connected to " + ", ".join(bus.connect)
+        log.info("world %s (%s, %s clock) on %s, namespace %s", run.scn.name, opts.backend, opts.clock, where, bus.ns)
         shell = WorldShell(session, run, opts, stop)
+        if opts.ready_file:
+            Path(opts.ready_file).write_text(json.dumps({"endpoint": where, "ns": bus.ns}) + "\n")
         try:
             shell.wait_ready()
             t0 = time.perf_counter()
@@ -205,4 +225,6 @@ def _run_world(run: WorldRun, bus: BusOptions, opts: WorldOptions, stop: StopFla
     out["loop_wall_s"] = round(loop_s, 4)
     out["ticks_per_s"] = round(run.tick / loop_s, 1) if loop_s > 0 else 0.0
     out["interrupted"] = bool(stop)
+    if not out["end_reason"]:
+        out["end_reason"] = "interrupted" if stop else "stopped"
     return out

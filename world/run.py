@@ -36,6 +36,7 @@ class WorldRun:
         self.settle_ticks = max(1, round(scn.settle_s / scn.dt_s))
         self.window_ticks = max(1, round(10.0 / scn.dt_s))
         self.faults = 0
+        self.faults_by_kind: dict[str, int] = {}
         self.pending_switch = ""
         self._schedule_done: set[int] = set()
         self._formation_dirty = True
@@ -65,6 +66,7 @@ class WorldRun:
         """A keyed event message stamped with the current tick; faults are counted."""
         if kind not in ("start", "end", "formation"):
             self.faults += 1
+            self.faults_by_kind[kind] = self.faults_by_kind.get(kind, 0) + 1
         ev = Event(tick=self.tick, t_ns=self.t_ns, kind=kind, robot_id=robot_id, detail=detail)
         return keys.event_key(self.ns), ev
 
@@ -101,7 +103,7 @@ class WorldRun:
             try:
                 self.formation = switch(self.formation, name, len(self.scn.robots), self.tick, self.t_ns)
             except ValueError as exc:
-                out.append(self.event("bad-formation-request", detail=str(exc)))
+                out.append(self.event("bad-formation-request", detail=f"{name}: {exc}"))
                 continue
             self._formation_dirty = True
             out.append(self.event("formation", detail=name))
@@ -193,9 +195,13 @@ class WorldRun:
             "success": bool(settled),
             "end_reason": self.end_reason,
             "goal_distance_m": round(m.goal_distance_m, 4),
-            "final_slot_errors_m": [round(e, 4) for e in m.final_slot_errors_m],
+            "final_slot_errors_m": dict(zip(self.scn.follower_ids, (round(e, 4) for e in m.final_slot_errors_m),
+                                            strict=False)),
             "collisions": self.state.contacts,
             "min_clearance_m": round(self.state.min_clearance_m, 4),
             "formation_rms_m": round(metrics.formation_rms_m(m), 4),
+            "formation_rms_window_s": round(self.window_ticks * self.scn.dt_s, 6),
+            "formation_rms_run_m": round(metrics.formation_rms_run_m(m), 4),
             "faults": self.faults,
+            "faults_by_kind": dict(sorted(self.faults_by_kind.items())),
         }
