@@ -87,12 +87,20 @@ def agent_step(
     return new, cmd, st
 
 
+WINDOW_TICKS = 64
+"""An agent keeps inputs of at most this many ticks ahead of the last one it answered; a message
+for a tick beyond (or before) that window is dropped and counted, so a forged tick stream cannot
+grow an agent's memory."""
+
+
 class TickAssembler:
     """Gathers one agent's inputs per tick from messages arriving in any order.
 
     A tick is complete when its Tick marker, a pose of every robot it lists, this agent's
     sonar scan and the Formation it names have all arrived. Pure bookkeeping, no I/O: the
-    agent process and replay both use it.
+    agent process and replay both use it. It holds bounded state (``WINDOW_TICKS``) and never
+    raises on what it is given: messages out of the window or of robots the run does not have
+    are dropped and counted in ``dropped``.
     """
 
     def __init__(self, robot_id: str, robots: tuple[str, ...]) -> None:
@@ -103,16 +111,37 @@ class TickAssembler:
         self.sonars: dict[int, SonarScan] = {}
         self.formations: dict[int, Formation] = {}
         self.done = -1
+        self.dropped = 0
+
+    def _admit(self, tick: int, table: dict) -> bool:
+        """Whether a message for ``tick`` may be kept in ``table``."""
+        if self.done >= 0:
+            ok = self.done < tick <= self.done + WINDOW_TICKS
+        else:  # before the first answered tick: any tick, but no more than a window's worth
+            ok = tick >= 0 and (tick in table or len(table) < WINDOW_TICKS)
+        if not ok:
+            self.dropped += 1
+        return ok
+
+    def _keep_formation(self, msg: Formation) -> None:
+        if msg.tick >= 0 and (self.done < 0 or msg.tick <= self.done + WINDOW_TICKS):
+            self.formations[msg.tick] = msg
+            while len(self.formations) > WINDOW_TICKS:
+                del self.formations[min(self.formations)]
+        else:
+            self.dropped += 1
 
     def add(self, msg: object) -> list[tuple[TickInputs, bool]]:
         """Take one message; returns the ticks it completed, in order, as (inputs, final)."""
         if isinstance(msg, Pose):
-            self.poses.setdefault(msg.tick, {})[msg.robot_id] = msg
-        elif isinstance(msg, SonarScan) and msg.robot_id == self.robot_id:
-            self.sonars[msg.tick] = msg
+            if msg.robot_id in self.robots and self._admit(msg.tick, self.poses):
+                self.poses.setdefault(msg.tick, {})[msg.robot_id] = msg
+        elif isinstance(msg, SonarScan):
+            if msg.robot_id == self.robot_id and self._admit(msg.tick, self.sonars):
+                self.sonars[msg.tick] = msg
         elif isinstance(msg, Formation):
-            self.formations[msg.tick] = msg
-        elif isinstance(msg, Tick):
+            self._keep_formation(msg)
+        elif isinstance(msg, Tick) and self._admit(msg.tick, self.ticks):
             self.ticks[msg.tick] = msg
         out = []
         while (got := self._complete(self.done + 1 if self.done >= 0 else min(self.ticks, default=-1))) is not None:
@@ -129,8 +158,16 @@ class TickAssembler:
             return None
         inp = TickInputs(tick=tick, t_ns=t.t_ns, poses=tuple(poses[r] for r in t.robots),
                          sonar=self.sonars.pop(tick), formation=formation)
-        del self.ticks[tick], self.poses[tick]
+        self.ticks.pop(tick, None)
+        self.poses.pop(tick, None)
         for old in [k for k in self.formations if k < t.formation_tick]:
             del self.formations[old]
         self.done = tick
+        self._forget_before(tick)
         return inp, t.final
+
+    def _forget_before(self, tick: int) -> None:
+        """Drop what is kept for ticks already answered (stragglers, forgeries)."""
+        for table in (self.ticks, self.poses, self.sonars):
+            for old in [k for k in table if k <= tick]:
+                del table[old]

@@ -6,13 +6,16 @@ import logging
 import time
 
 from agents.core import TickAssembler, agent_step, initial_state
-from fleet.bus import BusOptions, Inbox, Presence, Publishers, StopFlag, fetch, open_session
+from fleet.bus import BusOptions, Inbox, Presence, Publishers, StopFlag, connected, fetch, open_session
 from schemas import keys
 from schemas.codec import decode_as
 from schemas.config import AgentConfig
 from schemas.errors import FleetError, SchemaMismatch
+from schemas.messages import Pose, SonarScan
 
 log = logging.getLogger("fleet.agent")
+WORLD_CHECK_S = 0.2
+"""How often an agent checks that its world is still there [s]."""
 
 
 def get_config(session, ns: str, robot_id: str, timeout_s: float, stop: StopFlag) -> AgentConfig:
@@ -49,24 +52,33 @@ def run_agent(robot_id: str, bus: BusOptions, stop: StopFlag, config_timeout_s: 
         log.info("agent %s up as %s", robot_id, cfg.role)
         state = initial_state(cfg)
         assembler = TickAssembler(robot_id, cfg.robots)
-        served, seen_world, final = 0, False, False  # final: the world's last tick was answered
+        # The agent runs until the world's liveliness token goes away (the world leaves after its
+        # final tick, or dies), not on a final flag in a message: anyone on the bus could forge that.
+        served, foreign, next_check = 0, 0, 0.0
         try:
-            while not stop and not final:
+            while not stop:
                 item = inbox.recv(0.2)
-                if item is None:
+                if time.monotonic() >= next_check:  # a few times a second, busy or not
+                    next_check = time.monotonic() + WORLD_CHECK_S
                     world.poll()
-                    seen_world = seen_world or bool(world.alive)
-                    if seen_world and not world.alive:
-                        log.warning("agent %s: world is gone, stopping", robot_id)
+                    if world.seen and (not world.alive or not connected(session, bus)):
+                        log.info("agent %s: the world is gone, stopping after %d ticks", robot_id, served)
                         break
+                if item is None:
                     continue
-                for inp, is_final in assembler.add(item[1]):
-                    final = final or is_final
+                key, msg, _ = item
+                if isinstance(msg, Pose | SonarScan) and keys.robot_of(key) != msg.robot_id:
+                    foreign += 1  # identity comes from the key: a body about another robot is forged
+                    log.warning("dropped #%d: %s on %s says robot %r", foreign, type(msg).__name__, key, msg.robot_id)
+                    continue
+                for inp, _final in assembler.add(msg):
                     state, cmd, report = agent_step(state, inp, cfg)
                     pubs.put(keys.cmd_key(ns, robot_id), cmd)
                     pubs.put(keys.state_key(ns, robot_id), report)
                     served += 1
-            time.sleep(0.1)
+            if assembler.dropped or foreign or inbox.bad:
+                log.warning("agent %s dropped %d bad, %d out-of-window and %d mislabelled messages",
+                            robot_id, inbox.bad, assembler.dropped, foreign)
         finally:
             token.undeclare()
             pubs.close()

@@ -213,6 +213,7 @@ class Presence:
         self._queue: SimpleQueue[zenoh.Sample] = SimpleQueue()
         self._sub = session.liveliness().declare_subscriber(key_expr, self._queue.put, history=True)
         self.alive: set[str] = set()
+        self.seen: set[str] = set()  # every key that was alive at some point
 
     def poll(self) -> tuple[set[str], set[str]]:
         """Apply pending changes; returns (keys that appeared, keys that vanished)."""
@@ -226,6 +227,7 @@ class Presence:
             key = str(sample.key_expr)
             if sample.kind == zenoh.SampleKind.PUT:
                 self.alive.add(key)
+                self.seen.add(key)
                 came.add(key)
                 went.discard(key)
             else:
@@ -269,6 +271,17 @@ class Server:
     def close(self) -> None:
         """Undeclare the queryable."""
         self._q.undeclare()
+
+
+def connected(session: zenoh.Session, opts: BusOptions) -> bool:
+    """Whether a client session still has its router (peers and routers: always True).
+
+    A killed world that was the fleet's router cannot undeclare its liveliness token; its
+    clients see it as the router going away instead.
+    """
+    if opts.mode != "client":
+        return True
+    return any(True for _ in session.info.routers_zid())
 
 
 def fetch(session: zenoh.Session, key: str, timeout_s: float) -> bytes | None:

@@ -61,6 +61,32 @@ def _stop_all(procs: dict[str, subprocess.Popen[bytes]], grace_s: float) -> None
             p.wait()
 
 
+def _exit_text(rc: int | None) -> str:
+    """'exited with 1' or 'was killed by SIGKILL'."""
+    if rc is not None and rc < 0:
+        with contextlib.suppress(ValueError):
+            return f"was killed by {signal.Signals(-rc).name}"
+    return f"exited with {rc}"
+
+
+def _recover_log(lc: Launch, rc: int | None) -> dict[str, object]:
+    """The recorder died: salvage ``run.mcap`` in place (the damaged file is kept beside it)."""
+    from replay.recover import recover
+
+    log_path = lc.out / "run.mcap"
+    info: dict[str, object] = {"complete": False, "recorder": _exit_text(rc)}
+    if not log_path.exists():
+        return {**info, "recovered_messages": 0}
+    broken = log_path.with_name("run.broken.mcap")
+    log_path.replace(broken)
+    try:
+        with open(log_path, "wb") as f:
+            s = recover(broken, f)
+    except FleetError as exc:
+        return {**info, "recovered_messages": 0, "error": str(exc)}
+    return {**info, "recovered_messages": s.messages, "damaged_chunks": s.bad_chunks, "damaged_file": str(broken)}
+
+
 def error_line(log_file: Path) -> str:
     """The line a process's log blames: its last ``fleet: error:`` line, else its last line."""
     try:
@@ -109,7 +135,7 @@ def _wait_listening(world: subprocess.Popen[bytes], lc: Launch, stop: StopFlag) 
     deadline = time.monotonic() + START_TIMEOUT_S
     while not ready.exists():
         if world.poll() is not None:
-            raise FleetError(f"world exited with {world.returncode} before the run started: "
+            raise FleetError(f"world {_exit_text(world.returncode)} before the run started: "
                              f"{error_line(lc.out / 'logs' / 'world.log')}")
         if stop:
             return False
@@ -131,9 +157,9 @@ def _watch(procs: dict[str, subprocess.Popen[bytes]], lc: Launch, stop: StopFlag
             if name != "world" and name not in reported and p.poll() not in (None, 0):
                 reported.add(name)
                 line = error_line(lc.out / "logs" / f"{name}.log")
-                print(f"fleet up: warning: {name} exited with {p.returncode}: {line}", file=sys.stderr, flush=True)
-                if name == "recorder":
-                    raise FleetError(f"recorder exited with {p.returncode}: {line}")
+                print(f"fleet up: warning: {name} {_exit_text(p.returncode)}: {line}"
+                      + ("; the run goes on, the log will be recovered" if name == "recorder" else ""),
+                      file=sys.stderr, flush=True)
     grace = time.monotonic() + 15.0
     while any(p.poll() is None for p in procs.values()) and time.monotonic() < grace and not stop:
         time.sleep(0.05)
@@ -200,8 +226,8 @@ def _finish(scn: Scenario, lc: Launch, procs: dict[str, subprocess.Popen[bytes]]
         summary = {"scenario": scn.name, "success": False, "end_reason": "interrupted", "sim_s": 0.0, "ticks": 0,
                    "collisions": 0, "min_clearance_m": None, "formation_rms_m": None, "faults": 0}
     else:
-        raise FleetError(f"world exited with {procs['world'].returncode} and wrote no summary: "
-                         f"{error_line(lc.out / 'logs' / 'world.log')}")
+        raise FleetError(f"world {_exit_text(procs['world'].returncode)} and wrote no summary "
+                         f"(last log line: {error_line(lc.out / 'logs' / 'world.log')})")
     summary["interrupted"] = bool(summary.get("interrupted")) or bool(stop)
     if summary["interrupted"]:
         summary["end_reason"] = "interrupted"
@@ -216,6 +242,9 @@ def _finish(scn: Scenario, lc: Launch, procs: dict[str, subprocess.Popen[bytes]]
     })
     if mon is not None:
         summary["warnings"] = mon.warnings  # type: ignore[attr-defined]
+    rec = procs.get("recorder")
+    if rec is not None:
+        summary["recording"] = {"complete": True} if rec.returncode == 0 else _recover_log(lc, rec.returncode)
     if lc.plot and "recorder" in procs and (lc.out / "run.mcap").exists():
         from replay.plot import plot_run  # matplotlib only loads when a plot is asked for
 

@@ -18,6 +18,8 @@ from world.run import WorldRun
 
 log = logging.getLogger("fleet.world")
 PROGRESS_LOG_S = 5.0
+STALE_S = 0.5
+"""Realtime: a robot whose agent sent nothing for this long (world clock) is stopped."""
 
 
 @dataclass(frozen=True)
@@ -49,6 +51,9 @@ class WorldShell:
         self.token = session.liveliness().declare_token(keys.alive_key(ns, "world", "world"))
         self.lost: set[str] = set()
         self._announced: set[str] = set()
+        self.latest: dict[str, tuple[int, float, float]] = {}  # realtime: rid -> (tick it arrived in, v, w)
+        self.foreign = 0  # commands whose body names another robot than their key, or a tick far off
+        self.stale_after = max(1, round(STALE_S / run.scn.dt_s))
 
     def answer(self, key: str) -> bytes | str | None:
         """A query's reply: bytes, or the text of an error reply (an unknown robot id)."""
@@ -74,6 +79,7 @@ class WorldShell:
             rid = key.rsplit("/", 1)[-1]
             if f"/alive/agent/{rid}" in key and rid not in self.lost:
                 self.lost.add(rid)
+                self.latest.pop(rid, None)  # held stopped from this tick on, as the event says
                 log.warning("agent %s lost (liveliness token gone): robot held stopped", rid)
                 self.publish([self.run.event("agent-lost", rid, "liveliness token gone; robot held stopped")])
 
@@ -118,27 +124,49 @@ class WorldShell:
                 if time.monotonic() >= deadline:
                     break
                 continue
-            _key, msg, _ = item
-            if isinstance(msg, Command) and msg.tick == tick and msg.robot_id in expected:
-                got[msg.robot_id] = (msg.v_mps, msg.w_radps)
+            rid = self._command_of(item, tick, 0)
+            if rid in expected:
+                got[rid] = (item[1].v_mps, item[1].w_radps)  # type: ignore[attr-defined]
         late = [r for r in expected if r not in got]
         for rid in late:
             self.publish([self.run.event("late-command", rid, f"no command for tick {tick}: zero command applied")])
         return got
 
-    def collect_realtime(
-        self, latest: dict[str, tuple[int, float, float]], tick: int
-    ) -> dict[str, tuple[float, float]]:
-        """Latest command per robot; one older than 5 ticks is stale and replaced by a stop."""
-        for _key, msg, _ in self.cmds.drain():
-            if isinstance(msg, Command):
-                latest[msg.robot_id] = (msg.tick, msg.v_mps, msg.w_radps)
+    def _command_of(self, item: tuple, tick: int, slack: int) -> str:
+        """The robot a received command is for (from its key), or '' when it is not usable.
+
+        A body naming another robot than its key is forged or broken; a tick farther than
+        ``slack`` ticks behind ``tick`` (or any tick ahead) is stale or forged: dropped, counted.
+        """
+        key, msg, _ = item
+        if not isinstance(msg, Command):
+            return ""
+        rid = keys.robot_of(key)
+        if msg.robot_id != rid or rid not in self.run.robot_ids or not tick - slack <= msg.tick <= tick:
+            if msg.tick != tick - 1 or msg.robot_id != rid:  # a lockstep straggler of the last tick is normal
+                self.foreign += 1
+                log.warning("dropped command #%d on %s: robot %r, tick %d (now %d)", self.foreign, key,
+                            msg.robot_id, msg.tick, tick)
+            return ""
+        return rid
+
+    def collect_realtime(self, tick: int) -> dict[str, tuple[float, float]]:
+        """Latest command per robot, aged on the world's own clock (the tick it arrived in, not a
+        tick its sender wrote); a robot without a fresh one for 0.5 s is stopped."""
+        for item in self.cmds.drain():
+            rid = self._command_of(item, tick, self.stale_after)
+            if rid and rid not in self.lost:
+                self.latest[rid] = (tick, item[1].v_mps, item[1].w_radps)
         out: dict[str, tuple[float, float]] = {}
         for rid in self.run.robot_ids:
-            t, v, w = latest.get(rid, (-10**9, 0.0, 0.0))
-            if tick - t > 5:
-                if tick - t == 6:
-                    self.publish([self.run.event("stale-command", rid, "no fresh command for 0.5 s: stopped")])
+            arrived, v, w = self.latest.get(rid, (-1, 0.0, 0.0))
+            if arrived < 0:
+                continue
+            if tick - arrived >= self.stale_after:
+                del self.latest[rid]
+                if v != 0.0 or w != 0.0:
+                    self.publish([self.run.event("stale-command", rid,
+                                                 f"no fresh command for {STALE_S:g} s: stopped")])
                 continue
             out[rid] = (v, w)
         return out
@@ -147,7 +175,6 @@ class WorldShell:
         """Run ticks until the run ends or a stop signal arrives."""
         run = self.run
         self.publish([run.start_event(self.opts.clock)])
-        latest: dict[str, tuple[int, float, float]] = {}
         next_t = next_log = time.monotonic()
         while not self.stop:
             if time.monotonic() >= next_log:  # a sign of life in the log every 5 s of wall time
@@ -162,7 +189,7 @@ class WorldShell:
             else:
                 next_t += run.scn.dt_s
                 time.sleep(max(0.0, next_t - time.monotonic()))
-                cmds = self.collect_realtime(latest, run.tick)
+                cmds = self.collect_realtime(run.tick)
             if final:
                 break
             run.advance(cmds)
@@ -220,7 +247,7 @@ def _run_world(run: WorldRun, bus: BusOptions, opts: WorldOptions, stop: StopFla
         finally:
             shell.close()
     out = run.summary()
-    out["bad_messages"] = shell.cmds.bad + shell.requests.bad
+    out["bad_messages"] = shell.cmds.bad + shell.requests.bad + shell.foreign
     out["clock"] = opts.clock
     out["loop_wall_s"] = round(loop_s, 4)
     out["ticks_per_s"] = round(run.tick / loop_s, 1) if loop_s > 0 else 0.0
