@@ -1,4 +1,4 @@
-"""``fleet replay ...``: info, check, resim, play, recover, validate and plot of recorded logs."""
+"""``fleet replay ...``: info, cat, filter, check, resim, play, recover, validate and plot of recorded logs."""
 
 from __future__ import annotations
 
@@ -13,28 +13,46 @@ LOSSY = EXIT_FAILED
 
 
 def cmd_info(a: argparse.Namespace) -> int:
-    """Channels, message counts, duration, scenario, seed and versions of a log."""
-    from replay.mcapio import read_metadata, read_summary
+    """Size, times, outcome, channels with counts and rates, scenario, seed and versions of a log."""
+    from replay.inspect import info_lines, log_info
 
-    summary = read_summary(a.log)
-    meta = read_metadata(a.log)
-    run = meta.get("run", {})
-    st = summary.statistics
-    counts = dict(st.channel_message_counts) if st else {}
-    dur = (st.message_end_time - st.message_start_time) / 1e9 if st and st.message_count else 0.0
-    print(f"log:       {a.log}")
-    print(f"scenario:  {run.get('scenario_name', '?')}   seed: {run.get('seed', '?')}   clock: {run.get('clock', '?')}"
-          f"   namespace: {run.get('ns', '?')}")
-    print(f"messages:  {st.message_count if st else '?'}   duration: {dur:.1f} s sim   "
-          f"channels: {len(summary.channels)}   chunks: {len(summary.chunk_indexes)}")
-    if run.get("versions"):
-        print("versions:  " + ", ".join(f"{k} {v}" for k, v in json.loads(run["versions"]).items()))
-    for name, data in meta.items():
-        if name != "run":
-            print(f"metadata {name}: " + ", ".join(f"{k}={v}" for k, v in data.items()))
-    for cid, ch in sorted(summary.channels.items(), key=lambda kv: kv[1].topic):
-        schema = summary.schemas.get(ch.schema_id)
-        print(f"  {counts.get(cid, 0):8d}  {ch.topic}  [{schema.name if schema else 'no schema'}]")
+    info = log_info(a.log)
+    if a.json:
+        print(json.dumps(info, indent=2))
+    else:
+        print("\n".join(info_lines(info)))
+    return 0
+
+
+def _quiet_stdout() -> None:
+    """After a broken pipe (``| head``): point stdout at /dev/null so the exit flush cannot fail loudly."""
+    import os
+    import sys
+
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, sys.stdout.fileno())
+
+
+def cmd_cat(a: argparse.Namespace) -> int:
+    """Print messages as JSON lines; a reader that stops early (``| head``) ends it quietly."""
+    import sys
+
+    from replay.inspect import cat
+
+    try:
+        cat(a.log, sys.stdout.buffer, tuple(a.topics), a.start, a.end)
+        sys.stdout.buffer.flush()
+    except BrokenPipeError:
+        _quiet_stdout()
+    return 0
+
+
+def cmd_filter(a: argparse.Namespace) -> int:
+    """Cut a log by topic and time into a new, valid MCAP file."""
+    from replay.inspect import filter_log
+
+    n, channels = filter_log(a.log, a.output, tuple(a.topics), tuple(a.exclude), a.start, a.end)
+    print(f"filter: wrote {a.output}: {n} messages on {channels} channels from {a.log}")
     return 0
 
 
@@ -85,15 +103,21 @@ def cmd_resim(a: argparse.Namespace) -> int:
 
 
 def cmd_play(a: argparse.Namespace) -> int:
-    """Republish the log on Zenoh with its timing scaled."""
+    """Republish the log on Zenoh with its timing scaled; a progress line on a terminal, a final line."""
+    import time
+
     from fleet.bus import DEFAULT_ENDPOINT, BusOptions, StopFlag
     from replay.mcapio import log_ns, read_metadata, read_summary
     from replay.play import PlayOptions, play
+    from replay.progress import LineProgress
     from schemas.keys import check_ns
 
     if a.rate < 0:
         raise FleetError(f"--rate must be >= 0 (0: as fast as possible), got {a.rate}")
-    ns = a.ns or log_ns(read_summary(a.log), read_metadata(a.log).get("run", {}))
+    if a.start_offset < 0:
+        raise FleetError(f"--start-offset must be >= 0 s, got {a.start_offset}")
+    summary = read_summary(a.log)
+    ns = a.ns or log_ns(summary, read_metadata(a.log).get("run", {}))
     try:
         check_ns(ns)
     except ValueError as exc:
@@ -103,10 +127,18 @@ def cmd_play(a: argparse.Namespace) -> int:
     else:
         bus = BusOptions(mode="router", listen=(a.listen or DEFAULT_ENDPOINT,), connect=(), ns=ns,
                          config_file=a.zenoh_config)
+    st = summary.statistics
+    t0, t1 = (st.message_start_time, st.message_end_time) if st else (0, 0)
+    bar = LineProgress("play", t0 + round(a.start_offset * 1e9), t1)
     opts = PlayOptions(rate=a.rate, topics=tuple(a.topics), exclude=tuple(a.exclude), loop=a.loop,
-                       wait_for=tuple(a.wait_for))
-    n = play(a.log, bus, opts, StopFlag())
-    print(f"play: published {n} messages of {a.log} on {ns}")
+                       wait_for=tuple(a.wait_for), start_offset_s=a.start_offset, progress=bar.update)
+    wall = time.monotonic()
+    try:
+        n = play(a.log, bus, opts, StopFlag())
+    finally:
+        bar.close()
+    print(f"play: published {n} messages of {a.log} on {ns} ({bar.start_ns / 1e9:.1f} .. {t1 / 1e9:.1f} s sim "
+          f"in {time.monotonic() - wall:.1f} s wall)")
     return 0
 
 
@@ -139,19 +171,45 @@ def cmd_recover(a: argparse.Namespace) -> int:
     return LOSSY if s.lost else 0
 
 
-def cmd_validate(a: argparse.Namespace) -> int:
-    """Check logs read back with the indexed reader and fit their schemas; exit 1 on a problem."""
+def _validate_one(log: str) -> tuple[bool, bool]:
+    """Validate and report one log: (failed, unreadable). A file that cannot be opened is an error."""
+    import os
+
     from replay.validate import validate_log
 
-    bad = 0
-    for log in a.logs:
+    if not os.access(log, os.R_OK) or not Path(log).is_file():
+        reason = "no such file" if not Path(log).exists() else "not a readable file"
+        print(f"validate: {log}: error: {reason}")
+        return False, True
+    try:
         rep = validate_log(log)
-        status = "ok" if not rep.problems else f"{len(rep.problems)} problems"
-        print(f"validate: {log}: {rep.messages} messages on {rep.channels} channels: {status}")
-        for p in rep.problems:
-            print(f"  {p}")
-        bad += bool(rep.problems)
-    return 1 if bad else 0
+    except FleetError as exc:  # not MCAP at all, or damaged beyond reading: the log fails validation
+        print(f"validate: {log}: FAILED: {exc}")
+        return True, False
+    if rep.truncated:
+        print(f"validate: {log}: FAILED: {rep.problems[0]}")
+        print(f"  hint: salvage its complete chunks with `fleet replay recover {log} -o "
+              f"{Path(log).with_suffix('.fixed.mcap')}`")
+        return True, False
+    n = len(rep.problems)
+    status = "ok" if not n else f"FAILED: {n} problem{'s' if n > 1 else ''}"
+    print(f"validate: {log}: {rep.messages} messages on {rep.channels} channels: {status}")
+    for p in rep.problems:
+        print(f"  {p}")
+    return bool(n), False
+
+
+def cmd_validate(a: argparse.Namespace) -> int:
+    """Check every log given, report each; exit 1 if one could not be read, else 3 if any failed, else 0."""
+    bad = unreadable = 0
+    for log in a.logs:
+        failed, error = _validate_one(log)
+        bad += failed
+        unreadable += error
+    if len(a.logs) > 1:
+        print(f"validate: {len(a.logs) - bad - unreadable} of {len(a.logs)} logs ok"
+              + (f", {bad} failed" if bad else "") + (f", {unreadable} unreadable" if unreadable else ""))
+    return 1 if unreadable else (EXIT_FAILED if bad else 0)
 
 
 def cmd_plot(a: argparse.Namespace) -> int:
@@ -189,6 +247,8 @@ def _add_replays(rsub: argparse._SubParsersAction) -> None:  # type: ignore[type
     p.add_argument("--exclude", action="append", default=[], metavar="GLOB", help="not topics matching (repeatable), "
                    "e.g. '*/r1/cmd' to let a live agent r1 answer instead")
     p.add_argument("--loop", action="store_true", help="play again from the start until Ctrl-C")
+    p.add_argument("--start-offset", type=float, default=0.0, metavar="S",
+                   help="skip the first S seconds of the log (default 0); a progress line is shown on a terminal")
     p.add_argument("--connect", default="", metavar="EP", help="connect to this zenoh endpoint (a router)")
     p.add_argument("--listen", default="", metavar="EP", help="without --connect, listen here as a router "
                    "(default: tcp/127.0.0.1:7447)")
@@ -199,19 +259,50 @@ def _add_replays(rsub: argparse._SubParsersAction) -> None:  # type: ignore[type
     p.set_defaults(func=cmd_play)
 
 
+def _window(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--start", type=float, default=None, metavar="S",
+                   help="only messages at log time >= S seconds (log time is sim time: tick 0 at 0 s)")
+    p.add_argument("--end", type=float, default=None, metavar="S", help="only messages at log time <= S seconds")
+
+
+def _add_inspect(rsub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    """cat and filter: the commands that print or cut a log."""
+    c = rsub.add_parser("cat", help="print a log's messages as JSON lines "
+                        '({"topic", "log_time_ns", "sim_s", "message"}), in file order')
+    c.add_argument("log", help="MCAP log")
+    c.add_argument("--topics", action="append", default=[], metavar="GLOB",
+                   help="only topics matching, e.g. '*/r1/pose' (repeatable; default: all)")
+    _window(c)
+    c.set_defaults(func=cmd_cat)
+    f = rsub.add_parser("filter", help="write the messages of a log chosen by topic and time to a new MCAP log "
+                        "(schemas and metadata kept)")
+    f.add_argument("log", help="MCAP log")
+    f.add_argument("-o", "--output", required=True, metavar="OUT", help="MCAP file to write")
+    f.add_argument("--topics", action="append", default=[], metavar="GLOB",
+                   help="only topics matching (repeatable; default: all)")
+    f.add_argument("--exclude", action="append", default=[], metavar="GLOB",
+                   help="not topics matching (repeatable), e.g. '/viz/*'")
+    _window(f)
+    f.set_defaults(func=cmd_filter)
+
+
 def add_replay_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     """Add ``replay`` and its subcommands to the ``fleet`` parser."""
     rp = sub.add_parser("replay", help="inspect, check, resimulate, play and recover recorded logs")
     rsub = rp.add_subparsers(dest="action", required=True, metavar="ACTION")
-    i = rsub.add_parser("info", help="channels, message counts, duration, scenario, seed and versions of a log")
+    i = rsub.add_parser("info", help="size, start/end time, outcome, channels with counts and rates, scenario, "
+                        "seed and versions of a log")
     i.add_argument("log", help="MCAP log")
+    i.add_argument("--json", action="store_true", help="print it as one JSON object instead")
     i.set_defaults(func=cmd_info)
+    _add_inspect(rsub)
     _add_replays(rsub)
     v = rsub.add_parser("recover", help="salvage every complete chunk of a truncated log")
     v.add_argument("log", metavar="BROKEN", help="truncated or damaged MCAP log")
     v.add_argument("-o", "--output", required=True, metavar="FIXED", help="MCAP file to write")
     v.set_defaults(func=cmd_recover)
-    va = rsub.add_parser("validate", help="check logs read back, have a summary and fit their schemas")
+    va = rsub.add_parser("validate", help="check logs read back, have a summary and fit their schemas "
+                         "(each is reported; exit 3 if any fails)")
     va.add_argument("logs", nargs="+", metavar="LOG", help="MCAP logs")
     va.set_defaults(func=cmd_validate)
     pl = rsub.add_parser("plot", help="draw the trajectories of a log to PNG")

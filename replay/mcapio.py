@@ -187,11 +187,14 @@ def _messages(records: bytes, wanted: set[int] | None) -> Iterator[tuple[int, in
         pos = body + length
 
 
-def read_log(path: str | Path, topics: Iterable[str] | None = None, summary: Summary | None = None) -> Iterator[Logged]:
+def read_log(path: str | Path, topics: Iterable[str] | None = None, summary: Summary | None = None,
+             start_ns: int | None = None, end_ns: int | None = None) -> Iterator[Logged]:
     """Every message of a finished MCAP log (or only those of ``topics``) in file order.
 
     Reads the chunks the summary indexes directly (a lean parser: replay check reads every
-    message of long logs); the mcap package reads everything else.
+    message of long logs); the mcap package reads everything else. With ``start_ns`` or
+    ``end_ns`` only messages with ``start_ns <= log time <= end_ns`` [ns] come out, and chunks
+    wholly outside that window are not read at all.
 
     Raises:
         FleetError: the file cannot be opened or is not a readable, finished MCAP log.
@@ -201,13 +204,18 @@ def read_log(path: str | Path, topics: Iterable[str] | None = None, summary: Sum
     chosen = None if topics is None else set(topics)
     wanted = None if chosen is None else {cid for cid, ch in channels.items() if ch.topic in chosen}
     names = {cid: summary.schemas.get(ch.schema_id) for cid, ch in channels.items()}
+    lo, hi = start_ns, end_ns
     try:
         with open(path, "rb") as f:
             for ci in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
                 if wanted is not None and not wanted.intersection(ci.message_index_offsets):
                     continue
+                if (lo is not None and ci.message_end_time < lo) or (hi is not None and ci.message_start_time > hi):
+                    continue
                 f.seek(ci.chunk_start_offset)
                 for cid, seq, log_time, data in _messages(_chunk_records(f.read(ci.chunk_length)), wanted):
+                    if (lo is not None and log_time < lo) or (hi is not None and log_time > hi):
+                        continue
                     sch = names[cid]
                     yield Logged(channels[cid].topic, log_time, seq, data, sch.name if sch else "",
                                  sch.data if sch else b"")

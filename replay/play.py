@@ -12,7 +12,7 @@ from __future__ import annotations
 import fnmatch
 import json
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -38,6 +38,10 @@ class PlayOptions:
     loop: bool = False
     wait_for: tuple[str, ...] = ()
     wait_s: float = 30.0
+    start_offset_s: float = 0.0
+    """Skip the first seconds of the log (from its first message) [s]."""
+    progress: Callable[[int], None] | None = None
+    """Called with the log time [ns] of every message published (a progress line)."""
 
 
 def select_topics(available: Sequence[str], globs: Sequence[str], exclude: Sequence[str] = ()) -> list[str]:
@@ -91,7 +95,7 @@ def _wait(session, ns: str, roles: Sequence[str], timeout_s: float, stop: StopFl
 
 
 def _play_once(msgs: list[Logged], rate: float, remap, pubs: Publishers, server: Server, world: _World,
-               stop: StopFlag) -> int:
+               stop: StopFlag, progress: Callable[[int], None] | None = None) -> int:
     """Publish ``msgs`` once, paced by their log times divided by ``rate``; returns how many."""
     if not msgs:
         return 0
@@ -105,6 +109,8 @@ def _play_once(msgs: list[Logged], rate: float, remap, pubs: Publishers, server:
             break
         pubs.put_bytes(remap(m.topic), m.data)
         sent += 1
+        if progress is not None:
+            progress(m.log_time_ns)
     return sent
 
 
@@ -123,6 +129,11 @@ def play(log: str | Path, bus: BusOptions, opts: PlayOptions, stop: StopFlag) ->
         log_ns, scn = ns_of(summary, meta), None
     topics = select_topics(raw_topics(summary, log_ns), opts.topics, opts.exclude)
     msgs = list(read_log(log, topics, summary))
+    if opts.start_offset_s > 0 and msgs:
+        first = summary.statistics.message_start_time if summary.statistics else msgs[0].log_time_ns
+        msgs = [m for m in msgs if m.log_time_ns >= first + round(opts.start_offset_s * 1e9)]
+        if not msgs:
+            raise FleetError(f"play: --start-offset {opts.start_offset_s} s is past the log's last chosen message")
 
     def remap(topic: str) -> str:
         return bus.ns + topic[len(log_ns):] if topic.startswith(log_ns + "/") else topic
@@ -135,7 +146,7 @@ def play(log: str | Path, bus: BusOptions, opts: PlayOptions, stop: StopFlag) ->
         try:
             _wait(session, bus.ns, opts.wait_for, opts.wait_s, stop, server, world)
             while not stop:
-                sent += _play_once(msgs, opts.rate, remap, pubs, server, world, stop)
+                sent += _play_once(msgs, opts.rate, remap, pubs, server, world, stop, opts.progress)
                 if not opts.loop:
                     break
             time.sleep(0.3)  # let the last messages leave before the session closes

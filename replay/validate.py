@@ -101,6 +101,18 @@ class LogReport:
     messages: int = 0
     channels: int = 0
     problems: list[str] = field(default_factory=list)
+    truncated: bool = False
+    """The file is cut short or has no summary: ``fleet replay recover`` can salvage it."""
+
+
+def _cut_short(path: str | Path) -> bool:
+    """True when an MCAP file (right magic at the start) lacks the closing magic: a recording that did not finish."""
+    from replay.mcapio import MAGIC
+
+    with open(path, "rb") as f:
+        head = f.read(len(MAGIC))
+        f.seek(max(0, f.seek(0, 2) - len(MAGIC)))
+        return head == MAGIC and f.read(len(MAGIC)) != MAGIC
 
 
 def validate_log(path: str | Path, limit: int = 20) -> LogReport:
@@ -111,11 +123,13 @@ def validate_log(path: str | Path, limit: int = 20) -> LogReport:
     """
     rep = LogReport()
     try:
+        if _cut_short(path):
+            return LogReport(problems=["cut short: no footer (a recording that did not finish)"], truncated=True)
         with open(path, "rb") as f:
             reader = make_reader(f)
             summary = reader.get_summary()
             if summary is None:
-                return LogReport(problems=["no summary section"])
+                return LogReport(problems=["no summary section"], truncated=True)
             rep.channels = len(summary.channels)
             schemas = {sid: json.loads(s.data) for sid, s in summary.schemas.items()}
             for sid, sch in schemas.items():

@@ -156,7 +156,7 @@ def test_play_drives_a_live_agent_and_a_recorder(tmp_path: Path) -> None:
     for topic in want:
         assert got[topic] == want[topic], topic  # r1's cmd and state were recomputed live
     n_played = sum(len(v) for k, v in want.items() if k.startswith(NS) and not k.endswith(("r1/cmd", "r1/state")))
-    assert proc.stdout.strip() == f"play: published {n_played} messages of {golden} on {NS}"
+    assert proc.stdout.startswith(f"play: published {n_played} messages of {golden} on {NS} (0.0 .. ")
 
 
 def test_resim_replays_an_operator_formation_request(tmp_path: Path) -> None:

@@ -108,7 +108,7 @@ def test_validate_command_reports_a_message_that_breaks_its_schema(tmp_path: Pat
         w.write(f"{NS}/robot/r0/pose", 0, msgspec.json.encode({"type": "pose", "tick": 0, "t_ns": 0}))
         w.finish()
     proc = run_fleet("replay", "validate", str(golden_path("two_robot_line")), str(bad))
-    assert proc.returncode == 1
+    assert proc.returncode == 3  # a log failed validation
     assert f"validate: {golden_path('two_robot_line')}: " in proc.stdout
     assert ": ok\n" in proc.stdout
     assert f"{NS}/robot/r0/pose #0: $: missing required field 'robot_id'" in proc.stdout
