@@ -120,7 +120,7 @@ def test_info_lists_channels_scenario_and_seed() -> None:
     assert "duration: 12.0 s sim" in proc.stdout
     for topic in (f"{NS}/robot/r3/cmd", "/viz/scene/sonar", "/viz/tf", "/viz/path/r2", "/viz/formation_error/r1"):
         assert f"  {topic}  [" in proc.stdout
-    assert "     121  fleet/default/world/tick  [fleet.Tick]" in proc.stdout
+    assert "       121   10.00 Hz  fleet/default/world/tick  [fleet.Tick]" in proc.stdout
 
 
 def test_parallel_check_reports_what_one_process_reports() -> None:
