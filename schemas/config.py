@@ -18,6 +18,15 @@ PosFloat = Annotated[float, Meta(gt=0)]
 NonNegFloat = Annotated[float, Meta(ge=0)]
 
 
+def doc(text: str) -> Meta:
+    """A field's meaning, for docs/SCENARIO.md (``python -m schemas.reference``) and the JSON Schema.
+
+    Every field of a config Struct carries one: ``name: Annotated[type, doc("what it does")] = default``.
+    The unit is in the name's suffix (_m, _s, _mps, ...), not in the text.
+    """
+    return Meta(description=text)
+
+
 class Base(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """Base of every config Struct: frozen, keyword-only, unknown keys rejected."""
 
@@ -25,105 +34,124 @@ class Base(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True
 class DriveLimits(Base, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """Pioneer 3-DX drive limits (CONTROL.md section 7, MobileSim p3dx accelerations)."""
 
-    v_max_mps: PosFloat = 0.75
-    w_max_radps: PosFloat = math.radians(100.0)
-    accel_mps2: PosFloat = 0.3
-    decel_mps2: PosFloat = 0.6
-    w_accel_radps2: PosFloat = 1.74
+    v_max_mps: Annotated[PosFloat, doc(
+        "top speed forward and back; a command over a limit is scaled down with w, keeping its curvature")] = 0.75
+    w_max_radps: Annotated[PosFloat, doc("top turn rate (100 deg/s, as MobileSim clamps)")] = math.radians(100.0)
+    accel_mps2: Annotated[PosFloat, doc("forward acceleration limit (rate limit on v per tick)")] = 0.3
+    decel_mps2: Annotated[PosFloat, doc("braking limit (rate limit on v per tick)")] = 0.6
+    w_accel_radps2: Annotated[PosFloat, doc("turn acceleration limit (rate limit on w per tick)")] = 1.74
 
 
 class SonarParams(Base, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """Sonar model: single ray on each transducer axis, optional seeded Gaussian noise."""
 
-    min_range_m: PosFloat = 0.1
-    max_range_m: PosFloat = 5.0
-    noise_std_m: NonNegFloat = 0.0
+    min_range_m: Annotated[PosFloat, doc("shortest range a transducer reports")] = 0.1
+    max_range_m: Annotated[PosFloat, doc("longest range; also the 'no echo' value (MobileSim: 5 m)")] = 5.0
+    noise_std_m: Annotated[NonNegFloat, doc(
+        "standard deviation of the Gaussian range noise (0: none), seeded by the scenario's seed")] = 0.0
 
 
 class LeaderParams(Base, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """Leader goal seeking and sonar APF (CONTROL.md sections 4 and 7)."""
 
-    cruise_mps: PosFloat = 0.40
-    goal_tolerance_m: PosFloat = 0.10
-    d_slow_m: PosFloat = 1.0
-    rho0_m: PosFloat = 0.8
-    eta_m4ps: PosFloat = 0.03
-    f_rep_max_mps: PosFloat = 2.0
-    rho_min_m: PosFloat = 0.05
-    cluster_gap_m: PosFloat = 0.6
-    sonar_ids: tuple[int, ...] = (0, 1, 2, 3, 4, 5, 6, 7, 11, 12)
-    memory_s: NonNegFloat = 1.0
-    goal_scaling: bool = True
-    vortex_kappa: NonNegFloat = 1.0
-    vortex_release_s: NonNegFloat = 2.0
-    k_theta_ps: PosFloat = 1.0
-    w_lead_max_radps: PosFloat = math.radians(45.0)
-    governor_margin: PosFloat = 0.8
-    escape: bool = True
-    stuck_window_s: PosFloat = 10.0
-    stuck_displacement_m: PosFloat = 0.3
-    wall_distance_m: PosFloat = 0.65
-    wall_speed_mps: PosFloat = 0.25
-    leave_margin_m: PosFloat = 0.3
-    stall_recover: bool = True
-    waypoint_tolerance_m: PosFloat = 0.3
+    cruise_mps: Annotated[PosFloat, doc("cruise speed V of the goal attraction (eq. 1)")] = 0.40
+    goal_tolerance_m: Annotated[PosFloat, doc("the goal counts as reached within this distance")] = 0.10
+    d_slow_m: Annotated[PosFloat, doc(
+        "inside this goal distance the attraction turns into a quadratic well and the leader slows")] = 1.0
+    rho0_m: Annotated[PosFloat, doc("obstacle clearance below which sonar returns repel (rho0)")] = 0.8
+    eta_m4ps: Annotated[PosFloat, doc("repulsion gain eta [m^4/s] (the force is in m/s)")] = 0.03
+    f_rep_max_mps: Annotated[PosFloat, doc("cap on one obstacle's repulsion")] = 2.0
+    rho_min_m: Annotated[PosFloat, doc("floor on the clearance in the repulsion formula, so it stays finite")] = 0.05
+    cluster_gap_m: Annotated[PosFloat, doc(
+        "sonar points closer than this belong to one obstacle (single-linkage clusters)")] = 0.6
+    sonar_ids: Annotated[tuple[int, ...], doc(
+        "transducers the leader uses (0-7 front, 8-15 rear)")] = (0, 1, 2, 3, 4, 5, 6, 7, 11, 12)
+    memory_s: Annotated[NonNegFloat, doc("sonar points are remembered this long in the world frame")] = 1.0
+    goal_scaling: Annotated[bool, doc(
+        "scale repulsion by min(1, goal distance / rho0)^2 near the goal (goal near an obstacle)")] = True
+    vortex_kappa: Annotated[NonNegFloat, doc(
+        "circulation gain kappa: pass an obstacle ahead on the goal side (0: off)")] = 1.0
+    vortex_release_s: Annotated[NonNegFloat, doc(
+        "a head-on circulation side stays latched until no obstacle is within rho0 for this long")] = 2.0
+    k_theta_ps: Annotated[PosFloat, doc("heading gain k_theta: w = k_theta * heading error")] = 1.0
+    w_lead_max_radps: Annotated[PosFloat, doc("the leader's own turn-rate limit (45 deg/s)")] = math.radians(45.0)
+    governor_margin: Annotated[PosFloat, doc(
+        "fraction of the drive limits the slowest follower slot may use (leader governor)")] = 0.8
+    escape: Annotated[bool, doc("boundary-following escape from APF local minima (U traps)")] = True
+    stuck_window_s: Annotated[PosFloat, doc(
+        "the leader is stuck when it moved less than stuck_displacement_m in this window")] = 10.0
+    stuck_displacement_m: Annotated[PosFloat, doc(
+        "net displacement over stuck_window_s below which the leader is stuck")] = 0.3
+    wall_distance_m: Annotated[PosFloat, doc(
+        "boundary following keeps the nearest obstacle point at this distance")] = 0.65
+    wall_speed_mps: Annotated[PosFloat, doc("speed while following a boundary")] = 0.25
+    leave_margin_m: Annotated[PosFloat, doc(
+        "leave the boundary once this much closer to the goal than where it was hit (Bug2 rule)")] = 0.3
+    stall_recover: Annotated[bool, doc("back off and turn when the wheels stall (ARIA's stall recovery)")] = True
+    waypoint_tolerance_m: Annotated[PosFloat, doc("a waypoint counts as passed within this distance")] = 0.3
 
 
 class FollowerParams(Base, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """Follower law on the offset point, shell and safety filter (CONTROL.md sections 2, 5, 7)."""
 
-    offset_m: PosFloat = 0.20
-    k1_ps: PosFloat = 1.0
-    k2_ps: PosFloat = 1.0
-    shell: bool = True
-    shell_radius_m: PosFloat = 0.6
-    shell_rate_radps: PosFloat = math.radians(60.0)
-    cbf: bool = True
-    cbf_d_obs_m: PosFloat = 0.65
-    cbf_d_rob_m: PosFloat = 0.75
-    cbf_alpha_ps: PosFloat = 0.5  # CONTROL.md 7: 0.3; 0.5 keeps formations through passages
-    cbf_range_m: PosFloat = 1.65
-    memory_s: NonNegFloat = 1.0
-    reverse_mode: bool = True
-    reverse_v_mps: PosFloat = 0.02
-    reverse_hold_s: NonNegFloat = 0.3
-    slot_tolerance_m: PosFloat = 0.10
+    offset_m: Annotated[PosFloat, doc("offset L of the controlled point h ahead of the axle")] = 0.20
+    k1_ps: Annotated[PosFloat, doc("gain k1 of the follower law on the longitudinal slot error (eq. 7)")] = 1.0
+    k2_ps: Annotated[PosFloat, doc("gain k2 of the follower law on the lateral slot error (eq. 7)")] = 1.0
+    shell: Annotated[bool, doc(
+        "protected shell (eq. 13): move the slot away from an obstacle inside shell_radius_m")] = True
+    shell_radius_m: Annotated[PosFloat, doc("radius l_d of the protected shell around the robot centre")] = 0.6
+    shell_rate_radps: Annotated[PosFloat, doc(
+        "how fast the shell may shift the slot around the leader")] = math.radians(60.0)
+    cbf: Annotated[bool, doc("control-barrier safety filter on h (false: the paper's shell alone)")] = True
+    cbf_d_obs_m: Annotated[PosFloat, doc("distance D_obs the safety filter keeps h from sonar points")] = 0.65
+    cbf_d_rob_m: Annotated[PosFloat, doc("distance D_rob the safety filter keeps h from other robots' centres")] = 0.75
+    cbf_alpha_ps: Annotated[PosFloat, doc(
+        "how fast the safety filter lets h close in on its margin, alpha (CONTROL.md 7 says 0.3; "
+        "0.5 keeps formations through passages)")] = 0.5
+    cbf_range_m: Annotated[PosFloat, doc("sonar points farther than this from h are not constraints")] = 1.65
+    memory_s: Annotated[NonNegFloat, doc("sonar points are remembered this long in the world frame")] = 1.0
+    reverse_mode: Annotated[bool, doc("put h behind the axle (-L) while the leader backs up")] = True
+    reverse_v_mps: Annotated[PosFloat, doc("the leader backs up when slower than -reverse_v_mps")] = 0.02
+    reverse_hold_s: Annotated[NonNegFloat, doc("hysteresis time before entering or leaving reverse mode")] = 0.3
+    slot_tolerance_m: Annotated[PosFloat, doc(
+        "a follower is in its slot within this distance (for the run's success)")] = 0.10
 
 
 class RobotSpec(Base, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """One robot of the scenario: id, role and start pose of its axle centre."""
 
-    id: Annotated[str, Meta(pattern=r"^[A-Za-z][A-Za-z0-9_]{0,31}$")]
-    role: Literal["leader", "follower"]
-    x_m: float
-    y_m: float
-    theta_deg: float = 0.0
+    id: Annotated[Annotated[str, Meta(pattern=r"^[A-Za-z][A-Za-z0-9_]{0,31}$")], doc(
+        "robot id: a letter, then letters, digits or _ (at most 32)")]
+    role: Annotated[Literal["leader", "follower"], doc("leader (exactly one) or follower")]
+    x_m: Annotated[float, doc("start x of the axle centre in the world frame")]
+    y_m: Annotated[float, doc("start y of the axle centre in the world frame")]
+    theta_deg: Annotated[float, doc("start heading, counter-clockwise from +x")] = 0.0
 
 
 class Goal(Base, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """The leader's goal point (or a waypoint before it) in the world frame."""
 
-    x_m: float
-    y_m: float
+    x_m: Annotated[float, doc("x in the world frame")]
+    y_m: Annotated[float, doc("y in the world frame")]
 
 
 class Obstacles(Base, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """Obstacles of the world: posts, boxes and thin walls. Known to the world only."""
 
-    circles: tuple[Circle, ...] = ()
-    boxes: tuple[Box, ...] = ()
-    segments: tuple[Segment, ...] = ()
+    circles: Annotated[tuple[Circle, ...], doc("round posts: x_m, y_m, r_m")] = ()
+    boxes: Annotated[tuple[Box, ...], doc("axis-aligned boxes: x_min_m, y_min_m, x_max_m, y_max_m")] = ()
+    segments: Annotated[tuple[Segment, ...], doc("thin walls: x1_m, y1_m, x2_m, y2_m")] = ()
 
 
 class FormationSwitch(Base, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """A scheduled switch: at sim time ``at_s``, or when the leader comes within
     ``near_m`` of (``x_m``, ``y_m``) when ``near_m`` > 0."""
 
-    formation: str
-    at_s: NonNegFloat = 0.0
-    x_m: float = 0.0
-    y_m: float = 0.0
-    near_m: NonNegFloat = 0.0
+    formation: Annotated[str, doc("formation to switch to (see the formations below)")]
+    at_s: Annotated[NonNegFloat, doc("switch at this sim time (when near_m is 0)")] = 0.0
+    x_m: Annotated[float, doc("x of the trigger point (with near_m > 0)")] = 0.0
+    y_m: Annotated[float, doc("y of the trigger point (with near_m > 0)")] = 0.0
+    near_m: Annotated[NonNegFloat, doc("switch when the leader comes this close to (x_m, y_m) (0: use at_s)")] = 0.0
 
 
 class Scenario(Base, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -133,27 +161,33 @@ class Scenario(Base, frozen=True, kw_only=True, forbid_unknown_fields=True):
     reached within ``leader.waypoint_tolerance_m``); the run ends on the final goal only.
     """
 
-    name: str
-    robots: tuple[RobotSpec, ...]
-    goal: Goal
-    waypoints: tuple[Goal, ...] = ()
-    description: str = ""
-    duration_s: PosFloat = 120.0
-    seed: Annotated[int, Meta(ge=0)] = 0
-    clock: Literal["lockstep", "realtime"] = "lockstep"
-    dt_s: PosFloat = 0.1
-    substeps: Annotated[int, Meta(ge=1, le=100)] = 10
-    tick_timeout_s: PosFloat = 5.0
-    formation: str = "line"
-    spacing_m: PosFloat = 1.0
-    settle_s: NonNegFloat = 1.0
-    robot_radius_m: PosFloat = 0.25
-    obstacles: Obstacles = Obstacles()
-    schedule: tuple[FormationSwitch, ...] = ()
-    limits: DriveLimits = DriveLimits()
-    sonar: SonarParams = SonarParams()
-    leader: LeaderParams = LeaderParams()
-    follower: FollowerParams = FollowerParams()
+    name: Annotated[str, doc("scenario name (the default output folder runs/NAME)")]
+    robots: Annotated[tuple[RobotSpec, ...], doc("the robots, [[robots]] tables; followers take slots in this order")]
+    goal: Annotated[Goal, doc("the leader's final goal")]
+    waypoints: Annotated[tuple[Goal, ...], doc(
+        "points the leader visits in order before the goal, [[waypoints]] tables")] = ()
+    description: Annotated[str, doc("free text")] = ""
+    duration_s: Annotated[PosFloat, doc("the run ends after this sim time if the goal was not reached")] = 120.0
+    seed: Annotated[Annotated[int, Meta(ge=0)], doc("seed of every random draw (sonar noise)")] = 0
+    clock: Annotated[Literal["lockstep", "realtime"], doc(
+        "lockstep (deterministic, as fast as the processes go) or realtime (10 Hz wall clock)")] = "lockstep"
+    dt_s: Annotated[PosFloat, doc("control period: one tick")] = 0.1
+    substeps: Annotated[Annotated[int, Meta(ge=1, le=100)], doc(
+        "exact kinematic sub-steps of the simulator per tick")] = 10
+    tick_timeout_s: Annotated[PosFloat, doc(
+        "lockstep: a robot silent this long gets a zero command and a late-command event")] = 5.0
+    formation: Annotated[str, doc("formation at the start")] = "line"
+    spacing_m: Annotated[PosFloat, doc("neighbour spacing d of the formation slots")] = 1.0
+    settle_s: Annotated[NonNegFloat, doc(
+        "the goal counts once leader and followers stay within tolerance this long")] = 1.0
+    robot_radius_m: Annotated[PosFloat, doc("body radius R of every robot (P3-DX: 0.25 m)")] = 0.25
+    obstacles: Annotated[Obstacles, doc(
+        "the world's obstacles, known to the world only ([obstacles] with circles, boxes, segments)")] = Obstacles()
+    schedule: Annotated[tuple[FormationSwitch, ...], doc("scheduled formation switches, [[schedule]] tables")] = ()
+    limits: Annotated[DriveLimits, doc("drive limits, [limits]")] = DriveLimits()
+    sonar: Annotated[SonarParams, doc("sonar model, [sonar]")] = SonarParams()
+    leader: Annotated[LeaderParams, doc("leader parameters, [leader]")] = LeaderParams()
+    follower: Annotated[FollowerParams, doc("follower parameters, [follower]")] = FollowerParams()
 
     @property
     def leader_id(self) -> str:
@@ -259,7 +293,10 @@ def _all_fields() -> set[str]:
 
 
 def _suggest(field: str) -> str:
-    close = difflib.get_close_matches(field, sorted(_all_fields()), n=1)
+    """A did-you-mean hint; a name without its unit suffix (``k1`` for ``k1_ps``) finds the full name."""
+    names = sorted(_all_fields())
+    prefixed = sorted((n for n in names if n.startswith(field + "_")), key=len)
+    close = prefixed[:1] or difflib.get_close_matches(field, names, n=1)
     return f" (did you mean {close[0]!r}?)" if close else ""
 
 
