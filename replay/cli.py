@@ -213,11 +213,24 @@ def cmd_validate(a: argparse.Namespace) -> int:
 
 
 def cmd_plot(a: argparse.Namespace) -> int:
-    """Draw the trajectories of a log to PNG."""
+    """Draw the run figure (PNG, SVG or PDF from the extension) and/or an animated GIF of a log."""
+    if a.dpi <= 0 or a.every <= 0:
+        raise FleetError("--dpi and --every must be > 0")
+    log = Path(a.log)
+    if a.animate:
+        import time
+
+        from replay.animate import animate_run
+
+        t0 = time.monotonic()
+        n = animate_run(log, Path(a.animate), frames=a.frames, fps=a.fps)
+        print(f"wrote {a.animate}: {n} frames at {a.fps} fps in {time.monotonic() - t0:.1f} s")
+        if not a.output:
+            return 0
     from replay.plot import plot_run
 
-    out = Path(a.output or Path(a.log).with_suffix(".png"))
-    plot_run(Path(a.log), out)
+    out = Path(a.output or log.with_suffix(".png"))
+    plot_run(log, out, every_s=a.every, dpi=a.dpi)
     print(f"wrote {out}")
     return 0
 
@@ -305,7 +318,16 @@ def add_replay_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[
                          "(each is reported; exit 3 if any fails)")
     va.add_argument("logs", nargs="+", metavar="LOG", help="MCAP logs")
     va.set_defaults(func=cmd_validate)
-    pl = rsub.add_parser("plot", help="draw the trajectories of a log to PNG")
+    pl = rsub.add_parser("plot", help="draw a log's trajectories, roles, switches and events (PNG, SVG, PDF), "
+                         "or animate them (GIF)")
     pl.add_argument("log", help="MCAP log")
-    pl.add_argument("-o", "--output", default="", help="PNG file (default: LOG with .png)")
+    pl.add_argument("-o", "--output", default="", metavar="OUT", help="image file; its extension picks the format: "
+                    ".png, .svg or .pdf (default: LOG with .png, unless only --animate is given)")
+    pl.add_argument("--dpi", type=float, default=100.0, metavar="N", help="resolution of a PNG (default: 100)")
+    pl.add_argument("--every", type=float, default=5.0, metavar="S",
+                    help="draw the bodies every S seconds, time-stamped on the leader (default: 5)")
+    pl.add_argument("--animate", default="", metavar="OUT.gif", help="also (or only) write an animated GIF")
+    pl.add_argument("--frames", type=int, default=120, metavar="N",
+                    help="frames of the GIF, spread over the run (default: 120, at most 600)")
+    pl.add_argument("--fps", type=int, default=10, metavar="N", help="frames per second of the GIF (default: 10)")
     pl.set_defaults(func=cmd_plot)
