@@ -282,6 +282,7 @@ def plot_run(log: Path, out: Path, every_s: float = 5.0, dpi: float | None = Non
     """
     if out.suffix.lower() not in FORMATS:
         raise FleetError(f"{out}: unknown image format {out.suffix or '(none)'!r}; use one of {', '.join(FORMATS)}")
+    plt.rc("svg", fonttype="none")  # SVG text stays text: searchable, editable in a paper's figure
     data = load_run(log)
     windows = panel_windows(extent(data.world, data.tracks, 1.0))
     fig, axes = _figure(windows)
