@@ -155,9 +155,6 @@ def extent(world: WorldMap | None, tracks: dict[str, list[Pose]], margin: float)
     return min(xs) - margin, max(xs) + margin, min(ys) - margin, max(ys) + margin
 
 
-_extent = extent  # the name fleet code used before
-
-
 def panel_windows(box: tuple[float, float, float, float]) -> list[tuple[float, float, float, float]]:
     """The scene cut into panels of aspect at most about MAX_ASPECT along its long side (one panel if it fits).
 
