@@ -14,6 +14,7 @@ import msgspec
 from agents.follower import FollowerState, follower_step, initial_follower_state
 from agents.formations import governor_slots, slot_motion
 from agents.leader import LeaderState, initial_leader_state, leader_step
+from fleetmath import trig
 from schemas.config import AgentConfig
 from schemas.messages import AgentState, Command, Formation, Pose, SonarScan, Tick
 
@@ -42,6 +43,40 @@ def _idle(inp: TickInputs, cfg: AgentConfig, why: str) -> tuple[Command, AgentSt
     return cmd, st
 
 
+def role_now(inp: TickInputs, cfg: AgentConfig) -> tuple[AgentConfig, str]:
+    """This agent's config for the tick, with the role and leader of the formation in force.
+
+    The world names the leader in every Formation; after a leader succession the successor
+    finds its own id there and leads, the others follow it. Returns (config, leader id).
+    """
+    leader_id = inp.formation.leader_id if inp.formation is not None else cfg.leader_id
+    role = "leader" if leader_id == cfg.robot_id else "follower"
+    if role == cfg.role and leader_id == cfg.leader_id:
+        return cfg, leader_id
+    return msgspec.structs.replace(cfg, role=role, leader_id=leader_id), leader_id
+
+
+def _core_for(state: AgentCoreState, cfg: AgentConfig, inp: TickInputs) -> AgentCoreState:
+    """The core state for the role now: a follower that takes over starts a leader's state at the
+    mission's next waypoint (from the Formation); a leader that rejoins as follower starts afresh."""
+    if cfg.role == "leader" and not isinstance(state, LeaderState):
+        wp = inp.formation.mission_waypoint if inp.formation is not None else 0
+        return msgspec.structs.replace(initial_leader_state(), waypoint=min(wp, len(cfg.waypoints)))
+    if cfg.role == "follower" and not isinstance(state, FollowerState):
+        return initial_follower_state()
+    return state
+
+
+def _followers_behind(own: Pose, inp: TickInputs, cfg: AgentConfig) -> tuple[Pose, ...]:
+    """The robots whose sonar echoes the leader masks: its formation's followers, unless one is
+    ahead of it (more than a body radius, as after a succession from the back of the formation).
+    Any other robot (a lost one held stopped, a follower in the way) stays an obstacle to the APF."""
+    members = {sl.robot_id for sl in inp.formation.slots} if inp.formation else set(cfg.robots)
+    c, s = trig.cos(own.theta_rad), trig.sin(own.theta_rad)
+    return tuple(p for p in inp.poses if p.robot_id != cfg.robot_id and p.robot_id in members
+                 and c * (p.x_m - own.x_m) + s * (p.y_m - own.y_m) < cfg.robot_radius_m)
+
+
 def agent_step(
     state: AgentCoreState, inp: TickInputs, cfg: AgentConfig
 ) -> tuple[AgentCoreState, Command, AgentState]:
@@ -55,6 +90,8 @@ def agent_step(
     Returns:
         New state, the velocity command for ``inp.tick`` and the state report.
     """
+    cfg, _leader = role_now(inp, cfg)
+    state = _core_for(state, cfg, inp)
     poses = {p.robot_id: p for p in inp.poses}
     own = poses.get(cfg.robot_id)
     t_s = inp.t_ns / 1e9
@@ -63,7 +100,7 @@ def agent_step(
         return state, cmd, st
     if cfg.role == "leader":
         slots = governor_slots(inp.formation) if inp.formation else ()
-        others = tuple(p for p in inp.poses if p.robot_id != cfg.robot_id)
+        others = _followers_behind(own, inp, cfg)
         new, v, w, info = leader_step(cast(LeaderState, state), t_s, cfg.dt_s, own, inp.sonar, slots, cfg, others)
         st = AgentState(
             tick=inp.tick, t_ns=inp.t_ns, robot_id=cfg.robot_id, role=cfg.role, behaviour=info.behaviour,

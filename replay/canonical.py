@@ -20,6 +20,11 @@ Item = tuple[str, int, Stamped, bytes]
 """(key, log time [ns], decoded message, raw bytes) of one buffered message."""
 
 
+OUT_OF_BAND_TICKS = 64
+"""A message this many ticks away from the newest tick is out of band (see ``TickBuffer.add``)."""
+MAX_LOG_TIME_NS = 2**63 - 1
+
+
 class TickBuffer:
     """Holds messages until their tick can no longer receive more, then hands them out in order."""
 
@@ -31,9 +36,12 @@ class TickBuffer:
         self._arrival = 0
 
     def add(self, key: str, msg: Stamped, data: bytes) -> None:
-        """Buffer one message. Operators' messages (tick -1) join the newest tick and its time."""
-        tick = msg.tick if msg.tick >= 0 else self.max_tick
-        t_ns = msg.t_ns if msg.t_ns >= 0 else self.max_t_ns
+        """Buffer one message. Operators' messages (tick -1) join the newest tick and its time, and
+        so does a message whose tick is far from the run's (``OUT_OF_BAND_TICKS``: forged or broken):
+        it is kept as evidence, but it cannot move the timeline, hold memory or overflow a log time."""
+        tick, t_ns = msg.tick, msg.t_ns
+        if tick < 0 or t_ns < 0 or abs(tick - self.max_tick) > OUT_OF_BAND_TICKS or t_ns > MAX_LOG_TIME_NS:
+            tick, t_ns = self.max_tick, self.max_t_ns
         self.max_tick = max(self.max_tick, tick)
         self.max_t_ns = max(self.max_t_ns, t_ns)
         self._arrival += 1

@@ -154,6 +154,18 @@ class FormationSwitch(Base, frozen=True, kw_only=True, forbid_unknown_fields=Tru
     near_m: Annotated[NonNegFloat, doc("switch when the leader comes this close to (x_m, y_m) (0: use at_s)")] = 0.0
 
 
+class FailoverParams(Base, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """What the fleet does when an agent is lost (its process dies or its link goes)."""
+
+    succession: Annotated[tuple[str, ...], doc(
+        "robot ids in the order they take over a lost leader; empty: the follower nearest the lost "
+        "leader (ties: scenario order)")] = ()
+    follower_loss: Annotated[Literal["close", "keep"], doc(
+        "a lost follower: close (re-form over the robots left) or keep (its slot stays empty)")] = "close"
+    fallback: Annotated[tuple[str, ...], doc(
+        "formations tried, in order, when the one in force does not take the robots left")] = ("triangle", "line")
+
+
 class Scenario(Base, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """A whole run: robots, goal, obstacles, formation, parameters, clock and seed.
 
@@ -188,6 +200,7 @@ class Scenario(Base, frozen=True, kw_only=True, forbid_unknown_fields=True):
     sonar: Annotated[SonarParams, doc("sonar model, [sonar]")] = SonarParams()
     leader: Annotated[LeaderParams, doc("leader parameters, [leader]")] = LeaderParams()
     follower: Annotated[FollowerParams, doc("follower parameters, [follower]")] = FollowerParams()
+    failover: Annotated[FailoverParams, doc("leader succession and lost followers, [failover]")] = FailoverParams()
 
     @property
     def leader_id(self) -> str:
@@ -317,6 +330,9 @@ def _validate(scn: Scenario) -> list[tuple[str, str]]:
     for i, b in enumerate(scn.obstacles.boxes):
         if b.x_max_m <= b.x_min_m or b.y_max_m <= b.y_min_m:
             errs.append((f"obstacles.boxes[{i}]", "expected x_max_m > x_min_m and y_max_m > y_min_m"))
+    for i, rid in enumerate(scn.failover.succession):
+        if rid not in seen:
+            errs.append((f"failover.succession[{i}]", f"no robot {rid!r} (robots: {', '.join(seen)})"))
     return errs
 
 
@@ -328,6 +344,9 @@ def _check_formations(scn: Scenario) -> list[tuple[str, str]]:
     names = [("formation", scn.formation)] + [
         (f"schedule[{i}].formation", s.formation) for i, s in enumerate(scn.schedule)
     ]
+    for i, name in enumerate(scn.failover.fallback):
+        if name not in FORMATIONS:
+            errs.append((f"failover.fallback[{i}]", f"unknown formation {name!r}"))
     for path, name in names:
         if name not in FORMATIONS:
             errs.append((path, f"unknown formation {name!r}; expected one of {', '.join(sorted(FORMATIONS))}"))

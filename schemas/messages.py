@@ -108,6 +108,9 @@ class Formation(Stamped, frozen=True, kw_only=True, tag="formation"):
 
     A switch starts at sim time ``t_ns`` and lasts ``ramp_s`` (0: no ramp, slots are fixed at
     their target). ``spacing_m`` is the neighbour spacing the slots were built with.
+    ``leader_id`` is the leader now: after a leader succession, the robot that took over.
+    ``mission_waypoint`` is the index of the next waypoint of the mission (the number passed so
+    far): a successor carries on from there.
     """
 
     name: str
@@ -115,6 +118,7 @@ class Formation(Stamped, frozen=True, kw_only=True, tag="formation"):
     slots: tuple[Slot, ...]
     ramp_s: float = 0.0
     spacing_m: float = 1.0
+    mission_waypoint: int = 0
 
 
 class Event(Stamped, frozen=True, kw_only=True, tag="event"):

@@ -43,6 +43,7 @@ SCENARIO_TABLE: dict[str, str] = {
     "corridor_switch": "a narrow corridor: triangle -> column and back, switched by waypoint",
     "goal_near_wall": "a goal 0.7 m from a wall (goal scaling)",
     "shell_post": "a post on a follower's path (shell + CBF)",
+    "leader_failover": "a diamond with a waypoint (tests/test_failover.py kills its leader)",
 }
 
 Runner = Callable[[str], tuple[dict, Path]]

@@ -56,6 +56,49 @@ def initial_formation(scn: Scenario, t_ns: int = 0) -> Formation:
     )
 
 
+def _ramp_s(cur: np.ndarray, tgt: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> float:
+    dist = max((math.dist(cur[r], tgt[c]) for r, c in zip(rows, cols, strict=True)), default=0.0)
+    return max(T_MIN_S, QUINTIC_PEAK * dist / V_REL_MPS) if dist > 0 else 0.0
+
+
+def reform(f: Formation, leader_id: str, members: dict[str, tuple[float, float]], names: tuple[str, ...],
+           tick: int, t_ns: int, mission_waypoint: int) -> Formation:
+    """The formation over the robots left after a loss (or a robot back), under ``leader_id``.
+
+    Args:
+        f: the formation in force.
+        leader_id: the leader from now on.
+        members: each follower from now on -> where it is in the new leader's frame
+            (forward_m, left_m) [m]: the slots ramp from there.
+        names: formations to try in order (the first that takes ``len(members) + 1`` robots).
+        tick: tick of the change.
+        t_ns: sim time of the change [ns].
+        mission_waypoint: the mission's next waypoint index, handed to a successor.
+
+    Raises:
+        ValueError: no formation of ``names`` takes that many robots.
+    """
+    n = len(members) + 1
+    for name in names:
+        try:
+            new = slot_offsets(name, n, f.spacing_m)
+        except ValueError:
+            continue
+        ids = sorted(members)
+        cur = np.array([members[i] for i in ids]).reshape(-1, 2)
+        tgt = np.array(new).reshape(-1, 2)
+        rows, cols = assign(cur, tgt) if ids else (np.zeros(0, int), np.zeros(0, int))
+        slots = tuple(
+            Slot(robot_id=ids[r], forward_m=float(tgt[c][0]), left_m=float(tgt[c][1]),
+                 from_forward_m=float(cur[r][0]), from_left_m=float(cur[r][1]))
+            for r, c in sorted(zip(rows.tolist(), cols.tolist(), strict=True))
+        )
+        return Formation(tick=tick, t_ns=t_ns, name=name, leader_id=leader_id, slots=slots,
+                         ramp_s=_ramp_s(cur, tgt, rows, cols), spacing_m=f.spacing_m,
+                         mission_waypoint=mission_waypoint)
+    raise ValueError(f"no formation of {', '.join(names)} takes {n} robots")
+
+
 def switch(f: Formation, name: str, n_robots: int, tick: int, t_ns: int) -> Formation:
     """A new formation ``name`` starting at ``t_ns``: Hungarian assignment plus a synchronised ramp.
 
@@ -68,8 +111,7 @@ def switch(f: Formation, name: str, n_robots: int, tick: int, t_ns: int) -> Form
     cur = np.array([now[i] for i in ids]).reshape(-1, 2)
     tgt = np.array(new).reshape(-1, 2)
     rows, cols = assign(cur, tgt)
-    dist = max((math.dist(cur[r], tgt[c]) for r, c in zip(rows, cols, strict=True)), default=0.0)
-    ramp = max(T_MIN_S, QUINTIC_PEAK * dist / V_REL_MPS) if dist > 0 else 0.0
+    ramp = _ramp_s(cur, tgt, rows, cols)
     slots = tuple(
         Slot(
             robot_id=ids[r],
@@ -81,5 +123,6 @@ def switch(f: Formation, name: str, n_robots: int, tick: int, t_ns: int) -> Form
         for r, c in sorted(zip(rows, cols, strict=True))
     )
     return Formation(
-        tick=tick, t_ns=t_ns, name=name, leader_id=f.leader_id, slots=slots, ramp_s=ramp, spacing_m=f.spacing_m
+        tick=tick, t_ns=t_ns, name=name, leader_id=f.leader_id, slots=slots, ramp_s=ramp, spacing_m=f.spacing_m,
+        mission_waypoint=f.mission_waypoint
     )

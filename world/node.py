@@ -74,14 +74,22 @@ class WorldShell:
         for _key, msg, _ in self.requests.drain():
             if isinstance(msg, FormationRequest):
                 self.run.request_formation(msg.name)
-        _came, went = self.presence.poll()
+        came, went = self.presence.poll()
         for key in went:
             rid = key.rsplit("/", 1)[-1]
             if f"/alive/agent/{rid}" in key and rid not in self.lost:
                 self.lost.add(rid)
                 self.latest.pop(rid, None)  # held stopped from this tick on, as the event says
+                self.run.agent_lost(rid)
                 log.warning("agent %s lost (liveliness token gone): robot held stopped", rid)
                 self.publish([self.run.event("agent-lost", rid, "liveliness token gone; robot held stopped")])
+        for key in came:
+            rid = key.rsplit("/", 1)[-1]
+            if f"/alive/agent/{rid}" in key and rid in self.lost:
+                self.lost.discard(rid)
+                self.run.agent_back(rid)
+                log.info("agent %s is back: it gets a slot again", rid)
+                self.publish([self.run.event("agent-back", rid, "liveliness token back; rejoins the formation")])
 
     def publish(self, msgs) -> None:
         for key, msg in msgs:

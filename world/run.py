@@ -10,14 +10,17 @@ import json
 import math
 
 from agents.formations import current_offsets
+from fleetmath import trig
 from schemas import keys
 from schemas.config import Scenario
 from schemas.messages import Event, Formation, Point, Pose, SonarScan, Stamped, Tick, WorldMap
 from world import metrics
-from world.formation import initial_formation, switch
+from world.formation import initial_formation, reform, switch
 from world.sim import ObstacleSet, WorldState, initial_state, sense, world_step
 
 NS_PER_S = 1_000_000_000
+NOT_FAULTS = ("start", "end", "formation", "leader-succession", "agent-back")
+"""Event kinds that are not faults (every other kind counts in ``faults``)."""
 
 
 class WorldRun:
@@ -42,6 +45,10 @@ class WorldRun:
         self._formation_dirty = True
         self.end_reason = ""
         self.waypoints_passed = 0
+        self.lost: set[str] = set()  # robots whose agent is gone: held stopped, out of the formation
+        self._slot_ids: list[str] = []  # the followers whose slot errors the metrics hold, in order
+        self.intended = scn.formation  # the formation asked for last: a re-forming goes back to it if it can
+        self._presence: list[tuple[str, bool]] = []  # (robot, alive) changes to apply at the next tick
 
     @property
     def tick(self) -> int:
@@ -58,13 +65,27 @@ class WorldRun:
         """Robot ids in scenario order."""
         return tuple(r.id for r in self.scn.robots)
 
+    def agent_lost(self, robot_id: str) -> None:
+        """Robot ``robot_id``'s agent is gone: from the next published tick it is out of the formation
+        (and a lost leader has a successor)."""
+        self._presence.append((robot_id, False))
+
+    def agent_back(self, robot_id: str) -> None:
+        """A lost agent is back: at the next published tick it gets a slot again (as a follower)."""
+        self._presence.append((robot_id, True))
+
+    @property
+    def leader_id(self) -> str:
+        """The leader now (after a succession, the robot that took over)."""
+        return self.formation.leader_id
+
     def request_formation(self, name: str) -> None:
         """An operator's switch request, applied at the next published tick."""
         self.pending_switch = name
 
     def event(self, kind: str, robot_id: str = "", detail: str = "") -> tuple[str, Event]:
         """A keyed event message stamped with the current tick; faults are counted."""
-        if kind not in ("start", "end", "formation"):
+        if kind not in NOT_FAULTS:
             self.faults += 1
             self.faults_by_kind[kind] = self.faults_by_kind.get(kind, 0) + 1
         ev = Event(tick=self.tick, t_ns=self.t_ns, kind=kind, robot_id=robot_id, detail=detail)
@@ -79,8 +100,70 @@ class WorldRun:
         return self.event("end", detail=json.dumps(self.summary()))
 
     def _leader_xy(self) -> tuple[float, float, float]:
-        r = self.state.robots[self.robot_ids.index(self.scn.leader_id)]
+        r = self.state.robots[self.robot_ids.index(self.formation.leader_id)]
         return r.x_m, r.y_m, r.theta_rad
+
+    def _apply_presence(self) -> list[tuple[str, Stamped]]:
+        """Losses and returns noted since the last tick: succession, re-forming, events."""
+        out: list[tuple[str, Stamped]] = []
+        for rid, alive in self._presence:
+            if alive and rid in self.lost:
+                self.lost.discard(rid)
+                out += self._regroup(self.formation.leader_id)
+            elif not alive and rid not in self.lost:
+                self.lost.add(rid)
+                out += self._on_loss(rid)
+        self._presence = []
+        return out
+
+    def _on_loss(self, rid: str) -> list[tuple[str, Stamped]]:
+        if rid != self.formation.leader_id:
+            return self._regroup(self.formation.leader_id) if self.scn.failover.follower_loss == "close" else []
+        succ = self._successor(rid)
+        if succ is None:
+            return []
+        ev = self.event("leader-succession", succ, f"{rid} lost: {succ} leads on from waypoint {self.waypoints_passed}")
+        return [ev, *self._regroup(succ)]
+
+    def _successor(self, lost: str) -> str | None:
+        """The scenario's succession order, else the follower nearest the lost leader (ties: scenario order)."""
+        alive = [r for r in self.robot_ids if r not in self.lost]
+        for rid in self.scn.failover.succession:
+            if rid in alive:
+                return rid
+        if not alive:
+            return None
+        lx, ly, _ = self._pose_of(lost)
+
+        def rank(rid: str) -> tuple[float, int]:
+            x, y, _ = self._pose_of(rid)
+            return (x - lx) * (x - lx) + (y - ly) * (y - ly), self.robot_ids.index(rid)
+
+        return min(alive, key=rank)
+
+    def _pose_of(self, rid: str) -> tuple[float, float, float]:
+        r = self.state.robots[self.robot_ids.index(rid)]
+        return r.x_m, r.y_m, r.theta_rad
+
+    def _regroup(self, leader: str) -> list[tuple[str, Stamped]]:
+        """Re-form over the live robots under ``leader``: each follower ramps from where it is."""
+        lx, ly, lth = self._pose_of(leader)
+        c, s = trig.cos(lth), trig.sin(lth)
+        ell = self.scn.follower.offset_m
+        members = {}
+        for rid in self.robot_ids:
+            if rid == leader or rid in self.lost:
+                continue
+            x, y, th = self._pose_of(rid)
+            hx, hy = x + ell * trig.cos(th) - lx, y + ell * trig.sin(th) - ly  # h-point, as slots are
+            members[rid] = (c * hx + s * hy, -s * hx + c * hy)
+        names = (self.intended, self.formation.name, *self.scn.failover.fallback)
+        try:
+            self.formation = reform(self.formation, leader, members, names, self.tick, self.t_ns, self.waypoints_passed)
+        except ValueError as exc:
+            return [self.event("formation-failed", detail=str(exc))]
+        self._formation_dirty = True
+        return [self.event("formation", detail=self.formation.name)]
 
     def _switches(self) -> list[tuple[str, Stamped]]:
         out: list[tuple[str, Stamped]] = []
@@ -101,11 +184,12 @@ class WorldRun:
             self.pending_switch = ""
         for name in names:
             try:
-                self.formation = switch(self.formation, name, len(self.scn.robots), self.tick, self.t_ns)
+                self.formation = switch(self.formation, name, len(self.formation.slots) + 1, self.tick, self.t_ns)
             except ValueError as exc:
                 out.append(self.event("bad-formation-request", detail=f"{name}: {exc}"))
                 continue
             self._formation_dirty = True
+            self.intended = name
             out.append(self.event("formation", detail=name))
         return out
 
@@ -115,6 +199,7 @@ class WorldRun:
         tick, t_ns = self.tick, self.t_ns
         if tick == 0:
             out.append((keys.map_key(self.ns), self.world_map()))
+        out += self._apply_presence()
         out += self._switches()
         if self._formation_dirty:
             out.append((keys.formation_key(self.ns), self.formation))
@@ -146,11 +231,12 @@ class WorldRun:
         """Fold the current tick's ground truth into the metrics."""
         lead = self._leader_xy()
         offs = current_offsets(self.formation, self.t_ns)
-        errs = []
+        errs, self._slot_ids = [], []
         for r in self.state.robots:
-            if r.id in offs:
+            if r.id in offs and r.id not in self.lost:  # a kept hole is not an error
                 own = (r.x_m, r.y_m, r.theta_rad)
                 errs.append(metrics.slot_error_m(own, lead, offs[r.id], self.scn.follower.offset_m))
+                self._slot_ids.append(r.id)
         gd = math.hypot(lead[0] - self.scn.goal.x_m, lead[1] - self.scn.goal.y_m)
         wps = self.scn.waypoints
         while self.waypoints_passed < len(wps) and math.hypot(
@@ -195,8 +281,10 @@ class WorldRun:
             "success": bool(settled),
             "end_reason": self.end_reason,
             "goal_distance_m": round(m.goal_distance_m, 4),
-            "final_slot_errors_m": dict(zip(self.scn.follower_ids, (round(e, 4) for e in m.final_slot_errors_m),
+            "final_slot_errors_m": dict(zip(self._slot_ids, (round(e, 4) for e in m.final_slot_errors_m),
                                             strict=False)),
+            "leader": self.formation.leader_id,
+            "lost": sorted(self.lost),
             "collisions": self.state.contacts,
             "min_clearance_m": round(self.state.min_clearance_m, 4),
             "formation_rms_m": round(metrics.formation_rms_m(m), 4),

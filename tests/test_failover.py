@@ -1,0 +1,156 @@
+"""Leader succession and lost followers: the pure rule, and the real fleet with its leader killed."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from agents.core import TickInputs, role_now
+from fleet.bus import BusOptions, make_config
+from replay.mcapio import read_log
+from replay.resim import Fleet
+from schemas import keys
+from schemas.codec import decode_as
+from schemas.config import agent_config, decode_scenario, load_scenario
+from schemas.keys import DEFAULT_NS as NS
+from schemas.messages import Event, Formation, Pose
+from tests.conftest import ROOT, SCENARIOS, wait_listening
+from world.run import WorldRun
+
+FAILOVER = SCENARIOS / "leader_failover.toml"
+
+
+class _Spec:
+    ns = NS
+
+    def __init__(self, scn: object) -> None:
+        self.scenario = scn
+
+
+def _run_in_process(scn: object, kill: str, at_x: float, back_after: int = -1) -> tuple[WorldRun, list[Event]]:
+    """World and agents in one process; ``kill``'s agent stops once its robot passes x = at_x
+    (and comes back ``back_after`` ticks later, if >= 0)."""
+    run = WorldRun(scn, scn.seed, NS)  # type: ignore[attr-defined]
+    fleet = Fleet(_Spec(scn), run.robot_ids)  # type: ignore[arg-type]
+    events: list[Event] = []
+    dead_since = -1
+    while True:
+        outs = run.outputs()
+        events += [m for _, m in outs if isinstance(m, Event)]
+        _answers, cmds = fleet.step(outs)
+        if dead_since >= 0:
+            cmds.pop(kill, None)
+        if outs[-1][1].final:  # type: ignore[attr-defined]
+            return run, events
+        if dead_since < 0 and run._pose_of(kill)[0] > at_x:
+            run.agent_lost(kill)
+            dead_since = run.tick
+            cmds.pop(kill, None)
+        elif dead_since >= 0 and back_after >= 0 and run.tick == dead_since + back_after:
+            run.agent_back(kill)
+            fleet = _rejoin(fleet, scn, kill)
+            dead_since, back_after = -1, -1
+            at_x = float("inf")
+        run.advance(cmds)
+
+
+def _rejoin(fleet: Fleet, scn: object, rid: str) -> Fleet:
+    from agents.core import TickAssembler, initial_state
+
+    cfg = agent_config(scn, rid)  # type: ignore[arg-type]
+    fleet.states[rid] = initial_state(cfg)
+    fleet.assemblers[rid] = TickAssembler(rid, cfg.robots)
+    return fleet
+
+
+def test_a_killed_leader_has_a_successor_that_finishes_the_mission() -> None:
+    run, events = _run_in_process(load_scenario(FAILOVER), "r0", 7.0)
+    s = run.summary()
+    assert s["success"] and s["end_reason"] == "goal" and s["collisions"] == 0
+    assert s["leader"] == "r1" and s["lost"] == ["r0"]  # r1 was nearest the lost leader (ties: order)
+    succ = [e for e in events if e.kind == "leader-succession"]
+    assert len(succ) == 1 and succ[0].robot_id == "r1" and "from waypoint 1" in succ[0].detail
+    assert run.formation.name == "triangle" and {sl.robot_id for sl in run.formation.slots} == {"r2", "r3"}
+    assert run.formation.mission_waypoint == 1  # the successor did not go back to the passed waypoint
+
+
+def test_the_succession_order_of_the_scenario_wins() -> None:
+    text = FAILOVER.read_text().replace('follower_loss = "close"', 'follower_loss = "close"\nsuccession = ["r3"]')
+    run, events = _run_in_process(decode_scenario(text), "r0", 7.0)
+    assert [e.robot_id for e in events if e.kind == "leader-succession"] == ["r3"]
+    assert run.summary()["success"] and run.summary()["collisions"] == 0
+
+
+def test_a_lost_follower_closes_up_or_keeps_its_hole_and_a_restarted_one_rejoins() -> None:
+    scn = load_scenario(FAILOVER)
+    run, _ = _run_in_process(scn, "r3", 3.0)
+    assert run.formation.name == "triangle" and len(run.formation.slots) == 2 and run.summary()["success"]
+    keep = decode_scenario(FAILOVER.read_text().replace('follower_loss = "close"', 'follower_loss = "keep"'))
+    run, _ = _run_in_process(keep, "r3", 3.0)
+    assert run.formation.name == "diamond" and len(run.formation.slots) == 3 and run.summary()["success"]
+    back, events = _run_in_process(scn, "r3", 3.0, back_after=50)
+    assert back.formation.name == "diamond" and {sl.robot_id for sl in back.formation.slots} == {"r1", "r2", "r3"}
+    assert [e.detail for e in events if e.kind == "formation"] == ["triangle", "diamond"]
+    assert back.summary()["success"] and back.summary()["collisions"] == 0
+
+
+def test_roles_follow_the_formation() -> None:
+    cfg = agent_config(load_scenario(FAILOVER), "r1")
+    f = Formation(tick=5, t_ns=0, name="triangle", leader_id="r1", slots=(), mission_waypoint=1)
+    inp = TickInputs(tick=5, t_ns=0, poses=(), sonar=None, formation=f)  # type: ignore[arg-type]
+    new, leader = role_now(inp, cfg)
+    assert cfg.role == "follower" and new.role == "leader" and leader == "r1" and new.leader_id == "r1"
+
+
+def _agent_pid(out: Path, rid: str) -> int:
+    run = json.loads((out / "run.json").read_text())
+    found = subprocess.run(["pgrep", "-f", f"agent --id {rid} --connect {run['endpoint']}"], capture_output=True,
+                           text=True, check=False)
+    pids = [int(p) for p in found.stdout.split()]
+    assert pids, f"no agent process for {rid}"
+    return pids[0]
+
+
+@pytest.mark.parametrize("clock", ["lockstep", "realtime"])
+def test_killing_the_leader_of_a_running_fleet_still_reaches_the_goal(tmp_path: Path, clock: str) -> None:
+    out = tmp_path / clock
+    up = subprocess.Popen([sys.executable, "-m", "fleet", "up", str(FAILOVER), "--out", str(out), "--no-plot",
+                           "--clock", clock], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while not (out / "run.json").exists():
+        assert time.monotonic() < deadline and up.poll() is None, "fleet up did not start"
+        time.sleep(0.05)
+    endpoint = json.loads((out / "run.json").read_text())["endpoint"]
+    wait_listening(endpoint)
+    killed_at = None
+    with zenoh.open(make_config(BusOptions(mode="client", connect=(endpoint,)))) as session:
+        poses = session.declare_subscriber(keys.pose_key(NS, "r0"))
+        pid = _agent_pid(out, "r0")
+        for sample in poses:
+            pose = decode_as(sample.payload.to_bytes(), Pose)
+            if pose.x_m > 7.0:  # past its waypoint
+                subprocess.run(["kill", "-9", str(pid)], check=False)
+                killed_at = pose.t_ns / 1e9
+                break
+        poses.undeclare()
+    _stdout, err = up.communicate(timeout=300)
+    assert up.returncode == 0, err
+    s = json.loads((out / "summary.json").read_text())
+    assert s["success"] and s["collisions"] == 0 and s["leader"] == "r1" and s["lost"] == ["r0"]
+    assert s["faults_by_kind"].get("agent-lost") == 1
+    events = [decode_as(m.data, Event) for m in read_log(out / "run.mcap") if m.topic == keys.event_key(NS)]
+    lost = next(e for e in events if e.kind == "agent-lost")
+    succ = next(e for e in events if e.kind == "leader-succession")
+    assert succ.robot_id == "r1"
+    # Detection: lockstep within 1 tick of the loss being known, realtime within 0.5 s of the kill.
+    assert succ.tick - lost.tick <= 1
+    assert killed_at is not None
+    if clock == "realtime":
+        assert succ.t_ns / 1e9 - killed_at <= 0.5 + 0.2  # 0.5 s, plus the sample's own age
+    assert "leader-succession" in err  # the operator saw it happen

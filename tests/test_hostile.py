@@ -1,0 +1,209 @@
+"""Faults and hostile input: forged and far-off messages, a killed world, a killed recorder.
+
+Real processes on loopback; forgeries come from this test's own zenoh session, as any process
+that reaches the endpoint could send them.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import zenoh
+
+from agents.core import WINDOW_TICKS, TickAssembler
+from fleet.bus import BusOptions, free_port, make_config
+from replay.mcapio import read_log
+from schemas import keys
+from schemas.codec import decode_as, encode
+from schemas.keys import DEFAULT_NS as NS
+from schemas.messages import Command, Formation, Pose, SonarScan, Tick
+from tests.conftest import ROOT, SCENARIOS, run_fleet, wait_listening
+
+LINE = SCENARIOS / "two_robot_line.toml"
+
+
+def _pose(rid: str, tick: int, x: float = 0.0) -> Pose:
+    return Pose(tick=tick, t_ns=tick * 100_000_000, robot_id=rid, x_m=x, y_m=0.0, theta_rad=0.0,
+                v_mps=0.0, w_radps=0.0, stalled=False)
+
+
+def _sonar(rid: str, tick: int) -> SonarScan:
+    return SonarScan(tick=tick, t_ns=tick * 100_000_000, robot_id=rid, ranges_m=(5.0,) * 16, max_range_m=5.0)
+
+
+def _tick(tick: int, final: bool = False) -> Tick:
+    return Tick(tick=tick, t_ns=tick * 100_000_000, dt_s=0.1, robots=("r0", "r1"), formation_tick=-1, final=final)
+
+
+def test_a_forged_tick_stream_cannot_grow_an_agent_or_raise() -> None:
+    asm = TickAssembler("r1", ("r0", "r1"))
+    for t in range(2):
+        for msg in (_pose("r0", t), _pose("r1", t), _sonar("r1", t), _tick(t)):
+            asm.add(msg)
+    assert asm.done == 1
+    for k in range(50_000):  # 300k forged poses in the issue; distinct far ticks, and ones already answered
+        asm.add(_pose("r0", 10**12 + k))
+        asm.add(_tick(10**9 + k, final=True))
+        asm.add(_pose("r1", k % 2))
+        asm.add(Formation(tick=10**12 + k, t_ns=0, name="line", leader_id="r0", slots=()))
+        asm.add(_pose("r9", 2))  # a robot the run does not have
+    assert len(asm.poses) + len(asm.ticks) + len(asm.sonars) <= 3 * WINDOW_TICKS
+    assert len(asm.formations) <= WINDOW_TICKS
+    assert asm.dropped >= 150_000
+    done = [asm.add(m) for m in (_pose("r0", 2), _pose("r1", 2), _sonar("r1", 2), _tick(2))]
+    assert [inp.tick for inp, _final in done[-1]] == [2]  # the real stream goes on undisturbed
+
+
+def _far_goal(tmp_path: Path, duration_s: int) -> Path:
+    text = LINE.read_text().replace("x_m = 8.0", "x_m = 500.0", 1)
+    text = text.replace("duration_s = 60", f"duration_s = {duration_s}")
+    scn = tmp_path / "far.toml"
+    scn.write_text(text)
+    return scn
+
+
+def _forge(session: zenoh.Session, tick0: int) -> int:
+    """Every forgery of the issue but the end event; returns how many messages were sent."""
+    n = 0
+    for k in range(40):
+        fake = [
+            (keys.cmd_key(NS, "r1"), Command(tick=tick0 + k, t_ns=0, robot_id="r0", v_mps=-0.7, w_radps=0.0)),
+            (keys.cmd_key(NS, "r1"), Command(tick=10**12, t_ns=0, robot_id="r1", v_mps=0.5, w_radps=1.0)),
+            (keys.tick_key(NS), _tick(9, final=True)),
+            (keys.pose_key(NS, "r1"), _pose("r0", tick0 + k, x=50.0)),
+            (keys.pose_key(NS, "r0"), _pose("r0", 10**12 + k, x=99.0)),
+        ]
+        for key, msg in fake:
+            session.put(key, encode(msg))
+            n += 1
+        time.sleep(0.01)
+    return n
+
+
+def _poses(log: Path) -> list[bytes]:
+    """The world's poses in a log (the forged ones are recorded too, as evidence: left out here)."""
+    out = []
+    for m in read_log(log):
+        if m.topic.endswith("/pose"):
+            p = decode_as(m.data, Pose)
+            if p.robot_id == keys.robot_of(m.topic) and p.tick < 10**9:
+                out.append(m.data)
+    return out
+
+
+def test_forged_messages_move_no_robot_and_stop_no_process(tmp_path: Path) -> None:
+    scn = _far_goal(tmp_path, 40)
+    clean = run_fleet("up", str(scn), "--out", str(tmp_path / "clean"), "--no-plot")
+    assert clean.returncode == 3, clean.stderr  # the goal is out of reach: a failed run, by design
+    port = free_port()
+    out = tmp_path / "forged"
+    up = subprocess.Popen([sys.executable, "-m", "fleet", "up", str(scn), "--out", str(out), "--no-plot",
+                           "--listen", f"tcp/127.0.0.1:{port}"], cwd=ROOT, stdout=subprocess.PIPE,
+                          stderr=subprocess.PIPE, text=True)
+    wait_listening(f"tcp/127.0.0.1:{port}")
+    with zenoh.open(make_config(BusOptions(mode="client", connect=(f"tcp/127.0.0.1:{port}",)))) as session:
+        ticks = session.declare_subscriber(keys.tick_key(NS))
+        tick0 = next(t for t in (decode_as(s.payload.to_bytes(), Tick).tick for s in ticks) if t >= 30)
+        ticks.undeclare()
+        sent = _forge(session, tick0)  # mid-run
+    _stdout, err = up.communicate(timeout=180)
+    assert up.returncode == 3, err
+    s = json.loads((out / "summary.json").read_text())
+    assert all(rc == 0 for rc in s["exit_codes"].values()), s["exit_codes"]  # nobody crashed or stopped early
+    assert s["ticks"] == 401 and s["end_reason"] == "duration"
+    assert s["bad_messages"] >= 80  # the world dropped and counted the mislabelled and far-off commands
+    # No robot moved on a command that was not its own agent's: the poses are the clean run's, byte for byte.
+    assert _poses(out / "run.mcap") == _poses(tmp_path / "clean" / "run.mcap")
+    agent_log = (out / "logs" / "r1.log").read_text()
+    assert "out-of-window" in agent_log and "mislabelled" in agent_log
+    assert sent == 200
+
+
+def _popen(*args: str) -> subprocess.Popen[str]:
+    return subprocess.Popen([sys.executable, "-m", "fleet", *args], cwd=ROOT, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+
+
+def test_realtime_watchdog_cannot_be_fooled_by_a_far_future_command(tmp_path: Path) -> None:
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    world = _popen("world", str(_far_goal(tmp_path, 14)), "--listen", ep, "--clock", "realtime",
+                   "--summary", str(tmp_path / "w.json"))
+    wait_listening(ep)
+    agents = {r: _popen("agent", "--id", r, "--connect", ep) for r in ("r0", "r1")}
+    poses: list[Pose] = []
+    try:
+        with zenoh.open(make_config(BusOptions(mode="client", connect=(ep,)))) as session:
+            sub = session.declare_subscriber(keys.pose_key(NS, "r1"),
+                                             lambda s: poses.append(decode_as(s.payload.to_bytes(), Pose)))
+            time.sleep(4.0)
+            agents["r1"].send_signal(signal.SIGKILL)
+            time.sleep(2.5)  # held stopped by now
+            session.put(keys.cmd_key(NS, "r1"), encode(Command(tick=10**12, t_ns=0, robot_id="r1", v_mps=0.5,
+                                                              w_radps=1.0)))
+            n_before = len(poses)
+            time.sleep(2.0)
+            sub.undeclare()
+        world.wait(timeout=60)
+    finally:
+        for p in (world, *agents.values()):
+            if p.poll() is None:
+                p.kill()
+            p.communicate()
+    after = poses[n_before - 1:]
+    assert len(after) >= 10
+    moved = max(abs(p.x_m - after[0].x_m) + abs(p.y_m - after[0].y_m) for p in after)
+    assert moved < 1e-6, f"r1 moved {moved} m on a forged command"
+    s = json.loads((tmp_path / "w.json").read_text())
+    assert s["bad_messages"] >= 1 and s["faults_by_kind"].get("agent-lost") == 1
+
+
+def test_agents_stop_when_the_world_is_killed(tmp_path: Path) -> None:
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    world = _popen("world", str(_far_goal(tmp_path, 60)), "--listen", ep, "--clock", "realtime",
+                   "--summary", str(tmp_path / "w.json"))
+    wait_listening(ep)
+    agents = [_popen("agent", "--id", r, "--connect", ep) for r in ("r0", "r1")]
+    try:
+        time.sleep(4.0)
+        world.send_signal(signal.SIGKILL)
+        t0 = time.monotonic()
+        for a in agents:
+            a.wait(timeout=20)
+        stopped_s = time.monotonic() - t0
+    finally:
+        for p in (world, *agents):
+            if p.poll() is None:
+                p.kill()
+            p.communicate()
+    assert all(a.returncode == 0 for a in agents)
+    assert stopped_s < 3.0
+
+
+def test_a_killed_recorder_does_not_abort_the_run(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    up = _popen("up", str(SCENARIOS / "diamond.toml"), "--out", str(out), "--no-plot", "--clock", "realtime",
+                "--duration", "8")
+    log = out / "run.mcap"
+    deadline = time.monotonic() + 60
+    while not (log.exists() and log.stat().st_size > 20_000):  # flushed chunks of the run on disk
+        assert time.monotonic() < deadline and up.poll() is None, "the recorder never wrote"
+        time.sleep(0.05)
+    rec = subprocess.run(["pgrep", "-f", f"record --out {out / 'run.mcap'}"], capture_output=True, text=True,
+                         check=False)
+    pids = [int(p) for p in rec.stdout.split()]
+    assert pids, "no recorder process found"
+    for pid in pids:
+        subprocess.run(["kill", "-9", str(pid)], check=False)
+    _stdout, err = up.communicate(timeout=120)
+    assert up.returncode == 3, err  # 8 s is too short for the goal: the run itself ran to its end
+    s = json.loads((out / "summary.json").read_text())
+    assert s["end_reason"] == "duration" and s["ticks"] == 81
+    assert s["recording"]["complete"] is False and s["recording"]["recovered_messages"] > 100
+    assert "recorder was killed by SIGKILL" in err and "the log will be recovered" in err
+    valid = run_fleet("replay", "validate", str(out / "run.mcap"))
+    assert valid.returncode == 0, valid.stdout + valid.stderr
