@@ -379,13 +379,62 @@ def _check_starts(scn: Scenario) -> list[tuple[str, str]]:
     return []
 
 
+MAX_MAGNITUDE = 1e6
+"""No number in a scenario may be larger than this (1000 km, 10^6 s, ...): it must cross the wire
+as JSON and stay meaningful; NaN and infinity are refused for the same reason."""
+RANGES: dict[str, tuple[float, float]] = {
+    "dt_s": (0.01, 1.0), "duration_s": (0.0, 1e5), "robot_radius_m": (0.05, 5.0), "spacing_m": (0.1, 100.0),
+    "tick_timeout_s": (0.05, 600.0), "settle_s": (0.0, 600.0),
+}
+"""Sane bounds [lo, hi] of top-level quantities (besides the types' own constraints)."""
+
+
+def _walk(node: object, path: str) -> list[tuple[str, object]]:
+    """Every leaf value of a decoded config tree, with its field path (robots[1].x_m, ...)."""
+    if isinstance(node, msgspec.Struct):
+        out = []
+        for f in msgspec.structs.fields(node):
+            out += _walk(getattr(node, f.name), f"{path}.{f.name}" if path else f.name)
+        return out
+    if isinstance(node, tuple):
+        return [leaf for i, v in enumerate(node) for leaf in _walk(v, f"{path}[{i}]")]
+    return [(path, node)]
+
+
+def _check_values(scn: Scenario) -> list[tuple[str, str]]:
+    """Numbers the wire can carry and a run can use: finite, bounded, in range; names not empty."""
+    errs: list[tuple[str, str]] = []
+    for path, v in _walk(scn, ""):
+        if isinstance(v, float) and not (math.isfinite(v) and abs(v) <= MAX_MAGNITUDE):
+            errs.append((path, f"expected a finite number of magnitude <= {MAX_MAGNITUDE:g}, got {v!r}"))
+        elif isinstance(v, int) and not isinstance(v, bool) and abs(v) > 2**53:
+            errs.append((path, f"expected an integer of magnitude <= 2^53, got {v}"))
+    for name, (lo, hi) in RANGES.items():
+        v = getattr(scn, name)
+        if not lo <= v <= hi:
+            errs.append((name, f"expected {lo:g} <= {name} <= {hi:g}, got {v!r}"))
+    if scn.sonar.min_range_m >= scn.sonar.max_range_m:
+        errs.append(("sonar.min_range_m", f"expected min_range_m < max_range_m ({scn.sonar.max_range_m}), "
+                                          f"got {scn.sonar.min_range_m}"))
+    for i, sid in enumerate(scn.leader.sonar_ids):
+        if not 0 <= sid <= 15:
+            errs.append((f"leader.sonar_ids[{i}]", f"expected a transducer id 0-15, got {sid}"))
+    if not scn.name.strip():
+        errs.append(("name", "expected a non-empty scenario name"))
+    return errs
+
+
 def decode_scenario(data: bytes | str, source: str = "<scenario>") -> Scenario:
     """Decode and validate a scenario TOML text.
 
     Raises:
         ConfigError: ``FILE:LINE: field PATH: what was expected``, for the first problem found.
     """
-    text = data.decode() if isinstance(data, bytes) else data
+    try:
+        text = data.decode() if isinstance(data, bytes) else data
+    except UnicodeDecodeError as exc:
+        bad = exc.object[exc.start]
+        raise ConfigError(f"{source}: not UTF-8 text: byte 0x{bad:02x} at offset {exc.start}") from None
     try:
         scn = msgspec.toml.decode(text.encode(), type=Scenario)
     except msgspec.ValidationError as exc:
@@ -406,7 +455,7 @@ def decode_scenario(data: bytes | str, source: str = "<scenario>") -> Scenario:
         raise ConfigError(f"{where}: field {field}: {what}") from None
     except msgspec.DecodeError as exc:
         raise ConfigError(f"{source}: not valid TOML: {exc}") from None
-    errs = _validate(scn) or _check_formations(scn) or _check_starts(scn)
+    errs = _check_values(scn) or _validate(scn) or _check_formations(scn) or _check_starts(scn)
     if errs:
         path, what = errs[0]
         line = _line_of(text, path)
