@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import os
 import time
 
 from agents.core import TickAssembler, agent_step, initial_state
@@ -39,8 +40,13 @@ def get_config(session, ns: str, robot_id: str, timeout_s: float, stop: StopFlag
     raise FleetError(f"agent {robot_id}: no world answered on {keys.config_key(ns, robot_id)} within {timeout_s:.0f} s")
 
 
-def run_agent(robot_id: str, bus: BusOptions, stop: StopFlag, config_timeout_s: float = 60.0) -> int:
-    """Run one robot's agent until the world's final tick (or the world vanishes). Returns ticks served."""
+def run_agent(robot_id: str, bus: BusOptions, stop: StopFlag, config_timeout_s: float = 60.0,
+              exit_at_tick: int = -1) -> int:
+    """Run one robot's agent until the world's final tick (or the world vanishes). Returns ticks served.
+
+    ``exit_at_tick`` (a test hook, hidden from ``--help``): die, as a killed process does, when the
+    inputs of that tick are complete, before answering them.
+    """
     ns = bus.ns
     with open_session(bus) as session:
         cfg = get_config(session, ns, robot_id, config_timeout_s, stop)
@@ -72,6 +78,9 @@ def run_agent(robot_id: str, bus: BusOptions, stop: StopFlag, config_timeout_s: 
                     log.warning("dropped #%d: %s on %s says robot %r", foreign, type(msg).__name__, key, msg.robot_id)
                     continue
                 for inp, _final in assembler.add(msg):
+                    if inp.tick == exit_at_tick:
+                        log.warning("agent %s: exiting at tick %d (--exit-at-tick)", robot_id, inp.tick)
+                        os._exit(9)  # no clean-up: the world must notice the loss itself
                     state, cmd, report = agent_step(state, inp, cfg)
                     pubs.put(keys.cmd_key(ns, robot_id), cmd)
                     pubs.put(keys.state_key(ns, robot_id), report)

@@ -62,6 +62,17 @@ def _ns(ns: str) -> str:
         raise FleetError(str(exc)) from None
 
 
+def _kill_args(specs: list[str]) -> dict[str, list[str]]:
+    """--kill-agent ID@TICK -> extra arguments per agent."""
+    out = {}
+    for spec in specs:
+        rid, _, tick = spec.partition("@")
+        if not tick.isdigit():
+            raise FleetError(f"--kill-agent wants ID@TICK, not {spec!r}")
+        out[rid] = ["--exit-at-tick", tick]
+    return out
+
+
 def _positive(text: str) -> float:
     """argparse type: a finite number > 0."""
     try:
@@ -152,7 +163,7 @@ def cmd_up(a: argparse.Namespace) -> int:
         extra += ["--backend", "arcos", "--link-timeout", str(a.link_timeout),
                   *(x for spec in robots for x in ("--robot", spec))]
     lc = Launch(a.scenario, out, clock, scn.seed if a.seed is None else a.seed, ns, a.listen, a.connect,
-                not a.no_record, not a.no_plot, extra)
+                not a.no_record, not a.no_plot, extra, agent_args=_kill_args(a.kill_agent))
     try:
         s = up(scn, lc, StopFlag())
     finally:
@@ -202,7 +213,7 @@ def cmd_world(a: argparse.Namespace) -> int:
 def cmd_agent(a: argparse.Namespace) -> int:
     from agents.node import run_agent
 
-    run_agent(a.id, _bus(a), StopFlag(), config_timeout_s=a.config_timeout)
+    run_agent(a.id, _bus(a), StopFlag(), config_timeout_s=a.config_timeout, exit_at_tick=a.exit_at_tick)
     return 0
 
 
@@ -277,6 +288,8 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument("--no-record", action="store_true", help="do not write run.mcap")
     up.add_argument("--no-plot", action="store_true", help="do not write trajectories.png")
     up.add_argument("--force", action="store_true", help="replace the run already in --out DIR")
+    up.add_argument("--kill-agent", action="append", default=[], metavar="ID@TICK",
+                    help=argparse.SUPPRESS)  # test hook: agent ID dies at TICK, as a killed process
     _backend_args(up)
     up.set_defaults(func=cmd_up)
 
@@ -299,6 +312,7 @@ def build_parser() -> argparse.ArgumentParser:
     ag.add_argument("--id", required=True, help="robot id, as in the scenario (e.g. r1)")
     ag.add_argument("--config-timeout", type=_positive, default=60.0, metavar="S",
                     help="wait this long for the world to answer (default: %(default)s)")
+    ag.add_argument("--exit-at-tick", type=int, default=-1, help=argparse.SUPPRESS)  # test hook: die there
     _bus_args(ag, "client", listen=False)
     ag.set_defaults(func=cmd_agent)
 

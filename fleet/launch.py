@@ -114,6 +114,7 @@ class Launch:
     plot: bool = True
     extra_world: list[str] = field(default_factory=list)
     monitor: bool = True
+    agent_args: dict[str, list[str]] = field(default_factory=dict)
 
 
 def _world_args(lc: Launch, endpoint: str) -> list[str]:
@@ -206,7 +207,8 @@ def up(scn: Scenario, lc: Launch, stop: StopFlag) -> dict[str, object]:
                        "--ns", lc.ns, "--force"]
                 procs["recorder"] = _spawn("recorder", rec, logs)
             for r in scn.robots:
-                procs[r.id] = _spawn(r.id, ["agent", "--id", r.id, "--connect", endpoint, "--ns", lc.ns], logs)
+                procs[r.id] = _spawn(r.id, ["agent", "--id", r.id, "--connect", endpoint, "--ns", lc.ns,
+                                            *lc.agent_args.get(r.id, [])], logs)
             mon = _start_monitor(endpoint, lc, scn)
             _watch(procs, lc, stop, mon)
     finally:

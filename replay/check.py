@@ -26,7 +26,7 @@ from schemas import keys
 from schemas.codec import encode
 from schemas.config import AgentConfig, agent_config
 from schemas.errors import FleetError
-from schemas.messages import AgentState, Command, Formation, Pose, SonarScan, Stamped, Tick
+from schemas.messages import AgentState, Command, Event, Formation, Pose, SonarScan, Stamped, Tick
 
 _HEAD = msgspec.json.Decoder(Stamped)  # reads tick and t_ns, skips the rest
 _DECODERS: dict[type, Any] = {t: msgspec.json.Decoder(t) for t in (Pose, SonarScan, Tick, Formation)}
@@ -60,17 +60,25 @@ class CheckResult:
     compared: int
     sim_s: float
     divergence: Divergence | None
+    unknown: int = 0
+    ended: bool = True
 
 
 class _Agent:
-    """One rebuilt agent core with its input assembler."""
+    """One rebuilt agent core with its input assembler.
 
-    def __init__(self, cfg: AgentConfig, ns: str) -> None:
+    ``answered``: the ticks the recorded agent answered (None: all). Between them it was dead; the
+    first answer after a gap is a restarted process's, from a fresh core (as ``replay.resim``).
+    """
+
+    def __init__(self, cfg: AgentConfig, ns: str, answered: set[int] | None = None) -> None:
         self.cfg = cfg
         self.state: AgentCoreState = initial_state(cfg)
         self.asm = TickAssembler(cfg.robot_id, cfg.robots)
         rid = cfg.robot_id
         self.topics = (keys.cmd_key(ns, rid), keys.state_key(ns, rid))
+        self.answered = answered
+        self.alive = True
 
     def feed(self, msg: Stamped) -> list[tuple[Key, str, bytes]]:
         """Outputs of every tick this message completes: ((tick, robot, channel), topic, bytes)."""
@@ -80,13 +88,21 @@ class _Agent:
         out = []
         rid = self.cfg.robot_id
         for inp, _final in done:
+            if self.answered is not None:
+                answers = inp.tick in self.answered
+                if answers and not self.alive:
+                    self.state = initial_state(self.cfg)
+                self.alive = answers
+                if not answers:
+                    continue
             self.state, cmd, report = agent_step(self.state, inp, self.cfg)
             out += [((inp.tick, rid, "cmd"), self.topics[0], encode(cmd)),
                     ((inp.tick, rid, "state"), self.topics[1], encode(report))]
         return out
 
 
-SKIP, INPUT, OUTPUT = 0, 1, 2
+SKIP, INPUT, OUTPUT, EVENT, UNKNOWN = 0, 1, 2, 3, 4
+_EVENT = msgspec.json.Decoder(Event)
 
 
 class Checker:
@@ -95,12 +111,17 @@ class Checker:
     ``robots`` limits the check to some of the scenario's agents (the parallel check splits them).
     """
 
-    def __init__(self, spec: RunSpec, robots: Sequence[str] | None = None) -> None:
+    def __init__(self, spec: RunSpec, robots: Sequence[str] | None = None,
+                 answered: dict[str, set[int]] | None = None) -> None:
         scn = spec.scenario
         self.ns = spec.ns
         self.all_robots = tuple(r.id for r in scn.robots)
         mine = self.all_robots if robots is None else tuple(robots)
-        self.agents = {rid: _Agent(agent_config(scn, rid), spec.ns) for rid in mine}
+        answered = answered or {}
+        self.agents = {rid: _Agent(agent_config(scn, rid), spec.ns, answered.get(rid)) for rid in mine}
+        self.unknown = 0  # outputs of robots the scenario does not have (counted, skipped)
+        self.ended = False  # the log has the world's end event
+        self.last_output_tick = -1
         self.recorded: dict[Key, tuple[str, bytes]] = {}
         self.replayed: dict[Key, tuple[str, bytes]] = {}
         self.compared = 0
@@ -114,13 +135,16 @@ class Checker:
         rid = keys.robot_of(topic)
         if typ in (Command, AgentState):
             if rid not in self.all_robots:
-                raise FleetError(f"log has outputs of robot {rid!r}, which its scenario does not have")
+                self._routes[topic] = route = (UNKNOWN, "", None, [])
+                return route
             channel = "cmd" if typ is Command else "state"
             route = (OUTPUT, rid, channel, []) if rid in self.agents else (SKIP, "", None, [])
         elif typ is SonarScan:  # each agent hears only its own sonar
             route = (INPUT, rid, _DECODERS[typ], [self.agents[rid]]) if rid in self.agents else (SKIP, "", None, [])
         elif typ in _DECODERS:
             route = (INPUT, rid, _DECODERS[typ], list(self.agents.values()))
+        elif typ is Event:
+            route = (EVENT, "", _EVENT, [])
         else:
             route = (SKIP, "", None, [])
         self._routes[topic] = route
@@ -136,7 +160,14 @@ class Checker:
         if mode == OUTPUT:
             key = (_HEAD.decode(data).tick, rid, how)
             self.recorded[key] = (topic, data)
+            self.last_output_tick = max(self.last_output_tick, key[0])
             return self._match(key)
+        if mode == UNKNOWN:
+            self.unknown += 1
+            return None
+        if mode == EVENT:
+            self.ended = self.ended or how.decode(data).kind == "end"
+            return None
         if mode == SKIP:
             return None
         msg = how.decode(data)
@@ -163,8 +194,14 @@ class Checker:
                           recorded=a, replayed=b)
 
     def leftover(self) -> Divergence | None:
-        """An output recorded but never recomputed (inputs missing) or the reverse, lowest tick first."""
-        keys_left = sorted(set(self.recorded) | set(self.replayed), key=self.order)
+        """An output recorded but never recomputed (inputs missing) or the reverse, lowest tick first.
+
+        A log cut short by a world crash (no end event) has no outputs for its last tick(s): the
+        ones recomputed there are not a divergence.
+        """
+        cut = None if self.ended else self.last_output_tick
+        keys_left = sorted((k for k in set(self.recorded) | set(self.replayed)
+                            if cut is None or k in self.recorded or k[0] < cut), key=self.order)
         if not keys_left:
             return None
         key = keys_left[0]
@@ -190,7 +227,8 @@ class Checker:
         except (msgspec.ValidationError, msgspec.DecodeError) as exc:
             raise FleetError(f"{log}: a recorded message does not decode: {exc}") from None
         return CheckResult(ticks=self.ticks, robots=len(self.agents), compared=self.compared,
-                           sim_s=self.last_t_ns / 1e9, divergence=div or self.leftover())
+                           sim_s=self.last_t_ns / 1e9, divergence=div or self.leftover(), unknown=self.unknown,
+                           ended=self.ended)
 
 
 def _worker(log: str, spec: RunSpec, summary: Summary, robots: list[str], done: Any, conn: Any) -> None:
@@ -236,7 +274,7 @@ def _parallel(log: str, spec: RunSpec, summary: Summary, jobs: int,
     first = min(divs, key=lambda d: order((d.tick, d.robot_id, d.channel)), default=None)
     r0 = results[0]
     return CheckResult(ticks=r0.ticks, robots=len(robots), compared=sum(r.compared for r in results),
-                       sim_s=r0.sim_s, divergence=first)
+                       sim_s=r0.sim_s, divergence=first, unknown=r0.unknown, ended=r0.ended)
 
 
 def check_log(log: str | Path, sets: Sequence[str] = (), jobs: int = 0,
@@ -260,6 +298,14 @@ def check_log(log: str | Path, sets: Sequence[str] = (), jobs: int = 0,
                        if ch.topic.endswith("/world/tick")] if summary.statistics else []
         jobs = os.cpu_count() or 1 if max(tick_counts, default=0) >= PARALLEL_MIN_TICKS else 1
     jobs = max(1, min(jobs, n_robots))
-    if jobs == 1:
-        return Checker(spec).run(log, summary, progress)
+    answered = _lost_agents_answers(str(log), spec)
+    if jobs == 1 or answered is not None:
+        return Checker(spec, answered=answered).run(log, summary, progress)
     return _parallel(str(log), spec, summary, jobs, progress)
+
+
+def _lost_agents_answers(log: str, spec: RunSpec) -> dict[str, set[int]] | None:
+    """For a log with lost agents: the ticks each agent answered (else None)."""
+    from replay.resim import outside_inputs
+
+    return outside_inputs(log, spec.ns, spec.scenario.dt_s).answered

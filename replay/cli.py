@@ -73,8 +73,10 @@ def cmd_check(a: argparse.Namespace) -> int:
         hint = f" (parameters not as recorded, new defaults?: {', '.join(drift)})" if drift else ""
         print(f"check: {a.log}: {r.divergence.line()}{hint}")
         return DIVERGED
+    notes = [] if r.ended else ["the log ends without the world's end event (a crash?): its last tick is not compared"]
+    notes += [f"{r.unknown} outputs of robots the scenario does not have were skipped"] if r.unknown else []
     print(f"check: {a.log}: identical: {r.ticks} ticks ({r.sim_s:.1f} s sim), {r.robots} agent(s), "
-          f"{r.compared} outputs compared byte for byte")
+          f"{r.compared} outputs compared byte for byte" + "".join(f"; note: {n}" for n in notes))
     return 0
 
 

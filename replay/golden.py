@@ -15,8 +15,11 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 GOLDEN_DIR = ROOT / "tests" / "golden"
-GOLDEN: dict[str, float] = {"two_robot_line": 10.0, "diamond": 12.0, "leader_alone": 15.0}
+GOLDEN: dict[str, float] = {"two_robot_line": 10.0, "diamond": 12.0, "leader_alone": 15.0, "leader_failover": 30.0}
 """Scenario name -> recorded duration [s sim]: short, so each file stays well under 1 MB."""
+GOLDEN_ARGS: dict[str, tuple[str, ...]] = {"leader_failover": ("--kill-agent", "r0@185")}
+"""Extra ``fleet up`` arguments: the failover golden's leader agent dies at tick 185 (past its
+waypoint), so the log holds an agent-lost, a leader succession and a re-formed triangle."""
 
 
 def golden_path(name: str) -> Path:
@@ -35,7 +38,7 @@ def record(name: str, duration_s: float, out: Path, env: dict[str, str] | None =
     with tempfile.TemporaryDirectory() as tmp:
         proc = subprocess.run(
             [sys.executable, "-m", "fleet", "up", str(ROOT / "scenarios" / f"{name}.toml"), "--out", tmp,
-             "--duration", str(duration_s), "--no-plot"],
+             "--duration", str(duration_s), "--no-plot", *GOLDEN_ARGS.get(name, ())],
             cwd=ROOT, capture_output=True, text=True, timeout=300, check=False, env=env)
         log = Path(tmp) / "run.mcap"
         if not log.exists():
