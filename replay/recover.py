@@ -2,7 +2,8 @@
 
 The indexed reader needs the summary at the end of the file, which a killed recorder never
 wrote. This walks the records from the start instead (as mcap.stream_reader.StreamReader does),
-keeps every complete, intact chunk, skips a damaged one, stops at the first incomplete record,
+keeps every complete, intact chunk, skips a damaged one and resynchronises after damage (the next
+intact chunk record is searched for, since a damaged length cannot be trusted),
 and writes what it kept through the canonical LogWriter (metadata first, original log times and
 sequence numbers), so the result reads back with any MCAP reader.
 """
@@ -10,7 +11,7 @@ sequence numbers), so the result reads back with any MCAP reader.
 from __future__ import annotations
 
 import struct
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass
 from io import BytesIO
 from pathlib import Path
@@ -38,27 +39,16 @@ class Salvage:
     bad_chunks: int = 0
     discarded_bytes: int = 0
     complete: bool = False
+    resyncs: int = 0
+    """How often the walk lost the record boundaries to damage and found the next intact chunk."""
 
     @property
     def lost(self) -> bool:
         """True when messages may be missing: a damaged chunk, or the data section cut short."""
-        return self.bad_chunks > 0 or not self.complete
+        return self.bad_chunks > 0 or self.resyncs > 0 or not self.complete
 
 
-def _records(f: IO[bytes], size: int, salvage: Salvage) -> Iterator[tuple[int, bytes]]:
-    """(opcode, body) of every complete record after the magic, up to the first incomplete one."""
-    pos = len(MAGIC)
-    while pos + _HEAD.size <= size:
-        f.seek(pos)
-        opcode, length = _HEAD.unpack(f.read(_HEAD.size))
-        if pos + _HEAD.size + length > size:
-            break
-        yield opcode, f.read(length)
-        pos += _HEAD.size + length
-        if opcode == Opcode.DATA_END:
-            salvage.complete = True
-            return
-    salvage.discarded_bytes = size - pos
+_KNOWN = {int(op) for op in Opcode}
 
 
 def _chunk_contents(body: bytes) -> list:
@@ -66,25 +56,98 @@ def _chunk_contents(body: bytes) -> list:
     return breakup_chunk(Chunk.read(ReadDataStream(BytesIO(body))), validate_crc=True)
 
 
+_DAMAGE = (McapError, ValueError, struct.error, zstandard.ZstdError, EOFError, OverflowError, MemoryError)
+"""What a damaged record raises in mcap and zstandard (CRC errors are ValueErrors)."""
+
+
+def _next_chunk(data: bytes, start: int) -> int | None:
+    """Offset of the next intact chunk record at or after ``start`` in ``data`` (the file), or None.
+
+    After damage (a broken record header, a chunk that fails its CRC) the records that follow
+    cannot be found by their lengths: look for the next CHUNK opcode whose length fits and whose
+    body parses and passes its CRC.
+    """
+    pos = data.find(bytes([Opcode.CHUNK]), start)
+    while pos >= 0:
+        if pos + _HEAD.size <= len(data):
+            _op, length = _HEAD.unpack_from(data, pos)
+            end = pos + _HEAD.size + length
+            if end <= len(data):
+                try:
+                    _chunk_contents(data[pos + _HEAD.size:end])
+                    return pos
+                except _DAMAGE:
+                    pass
+        pos = data.find(bytes([Opcode.CHUNK]), pos + 1)
+    return None
+
+
+def _resync(data: bytes, pos: int, salvage: Salvage) -> int | None:
+    nxt = _next_chunk(data, pos + 1)
+    salvage.resyncs += 1
+    salvage.discarded_bytes += (len(data) if nxt is None else nxt) - pos
+    return nxt
+
+
+def _take(opcode: int, body: bytes, on_chunk: Callable[[list], None], on_meta: Callable[[Metadata], None],
+          salvage: Salvage) -> None:
+    """Hand one intact record to its callback. Raises one of ``_DAMAGE`` for a damaged one."""
+    if opcode == Opcode.METADATA:
+        on_meta(Metadata.read(ReadDataStream(BytesIO(body))))
+    elif opcode == Opcode.CHUNK:
+        contents = _chunk_contents(body)
+        salvage.chunks += 1
+        on_chunk(contents)
+
+
 def _scan(src: Path, on_chunk: Callable[[list], None], on_meta: Callable[[Metadata], None],
           salvage: Salvage, progress: Callable[[int], None] | None) -> None:
-    size = src.stat().st_size
-    with open(src, "rb") as f:
-        if f.read(len(MAGIC)) != MAGIC:
-            raise FleetError(f"{src}: not an MCAP file (bad magic): nothing to recover")
-        for opcode, body in _records(f, size, salvage):
-            if progress:
-                progress(len(body) + _HEAD.size)
-            if opcode == Opcode.METADATA:
-                on_meta(Metadata.read(ReadDataStream(BytesIO(body))))
-            elif opcode == Opcode.CHUNK:
-                try:
-                    contents = _chunk_contents(body)
-                except (McapError, ValueError, struct.error, zstandard.ZstdError):  # CRC errors are ValueErrors
-                    salvage.bad_chunks += 1
-                    continue
-                salvage.chunks += 1
-                on_chunk(contents)
+    data = src.read_bytes()
+    if data[:len(MAGIC)] != MAGIC:
+        raise FleetError(f"{src}: not an MCAP file (bad magic): nothing to recover")
+    pos: int | None = len(MAGIC)
+    while pos is not None and pos + _HEAD.size <= len(data):
+        opcode, length = _HEAD.unpack_from(data, pos)
+        end = pos + _HEAD.size + length
+        if opcode not in _KNOWN or end > len(data):  # a broken header, or a record cut short
+            pos = _resync(data, pos, salvage)
+            continue
+        if progress:
+            progress(end - pos)
+        if opcode == Opcode.DATA_END:
+            salvage.complete = True
+            return
+        try:
+            _take(opcode, data[pos + _HEAD.size:end], on_chunk, on_meta, salvage)
+        except _DAMAGE:
+            if opcode == Opcode.CHUNK:
+                salvage.bad_chunks += 1
+            pos = _resync(data, pos, salvage)  # its length may be the damage: do not trust it
+            continue
+        pos = end
+    if pos is not None:
+        salvage.discarded_bytes += len(data) - pos  # a tail too short for a record header
+
+
+def integrity(src: str | Path) -> Salvage:
+    """Walk every record of ``src`` as recover does, writing nothing: damaged chunks, resyncs, completeness."""
+    salvage = Salvage()
+    _scan(Path(src), lambda _c: None, lambda _m: None, salvage, None)
+    return salvage
+
+
+def _summary_records(src: Path) -> tuple[dict[int, Schema], dict[int, Channel]]:
+    """Schemas and channels from the summary section, when the file still has a readable one."""
+    from mcap.reader import make_reader
+
+    try:
+        with open(src, "rb") as f:
+            summary = make_reader(f).get_summary()
+    except Exception:
+        return {}, {}
+    if summary is None:
+        return {}, {}
+    return dict(summary.schemas), dict(summary.channels)
 
 
 def recover(src: str | Path, out: IO[bytes], progress: Callable[[int], None] | None = None) -> Salvage:
@@ -102,8 +165,7 @@ def recover(src: str | Path, out: IO[bytes], progress: Callable[[int], None] | N
         writer = LogWriter(out)
         for m in metas:
             writer.metadata(m.name, dict(m.metadata))
-        schemas: dict[int, Schema] = {}
-        channels: dict[int, Channel] = {}
+        schemas, channels = _summary_records(src)  # a damaged first chunk must not orphan the rest
 
         def write_chunk(records: list) -> None:
             for r in records:

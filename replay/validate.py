@@ -115,6 +115,30 @@ def _cut_short(path: str | Path) -> bool:
         return head == MAGIC and f.read(len(MAGIC)) != MAGIC
 
 
+def _damage(path: str | Path) -> list[str]:
+    """Problems of the data section itself: chunks failing their CRC, records that lost their boundaries."""
+    from replay.recover import integrity
+
+    s = integrity(path)
+    out = []
+    if s.bad_chunks:
+        out.append(f"damaged: {s.bad_chunks} chunk(s) fail their CRC or do not decompress")
+    if s.resyncs > s.bad_chunks:
+        out.append(f"damaged: record boundaries lost {s.resyncs - s.bad_chunks} time(s) ({s.discarded_bytes} bytes)")
+    if not s.complete and not out:
+        out.append("the data section has no end record")
+    return out
+
+
+def _broken(path: str | Path) -> LogReport | None:
+    """A report for a log cut short or damaged (``recover`` can salvage it), else None."""
+    if _cut_short(path):
+        return LogReport(problems=["cut short: no footer (a recording that did not finish)"], truncated=True)
+    if damage := _damage(path):
+        return LogReport(problems=damage, truncated=True)
+    return None
+
+
 def validate_log(path: str | Path, limit: int = 20) -> LogReport:
     """Read ``path`` with mcap's indexed reader; check summary, schemas and every message.
 
@@ -123,10 +147,10 @@ def validate_log(path: str | Path, limit: int = 20) -> LogReport:
     """
     rep = LogReport()
     try:
-        if _cut_short(path):
-            return LogReport(problems=["cut short: no footer (a recording that did not finish)"], truncated=True)
+        if (broken := _broken(path)) is not None:
+            return broken
         with open(path, "rb") as f:
-            reader = make_reader(f)
+            reader = make_reader(f, validate_crcs=True)
             summary = reader.get_summary()
             if summary is None:
                 return LogReport(problems=["no summary section"], truncated=True)

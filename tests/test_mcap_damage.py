@@ -1,0 +1,64 @@
+"""Damaged logs: validate fails on every damage recover finds, and recover resynchronises past a
+broken record to keep every intact chunk."""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from mcap.reader import make_reader
+
+from replay.golden import golden_path
+from replay.mcapio import read_log
+from replay.recover import integrity, recover
+from replay.validate import validate_log
+from schemas.errors import FleetError
+
+GOLDEN = golden_path("diamond").read_bytes()
+
+
+def _chunks() -> list[tuple[int, int]]:
+    """(record offset, record length) of every chunk of the golden, from its index."""
+    with open(golden_path("diamond"), "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    return [(ci.chunk_start_offset, ci.chunk_length) for ci in summary.chunk_indexes]
+
+
+@pytest.mark.parametrize("k", [0, 5])  # 0: the chunk that defines every channel
+def test_a_flipped_chunk_length_loses_that_chunk_only(tmp_path: Path, k: int) -> None:
+    chunks = _chunks()
+    total = sum(1 for _ in read_log(golden_path("diamond")))
+    off, length = chunks[k]
+    data = bytearray(GOLDEN)
+    data[off + 1 + 2] ^= 0x40  # a byte of the chunk record's 8-byte length
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(data))
+    s = recover(bad, io.BytesIO())
+    assert s.bad_chunks + s.resyncs >= 1 and s.chunks == len(chunks) - 1
+    kept = s.messages
+    per_chunk = total / len(chunks)
+    assert kept >= total - 2 * per_chunk  # the issue saw 6,273 of 9,553 kept (66 %) for one such byte
+    rep = validate_log(bad)
+    assert rep.problems and rep.truncated and "damaged" in rep.problems[0]
+    assert length > 0
+
+
+@settings(max_examples=150, deadline=None,
+          suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@given(pos=st.integers(min_value=8, max_value=len(GOLDEN) - 9), bit=st.integers(0, 7))
+def test_validate_never_passes_a_log_recover_finds_damaged(tmp_path: Path, pos: int, bit: int) -> None:
+    data = bytearray(GOLDEN)
+    data[pos] ^= 1 << bit
+    bad = tmp_path / "flip.mcap"
+    bad.write_bytes(bytes(data))
+    try:
+        rep = validate_log(bad)
+    except FleetError:
+        return  # not readable at all: a clear error
+    if not rep.problems:
+        s = integrity(bad)
+        assert not s.bad_chunks and not s.resyncs, f"validate passed a log with damage at byte {pos}"
