@@ -20,7 +20,7 @@ from agents.geometry import wrap
 from agents.safety import cbf_filter, nearest_point, shell_shift
 from agents.sonar import ALL_SONAR_IDS, EMPTY_MEMORY, beam_points, update_memory
 from fleetmath import trig
-from fleetmath.drive import rate_limit, saturate
+from fleetmath.drive import command
 from schemas.config import AgentConfig, FollowerParams
 from schemas.messages import Pose, SonarScan
 
@@ -190,8 +190,8 @@ def follower_step(
         k = min(1.0, cfg.limits.v_max_mps / max(math.hypot(ux, uy), 1e-12))
         hx, hy = own.x_m + ell * cf, own.y_m + ell * sf
         ux, uy, filt = cbf_filter(hx, hy, k * ux, k * uy, mx, my, others, fp)
-    v, w = saturate(ux * cf + uy * sf, (uy * cf - ux * sf) / ell, cfg.limits.v_max_mps, cfg.limits.w_max_radps)
-    v, w = rate_limit(state.v_prev_mps, state.w_prev_radps, v, w, cfg.dt_s, cfg.limits)
+    v, w = command(state.v_prev_mps, state.w_prev_radps, ux * cf + uy * sf, (uy * cf - ux * sf) / ell, cfg.dt_s,
+                   cfg.limits)
     shell_on = sign != 0 or shift != 0.0
     behaviour = "filter" if filt else "shell" if shell_on else "reverse" if reverse else "follow"
     new = FollowerState(

@@ -19,7 +19,7 @@ from agents.stall import Recovery
 from agents.stall import start as stall_start
 from agents.stall import step as stall_step
 from fleetmath import trig
-from fleetmath.drive import rate_limit, saturate
+from fleetmath.drive import command
 from schemas.config import AgentConfig
 from schemas.messages import Pose, SonarScan
 
@@ -228,8 +228,7 @@ def leader_step(
         behaviour, fields = "stall-recover", {"stall": rec}
     lim = cfg.limits
     v, w = governor(v, w, slots, lp.governor_margin, lim.v_max_mps, lim.w_max_radps)
-    v, w = saturate(v, w, lim.v_max_mps, lim.w_max_radps)
-    v, w = rate_limit(state.v_prev_mps, state.w_prev_radps, v, w, cfg.dt_s, lim)
+    v, w = command(state.v_prev_mps, state.w_prev_radps, v, w, cfg.dt_s, lim)
     new = msgspec.structs.replace(state, v_prev_mps=v, w_prev_radps=w, memory=mem, **fields)
     near = _nearest_distance(own.x_m, own.y_m, px, py)
     info = LeaderInfo(behaviour=behaviour, nearest_obstacle_m=near, goal_distance_m=dg)

@@ -23,13 +23,33 @@ class Base(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True
 
 
 class DriveLimits(Base, frozen=True, kw_only=True, forbid_unknown_fields=True):
-    """Pioneer 3-DX drive limits (CONTROL.md section 7, MobileSim p3dx accelerations)."""
+    """The Pioneer 3-DX response model: drive limits, actuation delay and ARCOS firmware behaviour.
+
+    Limits: CONTROL.md section 7, MobileSim p3dx accelerations. The rest after MobileSim 0.9.8
+    as measured (PIONEER.md section 9, issue 15); ``fleetmath.drive`` implements it, once, for
+    the world (``sim`` backend and ``fleet pioneer-sim``) and the agents.
+
+    Attributes:
+        delay_s: command-to-motion delay [s]: the command for tick k is executed over tick
+            k + n, n = round(delay_s / dt_s) whole ticks. MobileSim starts moving about 0.2 s
+            after a VEL/RVEL and its SIPs show the motion about 0.3 s after it; a command
+            delayed 3 ticks reproduces its weave (README, "The robot model"). Agents are told it
+            (AgentConfig.limits) and compensate it; on the ``arcos`` backend the robot has it.
+        instant_reversal: a command whose sign is opposite to the current speed is reached in
+            one tick, with no ramp through zero (MobileSim: +60 -> -60 deg/s within one SIP,
+            Stage's ``accelerate()`` skips the deceleration on a sign change). False: decelerate
+            to zero, then accelerate (a ramp).
+        quantise: commands in ARCOS units: whole mm/s (VEL) and whole deg/s (RVEL).
+    """
 
     v_max_mps: PosFloat = 0.75
     w_max_radps: PosFloat = math.radians(100.0)
     accel_mps2: PosFloat = 0.3
     decel_mps2: PosFloat = 0.6
     w_accel_radps2: PosFloat = 1.74
+    delay_s: NonNegFloat = 0.3
+    instant_reversal: bool = True
+    quantise: bool = True
 
 
 class SonarParams(Base, frozen=True, kw_only=True, forbid_unknown_fields=True):

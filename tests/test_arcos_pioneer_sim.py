@@ -82,7 +82,7 @@ def test_drive_into_a_wall_stalls_estop_and_disconnect() -> None:
     assert stalled and stalled[0].stall == 0x0101 and stalled[0].vel_mm_s == 0  # both bits, velocity zeroed
     assert sim.state.robots[0].x_m <= 0.2 + 1e-9  # never inside the wall
     sim.handle(0, P.VEL, encode_int_arg(-200))
-    assert _sip(sim.step()[0]).vel_mm_s < 0
+    assert [_sip(sim.step()[0]).vel_mm_s < 0 for _ in range(4)] == [False] * 3 + [True]  # 0.3 s delay
     sim.handle(0, P.ESTOP, b"")
     assert _sip(sim.step()[0]).vel_mm_s == 0  # E-stop: stopped at once
     x_true = sim.state.robots[0].x_m
@@ -94,7 +94,7 @@ def test_drive_into_a_wall_stalls_estop_and_disconnect() -> None:
     assert sim.state.robots[0].x_m == pytest.approx(x_true)
     sim.handle(0, P.ENABLE, encode_int_arg(1))
     sim.handle(0, P.VEL, encode_int_arg(-300))
-    assert _sip(sim.step()[0]).vel_mm_s < 0
+    assert [_sip(sim.step()[0]).vel_mm_s < 0 for _ in range(4)] == [False] * 3 + [True]
 
 
 def test_heading_in_whole_degrees_and_rotation_in_whole_deg_per_s() -> None:

@@ -8,10 +8,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from fleetmath.drive import rate_limit, saturate
+from fleetmath.drive import command, delay_ticks, execute, ideal, quantise, rate_limit, saturate
 from schemas.config import DriveLimits
 
-LIM = DriveLimits()
+DEFAULT = DriveLimits()  # MobileSim-like: instant reversal, ARCOS quantisation, 0.3 s delay
+LIM = ideal(DEFAULT)  # ramp through zero, no quantisation (the first wave's model)
 VW = (LIM.v_max_mps, LIM.w_max_radps)
 
 
@@ -62,7 +63,7 @@ def test_saturation_keeps_direction() -> None:
 
 
 def test_rate_limit_rules() -> None:
-    lim = DriveLimits()
+    lim = LIM
     assert rate_limit(0.0, 0.0, 0.5, 1.0, 0.1, lim) == pytest.approx((0.03, 0.174))
     assert rate_limit(0.5, 0.0, 0.0, -1.0, 0.1, lim) == pytest.approx((0.44, -0.174))
     assert rate_limit(0.1, 0.0, -0.5, 0.0, 0.1, lim) == pytest.approx((0.04, 0.0))  # sign change: decel
@@ -76,24 +77,67 @@ prev_v = st.floats(min_value=-0.75, max_value=0.75, allow_nan=False, allow_subno
 prev_w = st.floats(min_value=-1.75, max_value=1.75, allow_nan=False, allow_subnormal=False)
 
 
-def _agent_sends(vp: float, wp: float, v: float, w: float, dt: float, lim: DriveLimits) -> tuple[float, float]:
-    """What the leader and follower cores do to a raw command before they send it."""
-    return rate_limit(vp, wp, *saturate(v, w, lim.v_max_mps, lim.w_max_radps), dt, lim)
-
-
-def _world_executes(vp: float, wp: float, cmd: tuple[float, float], dt: float, lim: DriveLimits) -> tuple[float, float]:
-    """What world.sim does to a received command (world.sim._limited)."""
-    return rate_limit(vp, wp, *saturate(cmd[0], cmd[1], lim.v_max_mps, lim.w_max_radps), dt, lim)
+grid_v = st.integers(min_value=-750, max_value=750).map(lambda k: k / 1000.0)
+grid_w = st.integers(min_value=-100, max_value=100).map(math.radians)
 
 
 @settings(max_examples=3000, deadline=None)
 @given(vp=prev_v, wp=prev_w, v=speed, w=turn, dt=st.sampled_from([0.05, 0.1, 0.2]))
 def test_world_executes_exactly_what_an_agent_sent(vp: float, wp: float, v: float, w: float, dt: float) -> None:
-    # The followers feed the leader's executed (v, w) forward, and the leader predicts its own
+    # The followers feed the leader's executed (v, w) forward, and every agent predicts its own
     # motion from what it sent: both need world(agent(cmd)) == agent(cmd), bit for bit.
-    sent = _agent_sends(vp, wp, v, w, dt, LIM)
-    assert _world_executes(vp, wp, sent, dt, LIM) == sent
+    sent = command(vp, wp, v, w, dt, LIM)
+    assert sent == rate_limit(vp, wp, *saturate(v, w, LIM.v_max_mps, LIM.w_max_radps), dt, LIM)
+    assert execute(vp, wp, *sent, dt, LIM) == sent
     assert abs(sent[0]) <= LIM.v_max_mps and abs(sent[1]) <= LIM.w_max_radps
+
+
+@settings(max_examples=3000, deadline=None)
+@given(vp=grid_v, wp=grid_w, v=speed, w=turn, dt=st.sampled_from([0.05, 0.1, 0.2]))
+def test_world_executes_exactly_what_an_agent_sent_on_the_arcos_grid(
+    vp: float, wp: float, v: float, w: float, dt: float
+) -> None:
+    # The default model: quantised to whole mm/s and deg/s, instant reversal. The agent's command
+    # (from its previous, on-grid command) is on the grid and within reach, so the world's
+    # saturation, quantisation and rate limit leave it as it is.
+    sent = command(vp, wp, v, w, dt, DEFAULT)
+    assert execute(vp, wp, *sent, dt, DEFAULT) == sent
+    assert quantise(*sent, DEFAULT) == sent
+    assert round(sent[0] * 1000.0) / 1000.0 == sent[0]
+    assert math.radians(round(math.degrees(sent[1]))) == sent[1]
+    assert abs(sent[0]) <= DEFAULT.v_max_mps and abs(sent[1]) <= DEFAULT.w_max_radps
+    raw = rate_limit(vp, wp, *saturate(v, w, DEFAULT.v_max_mps, DEFAULT.w_max_radps), dt, DEFAULT)
+    assert abs(sent[0] - raw[0]) <= 0.001 + 1e-12  # at most one grid step from the exact command
+    assert abs(sent[1] - raw[1]) <= math.radians(1.0) + 1e-12
+
+
+def test_instant_reversal_as_mobilesim() -> None:
+    # MobileSim 0.9.8: RVEL +60 -> -60 deg/s within one SIP (no ramp through zero)
+    w60 = math.radians(60.0)
+    assert rate_limit(0.0, w60, 0.0, -w60, 0.1, DEFAULT)[1] == -w60
+    assert rate_limit(0.0, w60, 0.0, -w60, 0.1, LIM)[1] == pytest.approx(w60 - 0.174)  # the ramp
+    assert rate_limit(0.3, 0.0, -0.3, 0.0, 0.1, DEFAULT)[0] == -0.3
+    # same sign, or to zero: the acceleration limits hold
+    assert rate_limit(0.0, w60, 0.0, 0.0, 0.1, DEFAULT)[1] == pytest.approx(w60 - 0.174)
+    assert rate_limit(0.5, 0.0, 0.0, 0.0, 0.1, DEFAULT)[0] == pytest.approx(0.44)
+
+
+def test_quantise_to_arcos_units() -> None:
+    v, w = quantise(0.12345, math.radians(12.6), DEFAULT)
+    assert v == 0.123
+    assert w == math.radians(13.0)
+    assert quantise(v, w, DEFAULT) == (v, w)
+    assert quantise(0.12345, 0.2, LIM) == (0.12345, 0.2)
+    # the agent's ramp from rest stays within reach: 9.97 deg/s reachable -> 9 deg/s sent
+    assert command(0.0, 0.0, 0.75, 1.0, 0.1, DEFAULT) == (0.03, math.radians(9.0))
+
+
+def test_delay_in_whole_ticks() -> None:
+    assert delay_ticks(DEFAULT, 0.1) == 3
+    assert delay_ticks(LIM, 0.1) == 0
+    assert delay_ticks(DriveLimits(delay_s=0.2), 0.1) == 2
+    assert delay_ticks(DriveLimits(delay_s=0.5), 0.1) == 5
+    assert delay_ticks(DriveLimits(delay_s=0.3), 0.05) == 6
 
 
 @settings(max_examples=2000, deadline=None)

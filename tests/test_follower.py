@@ -15,11 +15,12 @@ from agents.follower import (
     tracking_velocity,
 )
 from agents.geometry import rotate, wrap
+from fleetmath.drive import ideal
 from schemas.config import AgentConfig, DriveLimits, FollowerParams, Goal, LeaderParams, SonarParams
 from schemas.messages import Pose, SonarScan
 from tests.refsim import integrate, scan_of
 
-BIG = DriveLimits(v_max_mps=100.0, w_max_radps=100.0, accel_mps2=1e6, decel_mps2=1e6, w_accel_radps2=1e6)
+BIG = ideal(DriveLimits(v_max_mps=100.0, w_max_radps=100.0, accel_mps2=1e6, decel_mps2=1e6, w_accel_radps2=1e6))
 DT = 0.1
 NO_ECHO = SonarScan(tick=0, t_ns=0, robot_id="f1", ranges_m=(5.0,) * 16)
 
@@ -135,7 +136,7 @@ def test_follower_saturation_keeps_direction() -> None:
     own, lp = pose(-4.0, 3.0, 0.3), pose(0.0, 0.0, 0.0, 0.4, 0.1)
     args = (0.0, DT, own, lp, (lp,), NO_ECHO, (-1.0, 0.0, 0.0, 0.0))
     _, v0, w0, _ = follower_step(initial_follower_state(), *args, make_cfg(shell=False, cbf=False))
-    lim = DriveLimits(accel_mps2=1e6, decel_mps2=1e6, w_accel_radps2=1e6)
+    lim = ideal(DriveLimits(accel_mps2=1e6, decel_mps2=1e6, w_accel_radps2=1e6))
     _, v1, w1, _ = follower_step(initial_follower_state(), *args, make_cfg(lim, shell=False, cbf=False))
     assert max(abs(v1) / lim.v_max_mps, abs(w1) / lim.w_max_radps) == pytest.approx(1.0)
     assert math.atan2(w1, v1) == pytest.approx(math.atan2(w0, v0))
@@ -150,7 +151,7 @@ def test_wrap_and_rotate() -> None:
 
 
 def test_follower_respects_rate_limits() -> None:
-    lim = DriveLimits()
+    lim = ideal(DriveLimits())
     cfg = make_cfg(lim, shell=False, cbf=False)
     x, y, th, xl = -4.0, 2.0, 2.5, 0.0
     st = initial_follower_state()
@@ -173,7 +174,7 @@ def _fields(st: FollowerState) -> list[object]:
 
 
 def test_purity_and_determinism() -> None:
-    cfg = make_cfg(DriveLimits())
+    cfg = make_cfg(ideal(DriveLimits()))
     circles = [(1.0, 0.4, 0.3)]
     st = initial_follower_state()
     lp, own = pose(1.5, 1.0, 0.2, 0.3, 0.1, "l"), pose(0.0, 0.0, 0.1, 0.2, 0.0)
@@ -191,7 +192,7 @@ def test_purity_and_determinism() -> None:
 
 def _run_reverse(reverse_mode: bool) -> float:
     """Leader backs up at 0.3 m/s for 15 s; returns the max |psi| after the switch-over [rad]."""
-    cfg = make_cfg(DriveLimits(), reverse_mode=reverse_mode, shell=False, cbf=False)
+    cfg = make_cfg(ideal(DriveLimits()), reverse_mode=reverse_mode, shell=False, cbf=False)
     o = (-0.707, 0.707)
     xl, yl, tl = 0.0, 0.0, 0.0
     x, y, th = o[0] - 0.2, o[1], 0.1  # a small heading perturbation
@@ -218,7 +219,7 @@ def _run_post(shell: bool, cbf: bool, delta: float) -> tuple[float, float, set[s
 
     Returns (min hull clearance to the post [m], final slot error [m], behaviours seen).
     """
-    cfg = make_cfg(DriveLimits(), shell=shell, cbf=cbf)
+    cfg = make_cfg(ideal(DriveLimits()), shell=shell, cbf=cbf)
     post = (4.0, 1.0 + delta, 0.3)
     o = (-0.8, 1.0)
     xl = 0.0
@@ -253,7 +254,7 @@ def test_without_protection_the_follower_hits_the_post() -> None:
 
 def test_cbf_keeps_distance_to_robot_standing_in_slot() -> None:
     """A robot parked at the slot: the h-point must stay about D_rob away from its centre."""
-    cfg = make_cfg(DriveLimits(), shell=False)
+    cfg = make_cfg(ideal(DriveLimits()), shell=False)
     lp, blocker = pose(0.0, 0.0, 0.0, 0.0, 0.0, "l"), pose(-1.0, 0.0, 0.0, 0.0, 0.0, "b")
     x, y, th = -3.2, 0.0, 0.0
     st, closest = initial_follower_state(), math.inf
@@ -270,7 +271,7 @@ def test_cbf_keeps_distance_to_robot_standing_in_slot() -> None:
 
 def test_shell_shift_is_rate_limited_and_released() -> None:
     """A robot intruding into the shell shifts the slot at <= 60 deg/s, and the shift decays after."""
-    cfg = make_cfg(DriveLimits(), cbf=False)
+    cfg = make_cfg(ideal(DriveLimits()), cbf=False)
     lp = pose(0.0, 0.0, 0.0, 0.0, 0.0, "l")
     own = pose(-0.8 - 0.2, 1.0, 0.0)
     intruder = pose(-0.6, 1.3, 0.0, 0.0, 0.0, "b")  # hull 0.25 m from the follower centre
@@ -307,8 +308,8 @@ def test_diamond_through_post_field_with_leader() -> None:
     from agents.leader import initial_leader_state, leader_step
 
     posts = [(3.0, 0.3, 0.4), (5.5, -0.5, 0.5), (7.5, 0.6, 0.4)]
-    lcfg = make_cfg(DriveLimits(), role="leader", goal=(10.0, 0.0))
-    fcfg = make_cfg(DriveLimits())
+    lcfg = make_cfg(ideal(DriveLimits()), role="leader", goal=(10.0, 0.0))
+    fcfg = make_cfg(ideal(DriveLimits()))
     slots = slot_offsets("diamond", 4, 1.0)
     p = [(0.0, 0.0, 0.0)] + [(o[0] - 0.2, o[1], 0.0) for o in slots]
     vw = [(0.0, 0.0)] * 4
@@ -348,7 +349,7 @@ def test_filter_works_on_an_achievable_nominal_velocity() -> None:
     from tests.refsim import scan_of as scan_walls
 
     walls = [(6.0, 0.85, 10.0, 0.85), (6.0, -0.85, 10.0, -0.85), (6.0, 0.85, 6.0, 4.0), (6.0, -0.85, 6.0, -4.0)]
-    cfg = make_cfg(DriveLimits())
+    cfg = make_cfg(ideal(DriveLimits()))
     lp = pose(12.0, 0.0, 0.0, 0.0, 0.0, "l")
     x, y, th = 3.0, 0.1, 0.0
     st, worst, seen = initial_follower_state(), 0.0, set()

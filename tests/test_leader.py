@@ -11,6 +11,7 @@ import pytest
 from agents.apf import cluster_nearest, components, governor
 from agents.leader import LeaderInfo, LeaderState, initial_leader_state, leader_step
 from agents.sonar import SONAR_POSES, beam_points, update_memory
+from fleetmath.drive import ideal
 from schemas.config import AgentConfig, DriveLimits, FollowerParams, Goal, LeaderParams, SonarParams
 from schemas.messages import Pose, SonarScan
 from tests.refsim import integrate, scan_of
@@ -28,7 +29,7 @@ def make_cfg(goal: tuple[float, float], waypoints: tuple[tuple[float, float], ..
     """Leader config with MobileSim limits, optional waypoints and LeaderParams overrides."""
     return AgentConfig(
         robot_id="l", role="leader", leader_id="l", robots=("l",), dt_s=DT,
-        goal=Goal(x_m=goal[0], y_m=goal[1]), robot_radius_m=R, limits=DriveLimits(),
+        goal=Goal(x_m=goal[0], y_m=goal[1]), robot_radius_m=R, limits=ideal(DriveLimits()),
         sonar=SonarParams(), leader=LeaderParams(**leader), follower=FollowerParams(),
         waypoints=tuple(Goal(x_m=x, y_m=y) for x, y in waypoints),
     )  # fmt: skip

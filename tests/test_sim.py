@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from fleetmath.drive import rate_limit, saturate
-from schemas.config import Goal, Obstacles, RobotSpec, Scenario, SonarParams
+from fleetmath.drive import ideal, rate_limit, saturate
+from schemas.config import DriveLimits, Goal, Obstacles, RobotSpec, Scenario, SonarParams
 from schemas.messages import Box, Circle, Segment
 from world.geometry import ObstacleSet, clearance
 from world.kinematics import unicycle_step
@@ -22,6 +22,7 @@ def _scn(robots: list[tuple[str, float, float, float]], **kw: object) -> Scenari
         RobotSpec(id=i, role="leader" if n == 0 else "follower", x_m=x, y_m=y, theta_deg=th)
         for n, (i, x, y, th) in enumerate(robots)
     )
+    kw.setdefault("limits", ideal(DriveLimits()))  # no delay: these tests are about motion and contact
     return Scenario(name="t", robots=specs, goal=Goal(x_m=0.0, y_m=0.0), **kw)  # type: ignore[arg-type]
 
 
@@ -218,3 +219,31 @@ def test_broad_phase_matches_brute_force() -> None:
         assert all(clearance(p, obs) >= scn.robot_radius_m for p in xs)
     assert stalls > 10
     assert s.min_clearance_m >= 0.0
+
+
+def test_actuation_delay_is_a_fifo_of_whole_ticks() -> None:
+    """With the default model (0.3 s = 3 ticks at dt 0.1) a command is executed 3 ticks after it
+    was sent: the robot stands still for 3 ticks, then moves as it would have without the delay."""
+    delayed = _scn([("a", 0.0, 0.0, 0.0)], limits=DriveLimits())
+    plain = _scn([("a", 0.0, 0.0, 0.0)], limits=DriveLimits(delay_s=0.0))
+    assert initial_state(delayed).robots[0].queue == ((0.0, 0.0),) * 3
+    cmds = [(0.03, math.radians(9.0)), (0.06, math.radians(18.0)), (0.09, math.radians(27.0)), (0.12, 0.0)]
+    obs = obstacles_of(delayed)
+    sd, sp = initial_state(delayed), initial_state(plain)
+    trace_d, trace_p = [], []
+    for k in range(8):
+        cmd = {"a": cmds[k] if k < len(cmds) else (0.0, 0.0)}
+        sd, sp = world_step(sd, cmd, delayed, obs), world_step(sp, cmd, plain, obs)
+        trace_d.append(sd.robots[0])
+        trace_p.append(sp.robots[0])
+    assert all(r.x_m == 0.0 and r.v_mps == 0.0 and r.w_radps == 0.0 for r in trace_d[:3])
+    for d, p in zip(trace_d[3:], trace_p[:5], strict=True):
+        assert (d.x_m, d.y_m, d.theta_rad, d.v_mps, d.w_radps) == (p.x_m, p.y_m, p.theta_rad, p.v_mps, p.w_radps)
+    assert trace_d[3].v_mps == 0.03 and trace_d[3].w_radps == math.radians(9.0)
+
+
+def test_world_quantises_to_arcos_units() -> None:
+    scn = _scn([("a", 0.0, 0.0, 0.0)], limits=DriveLimits(delay_s=0.0))
+    r = _run(scn, {"a": (0.01234, math.radians(5.4))}, 1)[0].robots[0]
+    assert r.v_mps == 0.012
+    assert r.w_radps == math.radians(5.0)

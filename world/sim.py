@@ -1,6 +1,8 @@
-"""The pure world step: drive limits, exact motion, Stage-like stall, contacts and sensing.
+"""The pure world step: response model, exact motion, Stage-like stall, contacts and sensing.
 
-Per tick every robot's command is saturated and rate-limited, then integrated in
+Per tick every robot's command joins its FIFO of commands in flight (``fleetmath.drive.delay_ticks``
+long: the actuation delay); the one that falls due is saturated, quantised and rate-limited
+(``fleetmath.drive.execute``), then integrated in
 ``scn.substeps`` exact sub-steps. The body is a circle of radius ``scn.robot_radius_m``. As in
 Stage/MobileSim (PIONEER.md section 3 "Stall"), a sub-step whose pose would overlap an obstacle
 or another body while v != 0 is refused: the robot keeps its position, still rotates, has v = 0
@@ -16,7 +18,7 @@ import math
 import msgspec
 import numpy as np
 
-from fleetmath.drive import rate_limit, saturate
+from fleetmath.drive import delay_ticks, execute
 from schemas.config import Scenario
 from world.geometry import ObstacleSet, Shape, clearance_near, near_shapes, shape_clearance, wrap_angle
 from world.kinematics import unicycle_step
@@ -26,7 +28,11 @@ __all__ = ["ObstacleSet", "RobotState", "WorldState", "initial_state", "obstacle
 
 
 class RobotState(msgspec.Struct, frozen=True, kw_only=True):
-    """Ground truth of one robot after a tick; v and w were executed over that tick."""
+    """Ground truth of one robot after a tick; v and w were executed over that tick.
+
+    ``queue`` holds the commands received but not yet due, oldest first (the actuation delay):
+    the next tick executes ``queue[0]`` and appends its own command.
+    """
 
     id: str
     x_m: float
@@ -35,6 +41,7 @@ class RobotState(msgspec.Struct, frozen=True, kw_only=True):
     v_mps: float = 0.0
     w_radps: float = 0.0
     stalled: bool = False
+    queue: tuple[tuple[float, float], ...] = ()
 
 
 class WorldState(msgspec.Struct, frozen=True, kw_only=True):
@@ -81,8 +88,10 @@ def initial_state(scn: Scenario) -> WorldState:
     Returns:
         The initial world state; ``min_clearance_m`` is that of the start poses.
     """
+    queue = ((0.0, 0.0),) * delay_ticks(scn.limits, scn.dt_s)
     robots = tuple(
-        RobotState(id=r.id, x_m=float(r.x_m), y_m=float(r.y_m), theta_rad=wrap_angle(math.radians(r.theta_deg)))
+        RobotState(id=r.id, x_m=float(r.x_m), y_m=float(r.y_m), theta_rad=wrap_angle(math.radians(r.theta_deg)),
+                   queue=queue)
         for r in scn.robots
     )
     clear = _hull_clearance(
@@ -143,10 +152,17 @@ def _resolve(
     return idx, blocked
 
 
+def _due(r: RobotState, cmd: tuple[float, float]) -> tuple[tuple[float, float], tuple[tuple[float, float], ...]]:
+    """The command due this tick and the FIFO after it: the oldest queued one, or ``cmd`` itself."""
+    cmd = (float(cmd[0]), float(cmd[1]))
+    if not r.queue:
+        return cmd, ()
+    return r.queue[0], (*r.queue[1:], cmd)
+
+
 def _limited(r: RobotState, cmd: tuple[float, float], scn: Scenario) -> tuple[float, float]:
-    """Command -> saturation -> rate limit from the last executed (v, w)."""
-    v, w = saturate(float(cmd[0]), float(cmd[1]), scn.limits.v_max_mps, scn.limits.w_max_radps)
-    return rate_limit(r.v_mps, r.w_radps, v, w, scn.dt_s, scn.limits)
+    """Due command -> saturation, quantisation, rate limit from the last executed (v, w)."""
+    return execute(r.v_mps, r.w_radps, cmd[0], cmd[1], scn.dt_s, scn.limits)
 
 
 def _arc_point(r: RobotState, v: float, w: float, t: float) -> tuple[float, float]:
@@ -185,6 +201,7 @@ def _moved(
     pos: list[tuple[float, float]],
     blocked: list[bool],
     dt_s: float,
+    queues: list[tuple[tuple[float, float], ...]],
 ) -> tuple[RobotState, ...]:
     """The robots after the tick: new positions, rotated headings, executed (v, w), stall flags."""
     return tuple(
@@ -196,6 +213,7 @@ def _moved(
             v_mps=0.0 if blocked[i] else vw[i][0],
             w_radps=vw[i][1],
             stalled=blocked[i],
+            queue=queues[i],
         )
         for i, r in enumerate(robots)
     )
@@ -211,7 +229,8 @@ def world_step(
 
     Args:
         state: the world before the tick.
-        commands: robot id -> commanded (v [m/s], w [rad/s]); a missing robot gets (0, 0).
+        commands: robot id -> commanded (v [m/s], w [rad/s]); a missing robot gets (0, 0). Each
+            joins the robot's FIFO; the command due (``scn.limits.delay_s`` later) is executed.
         scn: the scenario (limits, dt_s, substeps, robot_radius_m).
         obstacles: the scenario's obstacles, precomputed (see :func:`obstacles_of`).
 
@@ -219,10 +238,11 @@ def world_step(
         The world after the tick, with executed (v, w), stall flags, contacts and clearance.
     """
     robots, radius = state.robots, scn.robot_radius_m
-    vw = [_limited(r, commands.get(r.id, (0.0, 0.0)), scn) for r in robots]
+    due = [_due(r, commands.get(r.id, (0.0, 0.0))) for r in robots]
+    vw = [_limited(r, cmd, scn) for r, (cmd, _) in zip(robots, due, strict=True)]
     paths, near, partners = _paths(robots, vw, scn, obstacles)
     idx, blocked = _resolve(paths, near, partners, radius)
-    new = _moved(robots, vw, [paths[i][k] for i, k in enumerate(idx)], blocked, scn.dt_s)
+    new = _moved(robots, vw, [paths[i][k] for i, k in enumerate(idx)], blocked, scn.dt_s, [q for _, q in due])
     prev = state.in_contact or (False,) * len(robots)
     rising = sum(1 for b, p in zip(blocked, prev, strict=True) if b and not p)
     clear = _hull_clearance([r.x_m for r in new], [r.y_m for r in new], radius, state.min_clearance_m, obstacles)

@@ -70,7 +70,8 @@ class PioneerSim:
 
     def _apply_estops(self) -> None:
         robots = tuple(
-            msgspec.structs.replace(r, v_mps=0.0, w_radps=0.0) if s.halt_pending else r
+            msgspec.structs.replace(r, v_mps=0.0, w_radps=0.0, queue=((0.0, 0.0),) * len(r.queue))
+            if s.halt_pending else r
             for s, r in zip(self.sessions, self.state.robots, strict=True)
         )
         for s in self.sessions:
