@@ -4,6 +4,11 @@ CONTROL.md sections 2 (law), 5.1/5.3 (shell and safety filter), 2.9 (reverse mod
 (per-cycle algorithm). Pure: ``follower_step(state, ...) -> (new state, v, w, info)``; the
 input state is never modified (its arrays are read-only).
 
+Delay compensation (issue 15, agents/predict.py): the law, the shell and the filter act on the
+states predicted for the tick at which this command will be executed, ``delay_ticks`` ahead: the
+follower's own pose integrated with its commands in flight, the leader and the other robots moved
+on at their broadcast velocities. Sonar points are placed with the measured pose.
+
 Law (vector form of corrected eq. 7, input-output linearisation of h = P + L u(phi)):
   P_V = P_L + R(phi_L) o,  Pdot_V = v_L u(phi_L) + w_L R(phi_L) J o + R(phi_L) odot,
   u_h = Pdot_V + R(phi_F) diag(k1, k2) R(phi_F)^T (P_V - h),  [v, w] = M(phi_F)^-1 u_h.
@@ -17,6 +22,7 @@ import msgspec
 import numpy as np
 
 from agents.geometry import wrap
+from agents.predict import Inflight, extrapolate, horizon, pending, predict_own, push
 from agents.safety import cbf_filter, nearest_point, shell_shift
 from agents.sonar import ALL_SONAR_IDS, EMPTY_MEMORY, beam_points, update_memory
 from fleetmath import trig
@@ -38,6 +44,9 @@ class FollowerState(msgspec.Struct, frozen=True, kw_only=True, eq=False):
         shell_sign: latched eq. 13 sign (0 = not latched).
         shell_shift_rad: current shift phi'_d - phi_d [rad].
         memory: sonar memory, read-only (3, n) array of world-frame points x, y [m] and times [s].
+        inflight: the commands sent and not yet executed (the actuation delay), oldest first.
+        leader_vw: the leader's broadcast (v, w) of the previous cycle (None before the first),
+            for the estimate of its acceleration.
     """
 
     v_prev_mps: float = 0.0
@@ -47,6 +56,8 @@ class FollowerState(msgspec.Struct, frozen=True, kw_only=True, eq=False):
     shell_sign: int = 0
     shell_shift_rad: float = 0.0
     memory: np.ndarray = EMPTY_MEMORY
+    inflight: Inflight = ()
+    leader_vw: tuple[float, float] | None = None
 
 
 class FollowerInfo(msgspec.Struct, frozen=True, kw_only=True):
@@ -98,6 +109,20 @@ def tracking_velocity(
     big_ey = leader.y_m + owy - own.y_m - offset_m * sf
     ex, ey = k1 * (cf * big_ex + sf * big_ey), k2 * (-sf * big_ex + cf * big_ey)
     return vvx + cf * ex - sf * ey, vvy + sf * ex + cf * ey
+
+
+def _leader_accel(
+    prev: tuple[float, float] | None, leader: Pose, dt_s: float, cfg: AgentConfig
+) -> tuple[float, float]:
+    """The leader's acceleration from its last two broadcast velocities, within the drive limits
+    (its commands in flight are unknown; their trend is not). (0, 0) without a delay or history."""
+    if prev is None or dt_s <= 0.0 or horizon(cfg) == 0 or not cfg.follower.predict_accel:
+        return 0.0, 0.0
+    lim = cfg.limits
+    a_max = max(lim.accel_mps2, lim.decel_mps2)
+    av = max(-a_max, min(a_max, (leader.v_mps - prev[0]) / dt_s))
+    aw = max(-lim.w_accel_radps2, min(lim.w_accel_radps2, (leader.w_radps - prev[1]) / dt_s))
+    return av, aw
 
 
 def _reverse_mode(state: FollowerState, v_leader_mps: float, dt_s: float, fp: FollowerParams) -> tuple[bool, float]:
@@ -154,6 +179,7 @@ def follower_step(
     sonar: SonarScan,
     slot: tuple[float, float, float, float],
     cfg: AgentConfig,
+    slot_ahead: tuple[float, float, float, float] | None = None,
 ) -> tuple[FollowerState, float, float, FollowerInfo]:
     """One follower control cycle (CONTROL.md 8).
 
@@ -163,23 +189,32 @@ def follower_step(
         own: own pose; leader: leader pose with its executed (v_mps, w_radps).
         others: all other robots (leader included), for the shell and the CBF.
         sonar: own sonar scan.
-        slot: (o_fwd [m], o_left [m], odot_fwd [m/s], odot_left [m/s]) of the h-point slot.
-        cfg: agent configuration.
+        slot: (o_fwd [m], o_left [m], odot_fwd [m/s], odot_left [m/s]) of the h-point slot now
+            (for the reported formation error).
+        cfg: agent configuration (``limits.delay_s``: the delay to compensate).
+        slot_ahead: the slot at the tick this command will act (``slot`` if not given).
 
     Returns:
         (new state, v [m/s], w [rad/s], info); (v, w) are saturated and rate-limited.
     """
     fp = cfg.follower
+    measured, now_leader = own, leader
     px, py = beam_points(
         own, sonar, FOLLOWER_SONAR_IDS, cfg.sonar.min_range_m, cfg.sonar.max_range_m, others, cfg.robot_radius_m
     )
     mem = update_memory(state.memory, px, py, t_s, fp.memory_s)
     mx, my = mem[0], mem[1]
+    n = horizon(cfg)
+    inflight = pending(state.inflight, n)
+    own = predict_own(own, inflight, cfg.dt_s)
+    leader = extrapolate(leader, n, cfg.dt_s, _leader_accel(state.leader_vw, leader, dt_s, cfg))
+    others = tuple(extrapolate(p, n, cfg.dt_s) for p in others)
+    ahead = slot if slot_ahead is None else slot_ahead
     reverse, rtimer = _reverse_mode(state, leader.v_mps, dt_s, fp)
     ell = -fp.offset_m if reverse else fp.offset_m
     l_m, bearing, sonar_near = nearest_point(own, px, py, others, cfg.robot_radius_m)
-    sign, shift, rate = _shell(state, leader, l_m, bearing, slot, dt_s, fp)
-    o, od = _shifted_slot(slot, shift, rate)
+    sign, shift, rate = _shell(state, leader, l_m, bearing, ahead, dt_s, fp)
+    o, od = _shifted_slot(ahead, shift, rate)
     ux, uy = tracking_velocity(own, leader, o, od, ell, fp.k1_ps, fp.k2_ps)
     cf, sf = trig.cos(own.theta_rad), trig.sin(own.theta_rad)
     filt = False
@@ -196,9 +231,10 @@ def follower_step(
     behaviour = "filter" if filt else "shell" if shell_on else "reverse" if reverse else "follow"
     new = FollowerState(
         v_prev_mps=v, w_prev_radps=w, reverse=reverse, reverse_timer_s=rtimer,
-        shell_sign=sign, shell_shift_rad=shift, memory=mem,
+        shell_sign=sign, shell_shift_rad=shift, memory=mem, inflight=push(inflight, n, v, w),
+        leader_vw=(now_leader.v_mps, now_leader.w_radps),
     )  # fmt: skip
-    err = slot_error(own, leader, slot[0], slot[1], ell)
+    err = slot_error(measured, now_leader, slot[0], slot[1], ell)
     info = FollowerInfo(
         behaviour=behaviour, formation_error_m=err, nearest_obstacle_m=sonar_near,
         shell_active=shell_on, filter_active=filt,

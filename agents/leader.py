@@ -2,6 +2,11 @@
 
 Pure: ``leader_step(state, ...) -> (new state, v, w, info)``; the input state is never modified
 (its arrays are read-only). The leader never drives backwards (v >= 0).
+
+Delay compensation (issue 15, agents/predict.py): goal seeking, the APF, the escape and stall
+recovery act on the pose predicted for the tick at which this command will be executed: the
+measured pose integrated with the commands in flight. Sonar points are placed with the measured
+pose (they are where the robot is now).
 """
 
 from __future__ import annotations
@@ -14,6 +19,7 @@ import numpy as np
 from agents.apf import Cluster, attraction, cluster_nearest, force_to_command, governor, obstacle_force
 from agents.escape import History, choose_side, corridor_free, is_stuck, may_leave, update_history, wall_direction
 from agents.geometry import TWO_PI
+from agents.predict import Inflight, horizon, pending, predict_own, push
 from agents.sonar import ALL_SONAR_IDS, EMPTY_MEMORY, beam_points, update_memory
 from agents.stall import Recovery
 from agents.stall import start as stall_start
@@ -39,6 +45,7 @@ class LeaderState(msgspec.Struct, frozen=True, kw_only=True, eq=False):
         wall_entered_s: time wall mode was entered [s].
         stall: the stall-recover manoeuvre (ARIA ArActionStallRecover sequence state).
         waypoint: index of the next waypoint to visit (len(cfg.waypoints): the final goal).
+        inflight: the commands sent and not yet executed (the actuation delay), oldest first.
     """
 
     v_prev_mps: float = 0.0
@@ -53,6 +60,7 @@ class LeaderState(msgspec.Struct, frozen=True, kw_only=True, eq=False):
     wall_entered_s: float = 0.0
     stall: Recovery = Recovery()
     waypoint: int = 0
+    inflight: Inflight = ()
 
 
 Target = tuple[float, float, bool]
@@ -159,9 +167,12 @@ def _step_modes(
 
 
 def _stall(
-    state: LeaderState, t_s: float, own: Pose, sonar: SonarScan, cfg: AgentConfig
+    state: LeaderState, t_s: float, own: Pose, sonar: SonarScan, cfg: AgentConfig, heading_rad: float
 ) -> tuple[Recovery, float, float] | None:
     """Stall recovery (highest priority): start on a stall, run while active.
+
+    ``own`` is the measured pose (sonar geometry, the manoeuvre's start heading); ``heading_rad``
+    the heading predicted for when the command acts, which the turn is steered on.
 
     Returns (recovery, v, w); v = w = 0 when the manoeuvre has just ended (neither part active
     or no cycles left); None when it is idle.
@@ -176,7 +187,7 @@ def _stall(
     dist = np.sqrt(dx * dx + dy * dy)
     if rec.count == 0:
         rec = stall_start(rec, t_s, own.theta_rad, rel, dist)
-    rec, v, w = stall_step(rec, t_s, own.theta_rad, rel, dist, cfg.robot_radius_m, cfg.leader.w_lead_max_radps)
+    rec, v, w = stall_step(rec, t_s, heading_rad, rel, dist, cfg.robot_radius_m, cfg.leader.w_lead_max_radps)
     return rec, v, w
 
 
@@ -214,10 +225,13 @@ def leader_step(
     mem = update_memory(state.memory, px, py, t_s, lp.memory_s)
     mx, my = mem[0], mem[1]
     dg = math.hypot(cfg.goal.x_m - own.x_m, cfg.goal.y_m - own.y_m)
+    n = horizon(cfg)
+    inflight = pending(state.inflight, n)
+    measured, own = own, predict_own(own, inflight, cfg.dt_s)
     target, wp = next_target(state, own, cfg)
     if wp != state.waypoint:  # a new target: any wall following was about the old one
         state = msgspec.structs.replace(state, waypoint=wp, mode="apf", history=())
-    stall = _stall(state, t_s, own, sonar, cfg)
+    stall = _stall(state, t_s, measured, sonar, cfg, own.theta_rad)
     if stall is not None and stall[1:] == (0.0, 0.0):  # the manoeuvre just ended: resume now
         state, stall = msgspec.structs.replace(state, stall=stall[0]), None
     if stall is None:
@@ -229,7 +243,8 @@ def leader_step(
     lim = cfg.limits
     v, w = governor(v, w, slots, lp.governor_margin, lim.v_max_mps, lim.w_max_radps)
     v, w = command(state.v_prev_mps, state.w_prev_radps, v, w, cfg.dt_s, lim)
-    new = msgspec.structs.replace(state, v_prev_mps=v, w_prev_radps=w, memory=mem, **fields)
-    near = _nearest_distance(own.x_m, own.y_m, px, py)
+    new = msgspec.structs.replace(state, v_prev_mps=v, w_prev_radps=w, memory=mem,
+                                  inflight=push(inflight, n, v, w), **fields)
+    near = _nearest_distance(measured.x_m, measured.y_m, px, py)
     info = LeaderInfo(behaviour=behaviour, nearest_obstacle_m=near, goal_distance_m=dg)
     return new, v, w, info

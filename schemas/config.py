@@ -87,6 +87,7 @@ class LeaderParams(Base, frozen=True, kw_only=True, forbid_unknown_fields=True):
     leave_margin_m: PosFloat = 0.3
     stall_recover: bool = True
     waypoint_tolerance_m: PosFloat = 0.3
+    compensate_delay: bool = True  # predict over limits.delay_s (agents/predict.py); false: the first wave's law
 
 
 class FollowerParams(Base, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -108,6 +109,8 @@ class FollowerParams(Base, frozen=True, kw_only=True, forbid_unknown_fields=True
     reverse_v_mps: PosFloat = 0.02
     reverse_hold_s: NonNegFloat = 0.3
     slot_tolerance_m: PosFloat = 0.10
+    compensate_delay: bool = True  # predict over limits.delay_s (agents/predict.py); false: the first wave's law
+    predict_accel: bool = True  # delay compensation: extrapolate the leader with its estimated acceleration
 
 
 class RobotSpec(Base, frozen=True, kw_only=True, forbid_unknown_fields=True):

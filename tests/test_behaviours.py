@@ -179,7 +179,8 @@ def test_waypoints_are_visited_in_order_and_the_run_ends_at_the_goal() -> None:
     first = [wp.index(k) for k in (1, 2)]
     for k, t in zip(((4.0, 0.0), (4.0, 3.0)), first, strict=True):
         p = tr.poses[t]["r0"]
-        assert math.hypot(p.x_m - k[0], p.y_m - k[1]) <= 0.3 + 0.05
+        # passed on the pose predicted 0.3 s ahead (the default delay), at most 0.4 m/s * 0.3 s on
+        assert math.hypot(p.x_m - k[0], p.y_m - k[1]) <= 0.3 + 0.4 * 0.3 + 0.05
     assert tr.behaviours("r0")[-1] == "done"
     s = tr.run.summary()
     assert s["success"] is True
