@@ -54,21 +54,30 @@ def test_resim_rebuilds_golden_byte_for_byte(name: str) -> None:
     assert out.getvalue() == path.read_bytes()
 
 
-def tick0_inputs(path: Path, robot_id: str) -> TickInputs:
-    """The inputs of tick 0 for one robot, read straight from the log (no assembler)."""
-    poses, sonar, formation = [], None, None
+def tick_inputs(path: Path, robot_id: str) -> dict[int, TickInputs]:
+    """Every tick's inputs for one robot, read straight from the log (no assembler)."""
+    poses: dict[int, list[Pose]] = {}
+    sonar: dict[int, SonarScan] = {}
+    formation: Formation | None = None
+    formations: dict[int, Formation] = {}
     for m in read_log(path):
-        head = msgspec.json.decode(m.data)
-        if not m.topic.startswith(NS) or head.get("tick") != 0:
+        if not m.topic.startswith(NS):
             continue
         if m.topic.endswith("/pose"):
-            poses.append(decode_as(m.data, Pose))
+            p = decode_as(m.data, Pose)
+            poses.setdefault(p.tick, []).append(p)
         elif m.topic.endswith(f"/{robot_id}/sonar"):
-            sonar = decode_as(m.data, SonarScan)
+            sc = decode_as(m.data, SonarScan)
+            sonar[sc.tick] = sc
         elif m.topic == f"{NS}/formation":
-            formation = decode_as(m.data, Formation)
-    assert sonar is not None
-    return TickInputs(tick=0, t_ns=0, poses=tuple(poses), sonar=sonar, formation=formation)
+            f = decode_as(m.data, Formation)
+            formations[f.tick] = f
+    out = {}
+    for tick in sorted(sonar):
+        formation = formations.get(tick, formation)
+        out[tick] = TickInputs(tick=tick, t_ns=sonar[tick].t_ns, poses=tuple(poses[tick]), sonar=sonar[tick],
+                               formation=formation)
+    return out
 
 
 def test_changed_gain_names_first_divergence() -> None:
@@ -77,13 +86,19 @@ def test_changed_gain_names_first_divergence() -> None:
     assert proc.returncode == 2, proc.stdout + proc.stderr
     lines = proc.stdout.strip().splitlines()
     assert len(lines) == 1
-    recorded = next(decode_as(m.data, Command) for m in read_log(path, [f"{NS}/robot/r1/cmd"]))
+    recorded = {c.tick: c for c in (decode_as(m.data, Command) for m in read_log(path, [f"{NS}/robot/r1/cmd"]))}
     scn = decode_scenario(read_metadata(path)["run"]["scenario_toml"])
     cfg = agent_config(msgspec.structs.replace(scn, follower=msgspec.structs.replace(scn.follower, k1_ps=1.2)), "r1")
-    _, replayed, _ = agent_step(initial_state(cfg), tick0_inputs(path, "r1"), cfg)
-    assert replayed.v_mps != recorded.v_mps
-    want = (f"first divergence at tick 0, robot r1, channel cmd ({NS}/robot/r1/cmd), field v_mps: "
-            f"recorded {json.dumps(recorded.v_mps)}, replayed {json.dumps(replayed.v_mps)}")
+    state = initial_state(cfg)
+    for tick, inp in tick_inputs(path, "r1").items():  # the changed core fed the recorded inputs
+        state, replayed, _ = agent_step(state, inp, cfg)
+        if replayed != recorded[tick]:
+            break
+    else:
+        pytest.fail("the changed gain never changed a command")
+    field = next(f for f in ("v_mps", "w_radps") if getattr(replayed, f) != getattr(recorded[tick], f))
+    want = (f"first divergence at tick {tick}, robot r1, channel cmd ({NS}/robot/r1/cmd), field {field}: "
+            f"recorded {json.dumps(getattr(recorded[tick], field))}, replayed {json.dumps(getattr(replayed, field))}")
     assert lines[0].endswith(want), lines[0]
 
 
