@@ -106,7 +106,8 @@ def rate_limit(
 
     Translational: ``accel_mps2`` while |v| grows in the same direction, ``decel_mps2`` while it
     shrinks; through a sign change, decel down to 0 then accel for the rest of ``dt_s``.
-    Rotational: ``w_accel_radps2`` both ways. With ``limits.instant_reversal`` a command of the
+    Rotational: ``w_accel_radps2`` while |w| grows, ``w_decel_radps2`` while it shrinks (MobileSim
+    p3dx: 100 deg/s^2 both ways). With ``limits.instant_reversal`` a command of the
     opposite sign to the previous speed is met at once, on either axis (MobileSim). A command
     within reach is returned exactly.
 
@@ -126,10 +127,12 @@ def rate_limit(
 
 
 def _rate_w(w_prev: float, w_cmd: float, dt_s: float, limits: DriveLimits) -> float:
-    """Rotational rate limit: ``w_accel_radps2`` both ways, or at once through a reversal."""
+    """Rotational rate limit: ``w_accel_radps2`` while |w| grows, ``w_decel_radps2`` while it shrinks
+    (and through a reversal, unless ``instant_reversal`` meets it at once)."""
     if limits.instant_reversal and w_prev * w_cmd < 0.0:
         return w_cmd
-    return _step_toward(w_prev, w_cmd, limits.w_accel_radps2 * dt_s)
+    grows = w_prev * w_cmd >= 0.0 and abs(w_cmd) > abs(w_prev)
+    return _step_toward(w_prev, w_cmd, (limits.w_accel_radps2 if grows else limits.w_decel_radps2) * dt_s)
 
 
 def delay_ticks(limits: DriveLimits, dt_s: float) -> int:

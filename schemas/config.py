@@ -47,6 +47,7 @@ class DriveLimits(Base, frozen=True, kw_only=True, forbid_unknown_fields=True):
     accel_mps2: PosFloat = 0.3
     decel_mps2: PosFloat = 0.6
     w_accel_radps2: PosFloat = 1.74
+    w_decel_radps2: PosFloat = 1.74  # ARCOS SETRA -: rotational deceleration
     delay_s: NonNegFloat = 0.3
     instant_reversal: bool = True
     quantise: bool = True

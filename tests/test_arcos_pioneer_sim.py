@@ -164,8 +164,8 @@ def test_one_port_per_robot_one_client_each_and_the_drop_hook(serving) -> None:
     ports = serving(SimServer(PioneerSim(scn, 0), 0, parse_drops(["r1=0.3"], ("r0", "r1"))))
     with _link(ports[0]) as l0, _link(ports[1]) as l1:
         assert l0.connect() == RobotId("MobileSim", "Pioneer", "p3dx") and l1.connect().subclass == "p3dx"
-        with socket.create_connection(("127.0.0.1", ports[0]), timeout=2.0) as extra:
-            assert extra.recv(16) == b""  # a second client of r0 is turned away
+        with pytest.raises(ConnectionRefusedError):  # a second client of r0 is refused, as by MobileSim
+            socket.create_connection(("127.0.0.1", ports[0]), timeout=2.0).close()
         l0.send_velocity(0.3, 0.0)
         got: list = []
 

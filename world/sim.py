@@ -19,7 +19,7 @@ import msgspec
 import numpy as np
 
 from fleetmath.drive import delay_ticks, execute
-from schemas.config import Scenario
+from schemas.config import DriveLimits, Scenario
 from world.geometry import ObstacleSet, Shape, clearance_near, near_shapes, shape_clearance, wrap_angle
 from world.kinematics import unicycle_step
 from world.sonar import cast_sonar, finish_ranges, gaussian_noise, noise_rng
@@ -160,9 +160,9 @@ def _due(r: RobotState, cmd: tuple[float, float]) -> tuple[tuple[float, float], 
     return r.queue[0], (*r.queue[1:], cmd)
 
 
-def _limited(r: RobotState, cmd: tuple[float, float], scn: Scenario) -> tuple[float, float]:
+def _limited(r: RobotState, cmd: tuple[float, float], dt_s: float, limits: DriveLimits) -> tuple[float, float]:
     """Due command -> saturation, quantisation, rate limit from the last executed (v, w)."""
-    return execute(r.v_mps, r.w_radps, cmd[0], cmd[1], scn.dt_s, scn.limits)
+    return execute(r.v_mps, r.w_radps, cmd[0], cmd[1], dt_s, limits)
 
 
 def _arc_point(r: RobotState, v: float, w: float, t: float) -> tuple[float, float]:
@@ -224,6 +224,7 @@ def world_step(
     commands: dict[str, tuple[float, float]],
     scn: Scenario,
     obstacles: ObstacleSet,
+    limits: tuple[DriveLimits, ...] = (),
 ) -> WorldState:
     """Advance the world by one tick of ``scn.dt_s`` seconds.
 
@@ -233,13 +234,17 @@ def world_step(
             joins the robot's FIFO; the command due (``scn.limits.delay_s`` later) is executed.
         scn: the scenario (limits, dt_s, substeps, robot_radius_m).
         obstacles: the scenario's obstacles, precomputed (see :func:`obstacles_of`).
+        limits: per robot, in scenario order, response models that replace ``scn.limits`` (a
+            client's SETA/SETRA on ``fleet pioneer-sim``); empty: ``scn.limits`` for every robot.
+            The delay is the scenario's for all (the FIFO lengths are fixed at start).
 
     Returns:
         The world after the tick, with executed (v, w), stall flags, contacts and clearance.
     """
     robots, radius = state.robots, scn.robot_radius_m
     due = [_due(r, commands.get(r.id, (0.0, 0.0))) for r in robots]
-    vw = [_limited(r, cmd, scn) for r, (cmd, _) in zip(robots, due, strict=True)]
+    lims = limits or (scn.limits,) * len(robots)
+    vw = [_limited(r, cmd, scn.dt_s, lim) for r, (cmd, _), lim in zip(robots, due, lims, strict=True)]
     paths, near, partners = _paths(robots, vw, scn, obstacles)
     idx, blocked = _resolve(paths, near, partners, radius)
     new = _moved(robots, vw, [paths[i][k] for i, k in enumerate(idx)], blocked, scn.dt_s, [q for _, q in due])

@@ -7,7 +7,14 @@ disconnect, odometry reset to 0 on disconnect while the true pose persists). ``s
 sim update: the sessions' commands go through world/sim.py's ``world_step`` (the scenario's
 limits, collisions, Stage-like stall) and ``sense`` (16 single-ray sonars), and each streaming
 session gets its SIP: odometric pose, wheel and rotational velocities, both stall bits when
-stalled, all 16 sonar readings in mm (5000 = no echo). E-STOP zeroes the robot's velocity at once.
+stalled, all 16 sonar readings in mm (5000 = no echo). E-STOP zeroes the robot's velocity at once
+(and the commands in flight).
+
+As MobileSim: the response model is the scenario's (``[limits]``, with its actuation delay);
+MOVE/HEAD/DHEAD run as position control in the session (world/arcos/session.py); a client's
+SETA/SETRA change that robot's accelerations until it disconnects, and CONFIG reports the current
+values; SIM_SET_POSE moves the true pose (odometry goes on unchanged); with SIM_STAT 2 the SIMSTAT
+packet goes out just before each SIP, as MobileSim sends it.
 """
 
 from __future__ import annotations
@@ -16,8 +23,9 @@ import math
 
 import msgspec
 
-from schemas.config import Scenario
+from schemas.config import DriveLimits, Scenario
 from world.arcos.session import NO_ECHO_MM, ServerSession
+from world.geometry import wrap_angle
 from world.sim import WorldState, initial_state, obstacles_of, sense, world_step
 
 IDENT = ("MobileSim", "Pioneer", "p3dx")  # SYNC2 strings MobileSim sends, so ARIA programs treat us alike
@@ -40,11 +48,12 @@ class PioneerSim:
         config = {"trans_vel_max": round(lim.v_max_mps * 1000), "rot_vel_max": round(math.degrees(lim.w_max_radps)),
                   "trans_accel": round(lim.accel_mps2 * 1000), "trans_decel": round(lim.decel_mps2 * 1000),
                   "rot_accel": rot_acc, "rot_decel": rot_acc, "sip_cycle_ms": round(scn.dt_s * 1000)}
+        self.config = config
         self.sessions: tuple[ServerSession, ...] = tuple(
             ServerSession(*IDENT, motors_enabled=True, mobilesim_units=True) for _ in scn.robots
         )
         for session, r in zip(self.sessions, self.state.robots, strict=True):
-            session.config_values = config
+            session.config_values = dict(config)
             session.observe((r.x_m, r.y_m, r.theta_rad), 0.0, 0.0)  # odometry starts at the start pose
 
     @property
@@ -58,15 +67,40 @@ class PioneerSim:
 
     def disconnect(self, index: int) -> None:
         """Robot ``index``'s client went away (or sent CLOSE): stop, motors off, odometry reset."""
-        self.sessions[index].disconnect()
-        self.sessions[index].closed = False
+        session = self.sessions[index]
+        session.disconnect()
+        session.closed = False
+        session.limits, session.config_values = {}, dict(self.config)  # a new session starts from the model
 
     def _commands(self) -> dict[str, tuple[float, float]]:
         out = {}
         for session, r in zip(self.sessions, self.state.robots, strict=True):
             active = session.streaming and session.motors_enabled
-            out[r.id] = (session.cmd_v, session.cmd_w) if active else (0.0, 0.0)
+            out[r.id] = session.velocity_command() if active else (0.0, 0.0)
         return out
+
+    def _limits(self) -> tuple[DriveLimits, ...]:
+        """Each robot's response model: the scenario's, with its client's SETA/SETRA."""
+        base = self.scn.limits
+        out = []
+        for s in self.sessions:
+            lim = s.limits
+            out.append(base if not lim else msgspec.structs.replace(
+                base, accel_mps2=lim.get("accel", base.accel_mps2), decel_mps2=lim.get("decel", base.decel_mps2),
+                w_accel_radps2=lim.get("rot_accel", base.w_accel_radps2),
+                w_decel_radps2=lim.get("rot_decel", base.w_decel_radps2)))
+        return tuple(out)
+
+    def _apply_set_poses(self) -> None:
+        robots = []
+        for s, r in zip(self.sessions, self.state.robots, strict=True):
+            if s.set_pose is not None:
+                x, y, th = s.set_pose
+                r = msgspec.structs.replace(r, x_m=x, y_m=y, theta_rad=wrap_angle(th))
+                s.moved_to((r.x_m, r.y_m, r.theta_rad))
+                s.set_pose = None
+            robots.append(r)
+        self.state = msgspec.structs.replace(self.state, robots=tuple(robots))
 
     def _apply_estops(self) -> None:
         robots = tuple(
@@ -81,15 +115,16 @@ class PioneerSim:
     def step(self) -> list[bytes]:
         """One sim update; returns per robot the bytes to send (SIP, SIMSTAT) or b"" if not streaming."""
         self._apply_estops()
-        self.state = world_step(self.state, self._commands(), self.scn, self.obstacles)
+        self._apply_set_poses()
+        self.state = world_step(self.state, self._commands(), self.scn, self.obstacles, self._limits())
         ranges = sense(self.state, self.scn, self.obstacles, self.seed)
         out = []
         for session, r, rng in zip(self.sessions, self.state.robots, ranges, strict=True):
             session.observe((r.x_m, r.y_m, r.theta_rad), r.v_mps, r.w_radps)
             data = b""
             if session.streaming:
-                data = session.make_sip(r.v_mps, r.w_radps, r.stalled, sonar_mm(rng, self.scn.sonar.max_range_m))
-                if session.sim_stat_mode == 2:
+                if session.sim_stat_mode == 2:  # MobileSim sends it just before the SIP
                     data += session.sim_stat_packet()
+                data += session.make_sip(r.v_mps, r.w_radps, r.stalled, sonar_mm(rng, self.scn.sonar.max_range_m))
             out.append(data)
         return out

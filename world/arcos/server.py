@@ -147,16 +147,16 @@ class ArcosServer:
         if s.halt_pending and hasattr(self.step, "halt"):
             self.step.halt()  # type: ignore[attr-defined]
         s.halt_pending = False
-        x, y, th, stalled, sonar = self.step(s.cmd_v, s.cmd_w, self.cycle_s)
+        x, y, th, stalled, sonar = self.step(*s.velocity_command(), self.cycle_s)
         x0, y0, th0 = s.true_pose or (x, y, th)
         v = ((x - x0) * trig.cos(th0) + (y - y0) * trig.sin(th0)) / self.cycle_s
         w = wrap_pi(th - th0) / self.cycle_s
         s.observe((x, y, th), v, w)
         if s.streaming:
+            if s.sim_stat_mode == 2:  # MobileSim: SIMSTAT just before the SIP
+                transport.write(s.sim_stat_packet())
             transport.write(s.make_sip(v, w, stalled, sonar))
             self.sips_sent += 1
-            if s.sim_stat_mode == 2:
-                transport.write(s.sim_stat_packet())
 
     def stop(self) -> None:
         """Stop serving, close the listener and join the threads."""

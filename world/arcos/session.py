@@ -1,9 +1,19 @@
 """Pure ARCOS server session (one robot): handshake, commands, SIP/CONFIG/SIMSTAT packets.
 
-Behaviour after design/PIONEER.md 3 and 4 (MobileSim 0.9.8 as observed): SYNC0/1/2 echo, OPEN
-starts SIPs, VEL/RVEL/VEL2 silently dropped while motors are disabled or an E-stop is being
-applied, a disconnect (or CLOSE) stops the robot, disables motors, switches sonar off and resets
-odometry while the true pose persists. No I/O: a server feeds packets in and writes replies out.
+Behaviour after design/PIONEER.md 3 and 4 (MobileSim 0.9.8 as observed and as its sources read):
+SYNC0/1/2 echo, OPEN starts SIPs, motion commands silently dropped while motors are disabled or an
+E-stop is being applied, a disconnect (or CLOSE) stops the robot, disables motors, switches sonar
+off and resets odometry while the true pose persists.
+
+Motion commands (PIONEER.md 4.4), as MobileSim's Stage position model runs them: VEL, RVEL,
+ROTATE (= RVEL) and VEL2 set velocities; MOVE drives a distance at (remaining distance) x the
+SETV speed, done within 5 mm; HEAD turns to an odometric heading and DHEAD by an angle, at
+min(error, SETRV speed) rad/s (at least 0.007), done within 0.0003 rad; VEL ends a MOVE, RVEL a
+HEAD, STOP and E-STOP both. SETA/SETRA (+ accel, - decel) change the model's accelerations
+(``limits``), SETV/SETRV the MOVE/HEAD speeds; CONFIG reports the current values, as MobileSim's
+session settings. ``velocity_command()`` is what the motion model is asked to do each cycle.
+SIM_SET_POSE moves the true pose and leaves odometry as it was. No I/O: a server feeds packets
+in and writes replies out.
 """
 
 from __future__ import annotations
@@ -20,6 +30,9 @@ from world.arcos.sip import ANGLE_CONV_RAD, DIFF_CONV, DIST_CONV_MM, Sip, encode
 
 NO_ECHO_MM = 5000
 HEADING_UNITS = 4096  # SIP heading units per turn
+MOVE_DONE_M = 0.005  # Stage position model: a MOVE is done within 5 mm
+HEAD_DONE_RAD = 0.0003  # a HEAD/DHEAD is done within 0.0003 rad
+HEAD_MIN_RADPS = 0.007  # and never turns slower than this while active
 
 
 def _cstr(s: str) -> bytes:
@@ -49,6 +62,11 @@ class ServerSession:
         self.sim_stat_mode = 0
         self.received: list[int] = []  # command ids seen (for tests)
         self.config_values: dict[str, int] = {}  # overrides of CONFIG_DEFAULTS (e.g. the model's limits)
+        self.move_target_m: float | None = None  # MOVE in progress: signed distance [m]
+        self.move_progress_m = 0.0  # distance travelled since the MOVE [m]
+        self.head_target_rad: float | None = None  # HEAD/DHEAD in progress: odometric heading [rad]
+        self.set_pose: tuple[float, float, float] | None = None  # SIM_SET_POSE to apply (m, m, rad)
+        self.true_heading_deg = 0.0  # unwrapped true heading for SIMSTAT (Stage's yaw is not wrapped)
 
     @property
     def streaming(self) -> bool:
@@ -59,6 +77,8 @@ class ServerSession:
         """Like MobileSim: stop, disable motors, sonar off, odometry reset; back to awaiting SYNC0."""
         self.state = "sync0"
         self.cmd_v = self.cmd_w = 0.0
+        self.move_target_m = self.head_target_rad = None
+        self.estopped = False  # an E-stop belongs to its session (the robot is stopped anyway)
         self.motors_enabled = self.sonar_on = False
         self.sim_stat_mode = 0
         self.origin = self.true_pose
@@ -106,6 +126,7 @@ class ServerSession:
         self.motors_enabled = decode_int_arg(payload) != 0
         if not self.motors_enabled:
             self.cmd_v = self.cmd_w = 0.0
+            self.move_target_m = self.head_target_rad = None
         return []
 
     def _cmd_motion(self, pid: int, payload: bytes) -> list[bytes]:
@@ -113,7 +134,10 @@ class ServerSession:
         return []
 
     def _cmd_stop(self, pid: int, _payload: bytes) -> list[bytes]:
+        if self.estopped and pid == P.STOP:
+            return []  # MobileSim: STOP is ignored while an E-stop is in progress
         self.cmd_v = self.cmd_w = 0.0
+        self.move_target_m = self.head_target_rad = None
         self.estopped = self.estopped or pid == P.ESTOP
         self.halt_pending = self.halt_pending or pid == P.ESTOP
         return []
@@ -130,6 +154,18 @@ class ServerSession:
         self._accel(pid, decode_int_arg(payload))
         return []
 
+    def _cmd_speed(self, pid: int, payload: bytes) -> list[bytes]:
+        value = abs(decode_int_arg(payload))  # MobileSim reads the magnitude
+        self.config_values = {**self.config_values, ("trans_vel_max" if pid == P.SETV else "rot_vel_max"): value}
+        return []
+
+    def _cmd_set_pose(self, _pid: int, payload: bytes) -> list[bytes]:
+        if len(payload) < 13:
+            raise ArcosError("SIM_SET_POSE needs a type byte and three int32")
+        x, y, th = struct.unpack_from("<3i", payload, 1)
+        self.set_pose = (x / 1000.0, y / 1000.0, math.radians(th))
+        return []
+
     def _cmd_config(self, _pid: int, _payload: bytes) -> list[bytes]:
         return [self.config_packet()]
 
@@ -143,7 +179,14 @@ class ServerSession:
         P.ENABLE: _cmd_enable,
         P.VEL: _cmd_motion,
         P.RVEL: _cmd_motion,
+        P.ROTATE: _cmd_motion,
         P.VEL2: _cmd_motion,
+        P.MOVE: _cmd_motion,
+        P.HEAD: _cmd_motion,
+        P.DHEAD: _cmd_motion,
+        P.SETV: _cmd_speed,
+        P.SETRV: _cmd_speed,
+        P.SIM_SET_POSE: _cmd_set_pose,
         P.STOP: _cmd_stop,
         P.ESTOP: _cmd_stop,
         P.SONAR: _cmd_sonar,
@@ -157,25 +200,64 @@ class ServerSession:
     def _motion(self, pid: int, value: int) -> None:
         if not self.motors_enabled or self.estopped:
             return  # silently dropped, not queued
+        if pid in (P.VEL, P.MOVE, P.VEL2):
+            self.move_target_m = None
+        if pid in (P.RVEL, P.ROTATE, P.HEAD, P.DHEAD, P.VEL2):
+            self.head_target_rad = None
         if pid == P.VEL:
             self.cmd_v = value / 1000.0
-        elif pid == P.RVEL:
+        elif pid in (P.RVEL, P.ROTATE):
             self.cmd_w = math.radians(value)
+        elif pid == P.MOVE:
+            self.cmd_v, self.move_target_m, self.move_progress_m = 0.0, value / 1000.0, 0.0
+        elif pid == P.HEAD:
+            self.cmd_w, self.head_target_rad = 0.0, wrap_pi(math.radians(value))
+        elif pid == P.DHEAD:
+            self.cmd_w, self.head_target_rad = 0.0, wrap_pi(self.odometry()[2] + math.radians(value))
         else:
             left, right = (b * P.VEL2_DIVISOR_MM_S for b in decode_vel2(value))
             self.cmd_v = (left + right) / 2000.0
             self.cmd_w = (right - left) / 2.0 * DIFF_CONV
+
+    def _setting(self, key: str) -> int:
+        return self.config_values.get(key, CONFIG_DEFAULTS[key])
+
+    def velocity_command(self) -> tuple[float, float]:
+        """The (v [m/s], w [rad/s]) the robot is asked for this cycle: VEL/RVEL, or MOVE/HEAD control."""
+        v, w = self.cmd_v, self.cmd_w
+        if self.move_target_m is not None:
+            togo = abs(self.move_target_m) - self.move_progress_m
+            if togo <= MOVE_DONE_M:
+                self.move_target_m, v = None, 0.0
+            else:
+                v = math.copysign(togo * self._setting("trans_vel_max") / 1000.0, self.move_target_m)
+        if self.head_target_rad is not None:
+            err = wrap_pi(self.head_target_rad - self.odometry()[2])
+            if abs(err) <= HEAD_DONE_RAD:
+                self.head_target_rad, w = None, 0.0
+            else:
+                top = math.radians(self._setting("rot_vel_max"))
+                w = math.copysign(max(HEAD_MIN_RADPS, min(abs(err), top)), err)
+        return v, w
 
     def _accel(self, pid: int, value: int) -> None:
         if value == 0:
             return
         if pid == P.SETA:
             self.limits["accel" if value > 0 else "decel"] = abs(value) / 1000.0
+            key = "trans_accel" if value > 0 else "trans_decel"
         else:
             self.limits["rot_accel" if value > 0 else "rot_decel"] = math.radians(abs(value))
+            key = "rot_accel" if value > 0 else "rot_decel"
+        self.config_values = {**self.config_values, key: abs(value)}
 
     def observe(self, pose: tuple[float, float, float], v: float, w: float) -> None:
         """Record the true pose and actual velocities after a model step (clears E-stop once still)."""
+        if self.true_pose is not None:
+            self.move_progress_m += math.hypot(pose[0] - self.true_pose[0], pose[1] - self.true_pose[1])
+            self.true_heading_deg += math.degrees(wrap_pi(pose[2] - self.true_pose[2]))
+        else:
+            self.true_heading_deg = math.degrees(pose[2])
         self.true_pose = pose
         if self.origin is None:
             self.origin = pose
@@ -220,11 +302,22 @@ class ServerSession:
         """CONFIG (0x20) in the field order of PIONEER.md 4.6, MobileSim-like values."""
         return config_packet(*self.ident, self.config_values)
 
+    def moved_to(self, pose: tuple[float, float, float]) -> None:
+        """The true pose was set (SIM_SET_POSE): odometry goes on from where it was."""
+        ox, oy, oth = self.odometry()
+        th0 = wrap_pi(pose[2] - oth)
+        c, s = trig.cos(th0), trig.sin(th0)
+        self.origin = (pose[0] - (c * ox - s * oy), pose[1] - (s * ox + c * oy), th0)
+        self.true_pose = pose
+        self.true_heading_deg = math.degrees(pose[2])
+
     def sim_stat_packet(self) -> bytes:
-        """SIMSTAT (0x62) with the true pose (mm, mm, 0, deg) as ground truth."""
-        x, y, th = self.true_pose or (0.0, 0.0, 0.0)
-        body = b"\0\0" + struct.pack("<I3H4i4i", 0, 100, 100, 100, round(x * 1000), round(y * 1000),
-                                     0, round(math.degrees(th)), 0, 0, 0, -1)
+        """SIMSTAT (0x62) as MobileSim 0.9.8 sends it: two empty strings, flags, sim/real/last interval
+        (ms), true pose (mm, mm, 0, whole deg, not wrapped), lat/lon/alt/DOP (0, 0, 0, -1: no
+        georeference), odometry error x/y/th (0: none). 56 argument bytes, 62 with the frame."""
+        x, y, _ = self.true_pose or (0.0, 0.0, 0.0)
+        body = b"\0\0" + struct.pack("<I3H4i4i3i", 0, 100, 100, 100, int(x * 1000.0), int(y * 1000.0),
+                                     0, round(self.true_heading_deg), 0, 0, 0, -1, 0, 0, 0)
         return encode_packet(P.SIMSTAT_PACKET, body)
 
 
@@ -237,7 +330,8 @@ CONFIG_DEFAULTS: dict[str, int] = {
 
 
 def config_packet(name: str, robot_class: str, subclass: str, values: dict[str, int] | None = None) -> bytes:
-    """A complete CONFIG packet (PIONEER.md 4.6); ``values`` override CONFIG_DEFAULTS (deg, mm, ms)."""
+    """A complete CONFIG packet (PIONEER.md 4.6, MobileSim 0.9.8's field values: PID gains, bumpers and
+    sonar cycle 0, autobaud 2, tops 9999); ``values`` override CONFIG_DEFAULTS (deg, mm, ms)."""
     v = {**CONFIG_DEFAULTS, **(values or {})}
 
     def h(*xs: int) -> bytes:  # int16 fields
@@ -250,9 +344,10 @@ def config_packet(name: str, robot_class: str, subclass: str, values: dict[str, 
         _cstr(robot_class), _cstr(subclass), _cstr("SIM"), b(0), h(9999, 9999, 9999, 9999, 400),
         _cstr(name), b(v["sip_cycle_ms"], 0, 0), h(0, 1), b(1), h(0, 0, v["watchdog_ms"]), b(0),
         h(0, 0, 0, 0),  # stall PWM, stall idle, joyvel, joyrvel
-        h(v["rot_vel_max"], v["trans_vel_max"], v["rot_accel"], v["rot_decel"], 40, 20, 0,
-          v["trans_accel"], v["trans_decel"], 40, 30, 0),
-        b(5, 5, 0, 40, 0, 0), h(0), b(0, 0), h(0, 0), _cstr("S.0"), h(0, 0), b(0),
-        h(0, 0, 0, 0, 0), h(0),  # lateral tops and current values, charge threshold
+        h(v["rot_vel_max"], v["trans_vel_max"], v["rot_accel"], v["rot_decel"], 0, 0, 0,  # rot PID: 0
+          v["trans_accel"], v["trans_decel"], 0, 0, 0),  # trans PID: 0 (MobileSim)
+        b(0, 0, 0, 0, 2, 0),  # bumpers front/rear, charger, sonar cycle, autobaud 2, gyro (MobileSim)
+        h(0), b(0, 0), h(0, 0), _cstr("S.0"), h(0, 0), b(0),
+        h(9999, 9999, 0, 0, 0), h(0),  # lateral tops, current lateral vel/accel/decel, charge threshold
     ]
     return encode_packet(P.CONFIG_PACKET, b"".join(parts))

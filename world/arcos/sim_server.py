@@ -1,7 +1,8 @@
 """``fleet pioneer-sim``: serve a PioneerSim on one loopback TCP port per robot, MobileSim style.
 
 One thread, one select loop: robot i listens on 127.0.0.1:(port + i) (``port`` 0: the OS picks
-each port), one client per robot at a time (a second connection is closed at once). Packets are
+each port), one client per robot at a time: while a client is connected its robot's port does not
+listen, so a second client's connection is refused, as MobileSim refuses it. Packets are
 handed to the robot's session; every cycle (the scenario's dt, 100 ms) the world steps and each
 streaming session gets its SIP. A client that disconnects, fails or sends CLOSE loses its session
 (motors disabled, odometry reset), as in MobileSim; the port keeps listening.
@@ -42,7 +43,7 @@ class SimServer:
         self.sim, self.port, self.clock = sim, port, clock
         self.cycle_s = sim.scn.dt_s
         self.drop_after = {sim.robot_ids.index(rid): s for rid, s in (drop_after or {}).items()}
-        self.listeners: list[socket.socket] = []
+        self.listeners: list[socket.socket | None] = []
         self.clients: list[_Client | None] = [None] * len(sim.robot_ids)
         self.ports: list[int] = []
 
@@ -58,13 +59,9 @@ class SimServer:
             raise FleetError(f"--port {self.port}: {n} robots need ports {self.port}..{last} within 1-65535")
         for i, rid in enumerate(self.sim.robot_ids):
             want = self.port + i if self.port else 0
-            sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
             try:
-                sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-                sock.bind((HOST, want))
-                sock.listen(1)
+                sock = _listen(want)
             except OSError as exc:
-                sock.close()
                 self.close()
                 raise FleetError(f"cannot listen on {HOST}:{want} for robot {rid}: {exc.strerror or exc}") from None
             self.listeners.append(sock)
@@ -83,7 +80,7 @@ class SimServer:
                 next_t = max(next_t + self.cycle_s, now)
 
     def _io(self, timeout: float) -> None:
-        socks = self.listeners + [c.sock for c in self.clients if c is not None]
+        socks = [s for s in self.listeners if s is not None] + [c.sock for c in self.clients if c is not None]
         ready, _, _ = select.select(socks, [], [], timeout)
         for sock in ready:
             if sock in self.listeners:
@@ -94,13 +91,17 @@ class SimServer:
                 self._read(i)
 
     def _accept(self, i: int) -> None:
+        listener = self.listeners[i]
+        assert listener is not None
         try:
-            sock, _ = self.listeners[i].accept()
+            sock, _ = listener.accept()
         except OSError:
             return
-        if self.clients[i] is not None:  # one client per robot
+        if self.clients[i] is not None:  # one client per robot (a connection that raced the close below)
             sock.close()
             return
+        listener.close()  # no more listening while this client is connected: others are refused
+        self.listeners[i] = None
         sock.settimeout(1.0)  # a client that stops reading is dropped instead of blocking the world
         try:
             sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
@@ -151,14 +152,34 @@ class SimServer:
             self.clients[i] = None
             self.sim.disconnect(i)
             log.info("robot %s: link closed (%s)", self.sim.robot_ids[i], why)
+            if self.listeners and self.listeners[i] is None and why != "server stopping":
+                try:
+                    self.listeners[i] = _listen(self.ports[i])  # the port listens again
+                except OSError as exc:
+                    log.warning("robot %s: cannot listen on port %d again: %s", self.sim.robot_ids[i],
+                                self.ports[i], exc)
 
     def close(self) -> None:
         """Drop every client and close every listener."""
         for i in range(len(self.clients)):
             self.drop(i, "server stopping")
         for sock in self.listeners:
-            sock.close()
+            if sock is not None:
+                sock.close()
         self.listeners = []
+
+
+def _listen(port: int) -> socket.socket:
+    """A listening TCP socket on 127.0.0.1:port (port 0: the OS picks)."""
+    sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        sock.bind((HOST, port))
+        sock.listen(1)
+    except OSError:
+        sock.close()
+        raise
+    return sock
 
 
 def parse_drops(specs: list[str], robot_ids: tuple[str, ...]) -> dict[str, float]:
