@@ -264,3 +264,69 @@ def test_bridge_over_a_serial_pty() -> None:
         pool.close()
         srv.stop()
         os.close(slave)
+
+
+MOBILESIM_PLACED = """
+name = "placed"
+[goal]
+x_m = 5.0
+y_m = 0.0
+[[robots]]
+id = "r1"
+role = "leader"
+x_m = 0.0
+y_m = -1.0
+"""
+
+
+def _serve_sim(sim: object, port: int = 0) -> tuple[object, threading.Event, threading.Thread, list[int]]:
+    from world.arcos.sim_server import SimServer
+
+    server = SimServer(sim, port)  # type: ignore[arg-type]
+    ports = server.open()
+    stop = threading.Event()
+    thread = threading.Thread(target=server.serve, args=(stop.is_set,), daemon=True)
+    thread.start()
+    return server, stop, thread, ports
+
+
+def _stop_sim(served: tuple[object, threading.Event, threading.Thread, list[int]]) -> None:
+    server, stop, thread, _ = served
+    stop.set()
+    thread.join(2.0)
+    server.close()  # type: ignore[attr-defined]
+
+
+def test_a_mobilesim_peer_is_placed_at_the_start_pose_and_its_true_pose_read_after_a_reconnect(links) -> None:
+    """``fleet pioneer-sim`` identifies as MobileSim and answers SIM_SET_POSE / SIM_STAT as MobileSim does.
+    Its robot stands where MobileSim puts r1 (1 m in -y from the home); the scenario wants r1 at
+    (-1.2, 0): the link places it there at the first session. Then the simulator is restarted
+    (its robots back at home) while the bridge goes on: after the reconnect the track is anchored
+    at the true pose SIMSTAT reports, not at the pose the bridge last believed."""
+    from world.arcos.pioneer_sim import PioneerSim
+    from world.arcos.track import fold, initial_track
+
+    scn = decode_scenario(MOBILESIM_PLACED)
+    served = _serve_sim(PioneerSim(scn, 0))
+    port = served[3][0]
+    try:
+        start = (-1.2, 0.0, 0.0)
+        link = links(f"tcp://127.0.0.1:{port}", start_pose=start)
+        track = initial_track(*start, scn.sonar.max_range_m)
+        assert _until(lambda: link.true_pose is not None)
+        assert link.true_pose == pytest.approx(start, abs=1e-3)
+        sim = served[0].sim  # type: ignore[attr-defined]
+        assert (sim.state.robots[0].x_m, sim.state.robots[0].y_m) == pytest.approx((-1.2, 0.0))  # placed
+        time.sleep(0.5)
+        track = fold(track, link.take(), scn.sonar)
+        assert (track.x_m, track.y_m) == pytest.approx((-1.2, 0.0), abs=1e-3)
+        _stop_sim(served)  # the simulator exits ...
+        served = _serve_sim(PioneerSim(scn, 0), port)  # ... and comes back on its port, r1 at home (0, -1)
+        assert _until(lambda: link.stats()["sessions"] == 2 and link.stats()["up"], 10.0)
+        time.sleep(0.5)
+        report = link.take()
+        assert ("true-pose", "MobileSim SIMSTAT: x 0.000 m, y -1.000 m, th 0 deg") in report.events
+        track = fold(track, report, scn.sonar)
+        assert (track.x_m, track.y_m) == pytest.approx((0.0, -1.0), abs=1e-3)  # not (-1.2, 0): the truth
+    finally:
+        _stop_sim(served)

@@ -25,7 +25,7 @@ from world.arcos.track import LinkReport, Track, fold, hull_clearance, initial_t
 from world.run import WorldRun
 from world.sim import RobotState, WorldState
 
-NOT_FAULTS = frozenset({"link-up"})  # informative events that do not count as faults
+NOT_FAULTS = frozenset({"link-up", "true-pose"})  # informative events that do not count as faults
 
 
 class LinkSource(Protocol):

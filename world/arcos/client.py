@@ -8,6 +8,7 @@ world/arcos/transport.py and are re-exported here.
 from __future__ import annotations
 
 import math
+import struct
 import time
 from collections import deque
 from collections.abc import Callable
@@ -55,6 +56,17 @@ def parse_sync2(payload: bytes) -> RobotId:
     """Name, class, subclass from the NUL-terminated strings of a SYNC2 reply (missing -> "")."""
     parts = [p.decode("latin-1") for p in bytes(payload).split(b"\0")] + ["", "", ""]
     return RobotId(parts[0], parts[1], parts[2])
+
+
+def parse_simstat_pose(payload: bytes) -> tuple[float, float, float] | None:
+    """True pose (m, m, rad) of a SIMSTAT packet (PIONEER.md 4.6): two strings, uint32 flags,
+    3 x uint16 intervals, then int32 x, y, z [mm] and th [deg]; None if it is too short."""
+    try:
+        end = payload.index(b"\0", payload.index(b"\0") + 1) + 1
+        x, y, _z, th = struct.unpack_from("<4i", payload, end + 4 + 6)
+    except (ValueError, struct.error):
+        return None
+    return x / 1000.0, y / 1000.0, math.radians(th)
 
 
 class ArcosLink:
@@ -213,6 +225,30 @@ class ArcosLink:
             self.poses.append(self.odometry.update(sip))
             sips.append(sip)
         return sips
+
+    def set_sim_pose(self, x_m: float, y_m: float, theta_rad: float) -> None:
+        """MobileSim only: SIM_SET_POSE, move the true pose to (mm, mm, whole deg); odometry goes on."""
+        args = b"\x00" + struct.pack("<3i", round(x_m * 1000.0), round(y_m * 1000.0), round(math.degrees(theta_rad)))
+        self.send(P.SIM_SET_POSE, args)
+
+    def sim_stat(self, timeout_s: float = 1.0) -> tuple[float, float, float] | None:
+        """MobileSim only: SIM_STAT 1, then wait for the SIMSTAT packet; returns its true pose
+        (m, m, rad), or None if none came within ``timeout_s``. SIPs read meanwhile stay queued
+        for ``poll``."""
+        self.send(P.SIM_STAT, 1)
+        deadline = self.clock() + timeout_s
+        held: list[tuple[int, bytes]] = []
+        pose = None
+        while pose is None and (remaining := deadline - self.clock()) > 0:
+            pkt = self._next_packet(remaining)
+            if pkt is None:
+                break
+            if pkt[0] == P.SIMSTAT_PACKET:
+                pose = parse_simstat_pose(pkt[1])
+            else:
+                held.append(pkt)
+        self._queue.extendleft(reversed(held))
+        return pose
 
     def close(self) -> None:
         """E-STOP then CLOSE (best effort), then release the transport."""

@@ -49,8 +49,12 @@ class RobotLink:
 
     def __init__(self, robot_id: str, address: RobotAddress, *, opener: Opener = open_transport,
                  backoff: Backoff | None = None, sip_timeout_s: float = 1.0, hold_after_s: float = 0.5,
-                 poll_s: float = 0.02, link_options: dict[str, float] | None = None) -> None:
+                 poll_s: float = 0.02, link_options: dict[str, float] | None = None,
+                 start_pose: tuple[float, float, float] | None = None) -> None:
+        """``start_pose`` (m, m, rad): where a MobileSim peer is placed at the first session."""
         self.robot_id, self.address, self.opener = robot_id, address, opener
+        self.start_pose = start_pose
+        self.true_pose: tuple[float, float, float] | None = None  # MobileSim's, at the current session's start
         self.backoff = backoff or Backoff()
         self.sip_timeout_s, self.hold_after_s, self.poll_s = sip_timeout_s, hold_after_s, poll_s
         self.link_options = link_options or {}
@@ -138,16 +142,35 @@ class RobotLink:
                 log.debug("robot %s: connect attempt %d failed: %s", self.robot_id, attempt, exc)
                 self._stop.wait(self.backoff.delay(attempt))
                 continue
+            true_pose = self._mobilesim_pose(link, robot.name)
             with self._lock:
                 self.counters["sessions"] += 1
                 self._base = (self.counters["bad_checksum"], self.counters["bad_sips"])
                 self.robot_name = robot.name
                 self._cmd = None  # held until the coordinator's next command
+                self.true_pose = true_pose
             self._note("link-up", f"{self.address.url}: {robot.name} {robot.robot_class} {robot.subclass}, "
                        f"session {self.counters['sessions']}", up=True)
+            if true_pose is not None:
+                x, y, th = true_pose
+                self._note("true-pose", f"MobileSim SIMSTAT: x {x:.3f} m, y {y:.3f} m, th {math.degrees(th):.0f} deg",
+                           up=True)
             self.up_once.set()
             return link
         return None
+
+    def _mobilesim_pose(self, link: ArcosLink, name: str) -> tuple[float, float, float] | None:
+        """With a MobileSim peer: place the robot at its start pose on the first session
+        (SIM_SET_POSE), and read its true pose (SIM_STAT) on every session; None otherwise."""
+        if name != "MobileSim":
+            return None
+        if self.counters["sessions"] == 0 and self.start_pose is not None:
+            link.set_sim_pose(*self.start_pose)
+        pose = link.sim_stat(1.0)
+        if pose is None:
+            log.warning("robot %s: MobileSim sent no SIMSTAT; odometry anchored at the last believed pose",
+                        self.robot_id)
+        return pose
 
     def _serve(self, link: ArcosLink) -> None:
         """Run one session until it is lost (reported, then closed) or the worker stops."""
@@ -174,7 +197,8 @@ class RobotLink:
     def _keep(self, link: ArcosLink, sips: list[Sip]) -> None:
         session = self.counters["sessions"]
         with self._lock:
-            self._samples += [Sample(session, odom, s) for odom, s in zip(link.poses, sips, strict=True)]
+            true = self.true_pose
+            self._samples += [Sample(session, odom, s, true) for odom, s in zip(link.poses, sips, strict=True)]
             del self._samples[:-MAX_PENDING]  # nobody took them (the world waits for its agents): keep the newest
             self.counters["sips"] += len(sips)
             self.counters["bad_checksum"] = self._base[0] + link.reader.bad_checksum
@@ -198,8 +222,11 @@ class RobotLink:
 class LinkPool:
     """Every robot's RobotLink, behind the coordinator's LinkSource interface."""
 
-    def __init__(self, addresses: dict[str, RobotAddress], **link_kw: object) -> None:
-        self.links = {rid: RobotLink(rid, addr, **link_kw) for rid, addr in addresses.items()}  # type: ignore[arg-type]
+    def __init__(self, addresses: dict[str, RobotAddress], starts: dict[str, tuple[float, float, float]] | None = None,
+                 **link_kw: object) -> None:
+        starts = starts or {}
+        self.links = {rid: RobotLink(rid, addr, start_pose=starts.get(rid), **link_kw)  # type: ignore[arg-type]
+                      for rid, addr in addresses.items()}
 
     def start(self, timeout_s: float, stop: Callable[[], bool] = lambda: False) -> None:
         """Start every worker and wait until each has had a first session.
@@ -256,6 +283,7 @@ def start_arcos_run(scn: Scenario, seed: int, ns: str, specs: tuple[str, ...], t
         FleetError: a bad spec, a robot not reached within ``timeout_s``, or ``stop`` while connecting.
     """
     addresses = parse_robot_specs(specs, tuple(r.id for r in scn.robots), scn.name)
-    pool = LinkPool(addresses)
+    starts = {r.id: (r.x_m, r.y_m, math.radians(r.theta_deg)) for r in scn.robots}
+    pool = LinkPool(addresses, starts)
     pool.start(timeout_s, lambda: bool(stop))
     return ArcosRun(scn, seed, ns, pool)

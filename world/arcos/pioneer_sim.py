@@ -62,8 +62,12 @@ class PioneerSim:
         return tuple(r.id for r in self.scn.robots)
 
     def handle(self, index: int, pid: int, payload: bytes) -> list[bytes]:
-        """One client packet for robot ``index``; returns the replies (SYNC echoes, CONFIG, SIMSTAT)."""
-        return self.sessions[index].handle(pid, payload)
+        """One client packet for robot ``index``; returns the replies (SYNC echoes, CONFIG, SIMSTAT).
+        A SIM_SET_POSE takes effect at once, as on MobileSim (a SIM_STAT right after it sees it)."""
+        replies = self.sessions[index].handle(pid, payload)
+        if self.sessions[index].set_pose is not None:
+            self._apply_set_poses()
+        return replies
 
     def disconnect(self, index: int) -> None:
         """Robot ``index``'s client went away (or sent CLOSE): stop, motors off, odometry reset."""

@@ -7,7 +7,8 @@ report into a ``Track`` is pure:
 * Odometry -> world: the first SIP of every session is anchored at the robot's last world pose
   (at the scenario's start pose for the first session), so odometry that starts anywhere (a real
   P3-DX keeps counting from power-up; MobileSim resets it on every disconnect) gives a continuous
-  world pose. ``world = anchor_world (+) (anchor_odom^-1 (+) odom)``.
+  world pose. ``world = anchor_world (+) (anchor_odom^-1 (+) odom)``. A session whose samples
+  carry the true pose (MobileSim's SIMSTAT, read by the link at connect) is anchored there.
 * Sonar readings are kept per transducer index (a SIP may carry any subset, or none): mm -> m,
   clipped to the scenario's [min, max] range; 5000 mm (no echo) and beyond read max range;
   never-seen transducers read max range.
@@ -32,11 +33,17 @@ Pose3 = tuple[float, float, float]
 
 
 class Sample(msgspec.Struct, frozen=True):
-    """One SIP as the link saw it: its session number and the odometric pose (m, m, rad) after it."""
+    """One SIP as the link saw it: its session number and the odometric pose (m, m, rad) after it.
+
+    ``true_pose``: the robot's true world pose (m, m, rad) read at the start of this session, when
+    the peer can tell it (MobileSim's SIMSTAT); the session is then anchored there, not at the
+    last believed pose.
+    """
 
     session: int
     odom: Pose3
     sip: Sip
+    true_pose: Pose3 | None = None
 
 
 class LinkReport(msgspec.Struct, frozen=True, kw_only=True):
@@ -109,8 +116,8 @@ def sip_velocity(sip: Sip) -> tuple[float, float]:
 
 def _apply(t: Track, sample: Sample, params: SonarParams) -> Track:
     if sample.session != t.session:  # a new session: odometry restarts here, at the last world pose
-        t = msgspec.structs.replace(t, session=sample.session, anchor_world=(t.x_m, t.y_m, t.theta_rad),
-                                    anchor_odom=sample.odom)
+        anchor = sample.true_pose if sample.true_pose is not None else (t.x_m, t.y_m, t.theta_rad)
+        t = msgspec.structs.replace(t, session=sample.session, anchor_world=anchor, anchor_odom=sample.odom)
     x, y, th = compose(t.anchor_world, t.anchor_odom, sample.odom)
     v, w = sip_velocity(sample.sip)
     return msgspec.structs.replace(
