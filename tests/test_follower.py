@@ -20,7 +20,8 @@ from schemas.config import AgentConfig, DriveLimits, FollowerParams, Goal, Leade
 from schemas.messages import Pose, SonarScan
 from tests.refsim import integrate, scan_of
 
-BIG = ideal(DriveLimits(v_max_mps=100.0, w_max_radps=100.0, accel_mps2=1e6, decel_mps2=1e6, w_accel_radps2=1e6))
+BIG = ideal(DriveLimits(v_max_mps=100.0, w_max_radps=100.0, accel_mps2=1e6, decel_mps2=1e6, w_accel_radps2=1e6,
+                        w_decel_radps2=1e6))
 DT = 0.1
 NO_ECHO = SonarScan(tick=0, t_ns=0, robot_id="f1", ranges_m=(5.0,) * 16)
 
@@ -136,7 +137,7 @@ def test_follower_saturation_keeps_direction() -> None:
     own, lp = pose(-4.0, 3.0, 0.3), pose(0.0, 0.0, 0.0, 0.4, 0.1)
     args = (0.0, DT, own, lp, (lp,), NO_ECHO, (-1.0, 0.0, 0.0, 0.0))
     _, v0, w0, _ = follower_step(initial_follower_state(), *args, make_cfg(shell=False, cbf=False))
-    lim = ideal(DriveLimits(accel_mps2=1e6, decel_mps2=1e6, w_accel_radps2=1e6))
+    lim = ideal(DriveLimits(accel_mps2=1e6, decel_mps2=1e6, w_accel_radps2=1e6, w_decel_radps2=1e6))
     _, v1, w1, _ = follower_step(initial_follower_state(), *args, make_cfg(lim, shell=False, cbf=False))
     assert max(abs(v1) / lim.v_max_mps, abs(w1) / lim.w_max_radps) == pytest.approx(1.0)
     assert math.atan2(w1, v1) == pytest.approx(math.atan2(w0, v0))
