@@ -75,6 +75,9 @@ def test_two_robot_line_reaches_its_goal_on_pioneer_sim(tmp_path: Path, procs: l
     assert s["backend"] == "arcos" and s["clock"] == "realtime"
     assert s["success"] is True and s["end_reason"] == "goal", s
     assert s["collisions"] == 0 and s["goal_distance_m"] <= 0.1
+    # pioneer-sim has the model's 0.3 s actuation delay and the agents compensate it: the follower
+    # holds its slot (measured 0.012 m; without the compensation it weaves, 0.95 m, as on MobileSim)
+    assert s["formation_rms_m"] < 0.1, s
     assert all(link["reconnects"] == 0 and link["sips"] > 200 for link in s["links"].values())
     assert wall < 50
 
