@@ -32,7 +32,24 @@ class Base(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True
 
 
 class DriveLimits(Base, frozen=True, kw_only=True, forbid_unknown_fields=True):
-    """Pioneer 3-DX drive limits (CONTROL.md section 7, MobileSim p3dx accelerations)."""
+    """The Pioneer 3-DX response model: drive limits, actuation delay and ARCOS firmware behaviour.
+
+    Limits: CONTROL.md section 7, MobileSim p3dx accelerations. The rest after MobileSim 0.9.8
+    as measured (PIONEER.md section 9, issue 15); ``fleetmath.drive`` implements it, once, for
+    the world (``sim`` backend and ``fleet pioneer-sim``) and the agents.
+
+    Attributes:
+        delay_s: command-to-motion delay [s]: the command for tick k is executed over tick
+            k + n, n = round(delay_s / dt_s) whole ticks. MobileSim starts moving about 0.2 s
+            after a VEL/RVEL and its SIPs show the motion about 0.3 s after it; a command
+            delayed 3 ticks reproduces its weave (README, "The robot model"). Agents are told it
+            (AgentConfig.limits) and compensate it; on the ``arcos`` backend the robot has it.
+        instant_reversal: a command whose sign is opposite to the current speed is reached in
+            one tick, with no ramp through zero (MobileSim: +60 -> -60 deg/s within one SIP,
+            Stage's ``accelerate()`` skips the deceleration on a sign change). False: decelerate
+            to zero, then accelerate (a ramp).
+        quantise: commands in ARCOS units: whole mm/s (VEL) and whole deg/s (RVEL).
+    """
 
     v_max_mps: Annotated[PosFloat, doc(
         "top speed forward and back; a command over a limit is scaled down with w, keeping its curvature")] = 0.75
@@ -40,6 +57,13 @@ class DriveLimits(Base, frozen=True, kw_only=True, forbid_unknown_fields=True):
     accel_mps2: Annotated[PosFloat, doc("forward acceleration limit (rate limit on v per tick)")] = 0.3
     decel_mps2: Annotated[PosFloat, doc("braking limit (rate limit on v per tick)")] = 0.6
     w_accel_radps2: Annotated[PosFloat, doc("turn acceleration limit (rate limit on w per tick)")] = 1.74
+    w_decel_radps2: Annotated[PosFloat, doc("turn deceleration limit (ARCOS SETRA with a negative value)")] = 1.74
+    delay_s: Annotated[NonNegFloat, doc(
+        "command-to-motion delay: the command for tick k acts over tick k + round(delay_s / dt_s) "
+        "(MobileSim: about 0.3 s); agents are told it and compensate it")] = 0.3
+    instant_reversal: Annotated[bool, doc(
+        "a command of the opposite sign is reached in one tick, no ramp through zero (as MobileSim)")] = True
+    quantise: Annotated[bool, doc("commands in ARCOS units: whole mm/s and whole deg/s")] = True
 
 
 class SonarParams(Base, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -89,6 +113,8 @@ class LeaderParams(Base, frozen=True, kw_only=True, forbid_unknown_fields=True):
         "leave the boundary once this much closer to the goal than where it was hit (Bug2 rule)")] = 0.3
     stall_recover: Annotated[bool, doc("back off and turn when the wheels stall (ARIA's stall recovery)")] = True
     waypoint_tolerance_m: Annotated[PosFloat, doc("a waypoint counts as passed within this distance")] = 0.3
+    compensate_delay: Annotated[bool, doc(
+        "predict over limits.delay_s (agents/predict.py, a Smith predictor); false: the first wave's law")] = True
 
 
 class FollowerParams(Base, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -115,6 +141,10 @@ class FollowerParams(Base, frozen=True, kw_only=True, forbid_unknown_fields=True
     reverse_hold_s: Annotated[NonNegFloat, doc("hysteresis time before entering or leaving reverse mode")] = 0.3
     slot_tolerance_m: Annotated[PosFloat, doc(
         "a follower is in its slot within this distance (for the run's success)")] = 0.10
+    compensate_delay: Annotated[bool, doc(
+        "predict over limits.delay_s (agents/predict.py, a Smith predictor); false: the first wave's law")] = True
+    predict_accel: Annotated[bool, doc(
+        "delay compensation: extrapolate the leader with its estimated acceleration")] = True
 
 
 class RobotSpec(Base, frozen=True, kw_only=True, forbid_unknown_fields=True):
