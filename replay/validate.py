@@ -2,8 +2,9 @@
 
 ``jsonschema`` is not a dependency, so this checks the structural subset our schemas use:
 ``type``, ``properties``, ``required``, ``items``, ``enum``, ``minimum``/``maximum`` (and the
-exclusive forms). It also checks what Foxglove needs of a schema (every object has
-``properties``; no ``$ref``, no ``anyOf``) and of a message (unit quaternions, colours with
+exclusive forms). It also checks every schema with the Foxglove viewer's own rules
+(``viewer_schema_problems``, a port of its JSON Schema parser: what it rejects, the viewer
+rejects the channel for) and what the viewer needs of a message (unit quaternions, colours with
 alpha > 0), since a violation makes objects silently vanish.
 """
 
@@ -62,18 +63,65 @@ def validate(schema: dict[str, Any], value: Any, path: str = "$") -> list[str]:
     return errs
 
 
-def foxglove_schema_problems(schema: Any, path: str = "$") -> list[str]:
-    """What Foxglove's JSON Schema parser would not take: objects without properties, $ref, anyOf."""
-    if isinstance(schema, list):
-        return [p for i, s in enumerate(schema) for p in foxglove_schema_problems(s, f"{path}[{i}]")]
-    if not isinstance(schema, dict):
+_SCALARS = ("boolean", "string", "number", "integer")
+
+
+def _field_problems(fs: Any, where: str) -> list[str]:
+    """What the viewer's parser says of one property schema (see ``viewer_schema_problems``)."""
+    if not isinstance(fs, dict):
+        return [f"{where}: property schema is not an object"]
+    if "oneOf" in fs:
+        alts = fs["oneOf"]
+        ok = isinstance(alts, list) and all(isinstance(a, dict) and isinstance(a.get("const"), (int, float))
+                                            and not isinstance(a.get("const"), bool) for a in alts)
+        return [] if ok else [f"{where}: oneOf alternatives must all have number const values"]
+    typ = fs.get("type")
+    if typ == "string" and fs.get("contentEncoding") not in (None, "base64"):
+        return [f"{where}: unsupported contentEncoding {fs['contentEncoding']!r}"]
+    if typ in _SCALARS:
         return []
-    errs = [f"{path}: has {k}" for k in ("$ref", "anyOf", "$defs") if k in schema]
-    if schema.get("type") == "object" and "properties" not in schema:
-        errs.append(f"{path}: object without properties")
-    for k, v in schema.items():
-        errs += foxglove_schema_problems(v, f"{path}.{k}")
-    return errs
+    if typ == "object":
+        return viewer_schema_problems(fs, where)
+    if typ == "array":
+        return _items_problems(fs.get("items"), where)
+    hint = " (a $ref: inline it)" if "$ref" in fs else " (an enum or const needs a type beside it)" if (
+        "enum" in fs or "const" in fs) else ""
+    return [f"{where}: unsupported type {json.dumps(typ)}{hint}"]
+
+
+def _items_problems(items: Any, where: str) -> list[str]:
+    if not isinstance(items, dict):
+        return [f"{where}: array without an items schema"]
+    typ = items.get("type")
+    if typ == "string" and "contentEncoding" in items:
+        return [f"{where}[]: contentEncoding in an array item is unsupported"]
+    if typ in _SCALARS:
+        return []
+    if typ == "object":
+        return viewer_schema_problems(items, f"{where}[]")
+    return [f"{where}[]: unsupported type {json.dumps(typ)} for an array item"]
+
+
+def viewer_schema_problems(schema: Any, where: str = "$") -> list[str]:
+    """What the Foxglove viewer's JSON Schema parser rejects in a channel's schema, one line each.
+
+    A port of the rules ``parseJsonSchema`` (``@foxglove/mcap-support``, run by Foxglove Studio
+    and Lichtblick when a channel is opened) enforces; any one of them fails the whole channel:
+    the root and every nested object has ``"type": "object"`` and ``properties``; every
+    property either has ``oneOf`` alternatives that all carry a number ``const``, or a ``type``
+    that is one string among boolean, string (no ``contentEncoding`` but base64), number,
+    integer, object, or array; an array has an ``items`` schema whose type is one of boolean,
+    string (no ``contentEncoding``), number, integer, object. So a property with an ``enum``
+    and no ``type``, a ``$ref``, ``anyOf``, a ``"null"`` type, a list of types or an array of
+    arrays is rejected.
+    """
+    if not isinstance(schema, dict) or schema.get("type") != "object":
+        got = json.dumps(schema.get("type")) if isinstance(schema, dict) else type(schema).__name__
+        return [f'{where}: expected "type": "object", got {got}']
+    props = schema.get("properties")
+    if not isinstance(props, dict):
+        return [f"{where}: object without properties"]
+    return [p for name, fs in props.items() for p in _field_problems(fs, f"{where}.{name}")]
 
 
 def visual_problems(value: Any, path: str = "$") -> list[str]:
@@ -119,7 +167,7 @@ def validate_log(path: str | Path, limit: int = 20) -> LogReport:
             rep.channels = len(summary.channels)
             schemas = {sid: json.loads(s.data) for sid, s in summary.schemas.items()}
             for sid, sch in schemas.items():
-                rep.problems += [f"schema {summary.schemas[sid].name}: {p}" for p in foxglove_schema_problems(sch)]
+                rep.problems += [f"schema {summary.schemas[sid].name}: {p}" for p in viewer_schema_problems(sch)]
             for schema, channel, msg in reader.iter_messages(log_time_order=False):
                 rep.messages += 1
                 if len(rep.problems) >= limit:

@@ -54,22 +54,39 @@ def decode(ns: str, key: str, data: bytes) -> Stamped:
     return decode_as(data, typ)
 
 
+def _enum_type(values: list[Any]) -> str:
+    """The JSON type of an ``enum``'s values: string, integer, number or boolean."""
+    if all(isinstance(v, bool) for v in values):
+        return "boolean"
+    if all(isinstance(v, str) for v in values):
+        return "string"
+    if all(isinstance(v, int) and not isinstance(v, bool) for v in values):
+        return "integer"
+    return "number"
+
+
 def _inline(node: Any, defs: dict[str, Any]) -> Any:
     if isinstance(node, dict):
         if "$ref" in node:
             name = node["$ref"].rsplit("/", 1)[-1]
             return _inline(copy.deepcopy(defs[name]), defs)
-        return {k: _inline(v, defs) for k, v in node.items()}
+        out = {k: _inline(v, defs) for k, v in node.items()}
+        if "type" not in out and ("enum" in out or "const" in out):
+            out["type"] = _enum_type(out["enum"] if "enum" in out else [out["const"]])
+        return out
     if isinstance(node, list):
         return [_inline(v, defs) for v in node]
     return node
 
 
 def json_schema(typ: type) -> dict[str, Any]:
-    """JSON Schema of a Struct type, self-contained: every ``$ref`` is inlined, no ``$defs``.
+    """JSON Schema of a Struct type that Foxglove's viewer parses: self-contained, every field typed.
 
-    Foxglove's schema parser wants every object to carry ``properties`` and takes neither
-    ``$ref`` nor ``anyOf``; messages are designed without Optional fields for that reason.
+    Every ``$ref`` is inlined (no ``$defs``), and every ``enum`` or ``const`` (msgspec's tag
+    field, ``Literal`` fields) gets the ``type`` of its values beside it: the viewer's parser
+    switches on ``type`` and rejects the whole channel without it. It also wants every object
+    to carry ``properties`` and takes no ``anyOf``; messages have no Optional fields for that
+    reason. ``replay.validate.viewer_schema_problems`` checks a schema against those rules.
     """
     raw = msgspec.json.schema(typ)
     defs = raw.pop("$defs", {})

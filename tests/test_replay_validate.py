@@ -17,7 +17,7 @@ from replay.mcapio import LogWriter, read_summary
 from replay.recover import recover
 from replay.resim import resim
 from replay.spec import load_spec
-from replay.validate import foxglove_schema_problems, validate, validate_log, visual_problems
+from replay.validate import validate, validate_log, viewer_schema_problems, visual_problems
 from schemas.codec import json_schema
 from schemas.messages import MESSAGE_TYPES
 from tests.conftest import run_fleet
@@ -38,21 +38,40 @@ def test_validator_accepts_good_and_names_what_is_bad() -> None:
     assert validate(SCHEMA, [1]) == ["$: expected object, got list"]
 
 
-def test_foxglove_checks_catch_what_makes_objects_vanish() -> None:
-    assert foxglove_schema_problems({"type": "object", "properties": {"a": {"$ref": "#/$defs/A"}}}) == [
-        "$.properties.a: has $ref"]
-    assert foxglove_schema_problems({"anyOf": [{"type": "object"}]}) == [
-        "$: has anyOf", "$.anyOf[0]: object without properties"]
+def test_viewer_rules_reject_what_the_viewer_rejects() -> None:
+    def prop(schema: dict) -> list[str]:
+        return viewer_schema_problems({"type": "object", "properties": {"a": schema}})
+
+    assert prop({"enum": ["event"]}) == ['$.a: unsupported type null (an enum or const needs a type beside it)']
+    assert prop({"enum": [0, 1], "type": "integer"}) == []
+    assert prop({"$ref": "#/$defs/A"}) == ["$.a: unsupported type null (a $ref: inline it)"]
+    assert prop({"anyOf": [{"type": "string"}, {"type": "null"}]}) == ["$.a: unsupported type null"]
+    assert prop({"type": ["string", "null"]}) == ['$.a: unsupported type ["string", "null"]']
+    assert prop({"type": "array", "items": {"type": "array", "items": {"type": "number"}}}) == [
+        '$.a[]: unsupported type "array" for an array item']
+    assert prop({"type": "array"}) == ["$.a: array without an items schema"]
+    assert prop({"type": "object"}) == ["$.a: object without properties"]
+    assert prop({"type": "object", "properties": {"b": {"enum": [1]}}})[0].startswith("$.a.b: unsupported type")
+    assert prop({"type": "integer", "oneOf": [{"title": "A", "const": 0}, {"title": "B", "const": 1}]}) == []
+    assert prop({"oneOf": [{"const": "x"}]}) == ["$.a: oneOf alternatives must all have number const values"]
+    assert prop({"type": "string", "contentEncoding": "base64"}) == []
+    assert viewer_schema_problems({"properties": {}}) == ['$: expected "type": "object", got null']
     assert visual_problems({"q": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 0.5}, "c": {"r": 1, "g": 1, "b": 1, "a": 0}}) == [
         "$.q: quaternion norm 0.5", "$.c: colour alpha 0"]
 
 
-@pytest.mark.parametrize("typ", [*MESSAGE_TYPES, fg.SceneUpdate, fg.FrameTransforms, fg.PosesInFrame,
-                                 fg.FormationError], ids=lambda t: t.__name__)
-def test_every_schema_is_one_foxglove_parses(typ: type) -> None:
-    schema = json_schema(typ)
-    assert schema["type"] == "object"
-    assert foxglove_schema_problems(schema) == []
+def test_validate_fails_a_log_whose_schema_the_viewer_rejects(tmp_path: Path) -> None:
+    """An ``enum`` without ``type`` (what msgspec writes for a tag) and a ``$ref`` fail ``validate``."""
+    bad = {"type": "object", "properties": {"type": {"enum": ["event"]}, "p": {"$ref": "#/$defs/P"}},
+           "$defs": {"P": {"type": "object", "properties": {"x": {"type": "number"}}}}}
+    path = tmp_path / "bad.mcap"
+    with open(path, "wb") as f:
+        w = LogWriter(f, NS)
+        w.write("bad", 0, b'{"type":"event","p":{"x":1}}', "bad.Type", json.dumps(bad).encode())
+        w.finish()
+    problems = validate_log(path).problems
+    assert problems == ["schema bad.Type: $.type: unsupported type null (an enum or const needs a type beside it)",
+                        "schema bad.Type: $.p: unsupported type null (a $ref: inline it)"]
 
 
 def test_foxglove_schema_names_and_fields() -> None:
