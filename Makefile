@@ -5,7 +5,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test bench scenarios lint clean golden
+.PHONY: demo test bench scenarios lint clean golden viewer
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -13,10 +13,17 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet -e '.[test]'
 	touch $(STAMP)
 
+# The browser test's viewer: Debian's chromium and the pinned npm packages of viewer/ (see viewer/install.sh).
+VIEWER := viewer/node_modules/.installed
+$(VIEWER): viewer/package.json viewer/package-lock.json viewer/install.sh
+	bash viewer/install.sh
+
+viewer: $(VIEWER)
+
 demo: $(STAMP)
 	$(BIN)/fleet up scenarios/diamond.toml --out runs/diamond
 
-test: $(STAMP)
+test: $(STAMP) $(VIEWER)
 	$(BIN)/python -m pytest -q
 
 bench: $(STAMP)
@@ -30,4 +37,4 @@ lint: $(STAMP)
 	$(BIN)/python -m pip install --quiet 'ruff==0.17.7' && $(BIN)/ruff check .
 
 clean:
-	rm -rf $(VENV) runs .pytest_cache
+	rm -rf $(VENV) runs .pytest_cache viewer/node_modules

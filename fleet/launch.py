@@ -50,6 +50,21 @@ def _stop_all(procs: dict[str, subprocess.Popen[bytes]], grace_s: float) -> None
             p.wait()
 
 
+def _write_layout(out: Path, scn: Scenario, ns: str, recorded: bool) -> Path:
+    """The Foxglove layout made for this run, beside run.mcap (from the log, else from the scenario)."""
+    from replay.layout import layout_for_log, layout_for_scenario
+
+    log_file = out / "run.mcap"
+    try:
+        layout = layout_for_log(log_file) if recorded and log_file.exists() else layout_for_scenario(scn, ns)
+    except FleetError as exc:
+        log.warning("layout from the log failed (%s); made from the scenario instead", exc)
+        layout = layout_for_scenario(scn, ns)
+    path = out / "layout.json"
+    path.write_text(json.dumps(layout, indent=1) + "\n")
+    return path
+
+
 def up(scn_path: str, scn: Scenario, out: Path, clock: str, seed: int, listen: str, connect: str,
        ns: str, record: bool, plot: bool, stop: StopFlag, extra_world: list[str] | None = None) -> dict[str, object]:
     """Run a whole fleet; returns the summary that is also written to ``out/summary.json``.
@@ -102,6 +117,7 @@ def up(scn_path: str, scn: Scenario, out: Path, clock: str, seed: int, listen: s
         "endpoint": endpoint,
         "log": str(out / "run.mcap") if record else None,
     })
+    summary["layout"] = str(_write_layout(out, scn, ns, record))
     if plot and record:
         from replay.plot import plot_run  # matplotlib only loads when a plot is asked for
 

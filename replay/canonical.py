@@ -2,19 +2,51 @@
 
 Messages are grouped by tick. Within a tick they are written sorted by key, keeping each
 key's own order (one publisher per key, and zenoh keeps a publisher's order), then the derived
-Foxglove channels of that tick. Log time is the message's sim time ``t_ns``. So a run gives the
-same file whatever order its messages crossed the network in, and whoever writes it.
+Foxglove channels of that tick. So a run gives the same file whatever order its messages
+crossed the network in, and whoever writes it.
+
+Dates: log time (and every derived message's timestamp) is an epoch plus the message's sim time
+``t_ns``, so a viewer shows a real calendar date. A lockstep run uses the fixed epoch
+``LOCKSTEP_EPOCH_NS`` (2025-01-01T00:00:00Z): two runs with the same seed stay byte-identical and
+resim reproduces them. A realtime run uses the wall-clock time of its start (as the recorder saw
+its first message), to the millisecond. The epoch is stored in the log's ``time`` metadata
+(``epoch_ns``, ``basis``); the messages' own ``t_ns`` stay sim time.
 """
 
 from __future__ import annotations
 
 import functools
 
+import msgspec
+
 from replay import foxglove as fg
 from replay.derive import DeriveState, derive_tick
 from replay.mcapio import LogWriter, schema_bytes
 from schemas.codec import encode, json_schema
 from schemas.messages import Stamped
+
+LOCKSTEP_EPOCH_NS = 1_735_689_600_000_000_000
+"""2025-01-01T00:00:00Z [ns since 1970]: log time of sim time 0 in a lockstep run."""
+TIME_METADATA = "time"
+
+
+def time_metadata(epoch_ns: int, basis: str) -> dict[str, str]:
+    """The ``time`` metadata record: the epoch [ns] added to sim time, and where it came from."""
+    return {"epoch_ns": str(epoch_ns), "basis": basis}
+
+
+def lockstep_time() -> tuple[int, dict[str, str]]:
+    """The epoch of a lockstep (or resimulated) run and its metadata record."""
+    return LOCKSTEP_EPOCH_NS, time_metadata(LOCKSTEP_EPOCH_NS, "lockstep: fixed epoch 2025-01-01T00:00:00Z + sim time")
+
+
+def log_epoch_ns(meta: dict[str, dict[str, str]]) -> int:
+    """The epoch of a log from its metadata (0 for logs written before dates: log time = sim time)."""
+    try:
+        return int(meta.get(TIME_METADATA, {}).get("epoch_ns", "0"))
+    except ValueError:
+        return 0
+
 
 Item = tuple[str, int, Stamped, bytes]
 """(key, log time [ns], decoded message, raw bytes) of one buffered message."""
@@ -56,17 +88,23 @@ def _derived_schema(typ: type) -> tuple[str, bytes]:
 class TickWriter:
     """Writes tick groups to a LogWriter: raw messages byte for byte, then their derived channels."""
 
-    def __init__(self, writer: LogWriter, derive: bool = True) -> None:
+    def __init__(self, writer: LogWriter, derive: bool = True, epoch_ns: int = 0) -> None:
         self.writer = writer
         self.derive = derive
-        self.state = DeriveState()
+        self.epoch_ns = epoch_ns
+        self.state = DeriveState(epoch_ns=epoch_ns)
         self.ticks = 0
+
+    def set_epoch(self, epoch_ns: int) -> None:
+        """Date the log: from now on log times and timestamps are ``epoch_ns`` + sim time (before any tick)."""
+        self.epoch_ns = epoch_ns
+        self.state = msgspec.structs.replace(self.state, epoch_ns=epoch_ns)
 
     def write_group(self, items: list[Item]) -> None:
         """Write one tick's messages (already in canonical order) and what derives from them."""
         w = self.writer
         for key, t_ns, _msg, data in items:
-            w.write(key, t_ns, data)
+            w.write(key, self.epoch_ns + t_ns, data)
         self.ticks += 1
         if not self.derive or not items:
             return
@@ -74,7 +112,7 @@ class TickWriter:
         self.state, derived = derive_tick(self.state, t_ns, [m for _, _, m, _ in items])
         for topic, struct in derived:
             name, schema = _derived_schema(type(struct))
-            w.write(topic, t_ns, encode(struct), name, schema)  # type: ignore[arg-type]
+            w.write(topic, self.epoch_ns + t_ns, encode(struct), name, schema)  # type: ignore[arg-type]
 
     def write_ready(self, groups: list[tuple[int, list[Item]]]) -> None:
         """Write every group ``TickBuffer.ready`` handed out."""

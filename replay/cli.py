@@ -1,4 +1,4 @@
-"""``fleet replay ...``: info, check, resim, play, recover, validate and plot of recorded logs."""
+"""``fleet replay ...``: info, check, resim, play, recover, validate, layout and plot of recorded logs."""
 
 from __future__ import annotations
 
@@ -154,6 +154,16 @@ def cmd_validate(a: argparse.Namespace) -> int:
     return 1 if bad else 0
 
 
+def cmd_layout(a: argparse.Namespace) -> int:
+    """Write a Foxglove layout made for the log: its robots, namespace and extent."""
+    from replay.layout import layout_for_log
+
+    out = Path(a.output or Path(a.log).with_name("layout.json"))
+    out.write_text(json.dumps(layout_for_log(a.log), indent=1) + "\n")
+    print(f"wrote {out} (in Foxglove: Layouts > Import from file)")
+    return 0
+
+
 def cmd_plot(a: argparse.Namespace) -> int:
     """Draw the trajectories of a log to PNG."""
     from replay.plot import plot_run
@@ -214,6 +224,10 @@ def add_replay_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[
     va = rsub.add_parser("validate", help="check logs read back, have a summary and fit their schemas")
     va.add_argument("logs", nargs="+", metavar="LOG", help="MCAP logs")
     va.set_defaults(func=cmd_validate)
+    la = rsub.add_parser("layout", help="write a Foxglove layout made for a log (its robots, namespace, extent)")
+    la.add_argument("log", help="MCAP log")
+    la.add_argument("-o", "--output", default="", metavar="FILE", help="layout JSON (default: layout.json beside LOG)")
+    la.set_defaults(func=cmd_layout)
     pl = rsub.add_parser("plot", help="draw the trajectories of a log to PNG")
     pl.add_argument("log", help="MCAP log")
     pl.add_argument("-o", "--output", default="", help="PNG file (default: LOG with .png)")

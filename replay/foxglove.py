@@ -4,7 +4,8 @@ Field names follow docs.foxglove.dev (message schemas): SceneUpdate, SceneEntity
 primitives, FrameTransform(s), PosesInFrame. Every field is written (empty arrays included) so
 Foxglove never meets a missing one. The channel's schema is generated from these Structs
 (``schemas.codec.json_schema``); the schema *name* is what Foxglove keys on: ``foxglove.<Type>``.
-Enums are plain integers (LineType: 0 strip, 1 loop, 2 list; deletion type: 0 id, 1 all).
+Enums are plain integers (LineType: 0 strip, 1 loop, 2 list; deletion type: 0 id, 1 all; log
+level 1-5), each with ``"type": "integer"`` beside its ``enum`` in the schema.
 """
 
 from __future__ import annotations
@@ -209,6 +210,17 @@ class PosesInFrame(Struct, frozen=True, kw_only=True):
     poses: tuple[Pose, ...]
 
 
+class Log(Struct, frozen=True, kw_only=True):
+    """A log line (``foxglove.Log``): level 1 debug, 2 info, 3 warning, 4 error, 5 fatal."""
+
+    timestamp: Time
+    level: int
+    message: str
+    name: str
+    file: str
+    line: int
+
+
 class FormationError(Struct, frozen=True, kw_only=True):
     """One follower's formation (slot) error as the follower reported it, for a plot."""
 
@@ -219,7 +231,7 @@ class FormationError(Struct, frozen=True, kw_only=True):
     behaviour: str
 
 
-FOXGLOVE_TYPES = (SceneUpdate, FrameTransforms, PosesInFrame)
+FOXGLOVE_TYPES = (SceneUpdate, FrameTransforms, PosesInFrame, Log)
 ZERO = Time(sec=0, nsec=0)
 
 

@@ -21,10 +21,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from fleet.bus import BusOptions, Inbox, StopFlag, fetch, open_session
-from replay.canonical import TickBuffer, TickWriter
+from replay.canonical import TIME_METADATA, TickBuffer, TickWriter, lockstep_time, time_metadata
 from replay.mcapio import LogWriter, copy_canonical
 from schemas import keys
-from schemas.messages import Event
+from schemas.messages import Event, Stamped
 
 log = logging.getLogger("fleet.record")
 END_GRACE_S = 0.5
@@ -82,6 +82,26 @@ class _Live:
             self.last_flush = time.monotonic()
 
 
+def run_epoch(info: dict[str, str], first: Stamped, wall_ns: int) -> tuple[int, dict[str, str]]:
+    """The log's epoch and ``time`` metadata: fixed for lockstep, the wall-clock start for realtime.
+
+    A realtime run's epoch is ``wall_ns`` (when its first message ``first`` arrived) less that
+    message's sim time, rounded to the millisecond.
+    """
+    if info.get("clock") != "realtime":
+        return lockstep_time()
+    epoch = (wall_ns - max(first.t_ns, 0)) // 1_000_000 * 1_000_000
+    return epoch, time_metadata(epoch, "realtime: wall-clock start of the run + sim time")
+
+
+def _start(live: _Live, info: dict[str, str], first: Stamped) -> None:
+    """On the first message: the run description and the log's dates go first into the file."""
+    live.writer.metadata("run", info)
+    epoch, meta = run_epoch(info, first, time.time_ns())
+    live.writer.metadata(TIME_METADATA, meta)
+    live.ticks.set_epoch(epoch)
+
+
 def _receive(session, bus: BusOptions, live: _Live, stop: StopFlag) -> int:
     """Record until the world's end event (plus a short grace) or a stop signal; returns bad messages."""
     ns = bus.ns
@@ -94,8 +114,7 @@ def _receive(session, bus: BusOptions, live: _Live, stop: StopFlag) -> int:
             batch = [item, *inbox.drain()] if item is not None else []
             for key, msg, data in batch:
                 if live.raw == 0:
-                    info = run_info(session, ns, 2.0) or {"unavailable": "world did not answer"}
-                    live.writer.metadata("run", info)
+                    _start(live, run_info(session, ns, 2.0) or {"unavailable": "world did not answer"}, msg)
                 live.take(key, msg, data)
                 if isinstance(msg, Event) and msg.kind == "end":
                     live.end = time.monotonic()

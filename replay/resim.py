@@ -17,8 +17,8 @@ from dataclasses import dataclass, field
 from typing import IO
 
 from agents.core import AgentCoreState, TickAssembler, agent_step, initial_state
-from replay.canonical import TickBuffer, TickWriter
-from replay.mcapio import LogWriter, read_log
+from replay.canonical import TIME_METADATA, TickBuffer, TickWriter, lockstep_time, log_epoch_ns
+from replay.mcapio import LogWriter, read_log, read_metadata
 from replay.spec import RunSpec
 from schemas import keys
 from schemas.codec import decode_as, encode
@@ -42,9 +42,11 @@ class Outside:
 def outside_inputs(log: str, ns: str, dt_s: float) -> Outside:
     """Operators' formation requests of ``log`` (where recorded, when applied) and its fault count.
 
-    A request is recorded in the tick group whose sim time is its log time (``dt_s`` per tick).
+    A request is recorded in the tick group whose sim time is its log time less the log's epoch
+    (``dt_s`` per tick).
     """
     out = Outside()
+    epoch = log_epoch_ns(read_metadata(log))
     requests: list[tuple[int, bytes, FormationRequest]] = []
     switches: list[tuple[int, str, str]] = []
     for m in read_log(log, topics=[keys.formation_request_key(ns), keys.event_key(ns)]):
@@ -55,7 +57,7 @@ def outside_inputs(log: str, ns: str, dt_s: float) -> Outside:
             if ev.kind in ("formation", "bad-formation-request"):
                 switches.append((ev.tick, ev.kind, ev.detail))
         else:
-            tick = round(m.log_time_ns / (dt_s * 1e9))
+            tick = round((m.log_time_ns - epoch) / (dt_s * 1e9))
             requests.append((tick, m.data, decode_as(m.data, FormationRequest)))
     for tick, data, req in requests:
         out.copies.setdefault(tick, []).append((data, req))
@@ -114,7 +116,9 @@ def resim(spec: RunSpec, out: IO[bytes], outside: Outside | None = None,
     fleet = Fleet(spec, run.robot_ids)
     writer = LogWriter(out, spec.ns)
     writer.metadata("run", spec.meta)
-    tw, buf = TickWriter(writer), TickBuffer()
+    epoch, time_meta = lockstep_time()
+    writer.metadata(TIME_METADATA, time_meta)
+    tw, buf = TickWriter(writer, epoch_ns=epoch), TickBuffer()
     pending: list[tuple[str, Stamped]] = [run.start_event(spec.clock)]
     while True:
         for name in outside.apply.get(run.tick, []):

@@ -12,7 +12,7 @@ import msgspec
 import pytest
 
 from replay import foxglove as fg
-from replay.canonical import TickBuffer, TickWriter
+from replay.canonical import TickBuffer, TickWriter, log_epoch_ns
 from replay.compare import first_difference
 from replay.derive import DeriveState, derive_tick
 from replay.golden import golden_path
@@ -96,7 +96,7 @@ def record_in_order(meta: dict[str, dict[str, str]], arrivals: list, rng: random
     w = LogWriter(out, NS)
     for name, data in meta.items():
         w.metadata(name, data)
-    buf, tw = TickBuffer(), TickWriter(w)
+    buf, tw = TickBuffer(), TickWriter(w, epoch_ns=log_epoch_ns(meta))
     for key, msg, data in arrivals:
         buf.add(key, msg, data)
         if rng.random() < 0.3:
@@ -134,7 +134,8 @@ def test_derived_channels_are_deterministic_and_foxglove_valid() -> None:
         runs.append(out)
     assert runs[0] == runs[1]
     topics = {t for t, _ in runs[0]}
-    assert {"/viz/scene/map", "/viz/tf", "/viz/scene/sonar", "/viz/path/r0", "/viz/formation_error/r3"} <= topics
+    assert {"/viz/scene/map", "/viz/tf", "/viz/scene/sonar", "/viz/path/r0", "/viz/formation_error/r3",
+            "/viz/scene/formation", "/viz/log"} <= topics
     assert "/viz/formation_error/r0" not in topics  # the leader keeps no slot
     tf = msgspec.json.decode(next(d for t, d in runs[0] if t == "/viz/tf"), type=fg.FrameTransforms)
     assert [x.child_frame_id for x in tf.transforms] == ["r0", "r1", "r2", "r3"]
@@ -142,9 +143,17 @@ def test_derived_channels_are_deterministic_and_foxglove_valid() -> None:
         q = x.rotation
         assert math.isclose(q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w, 1.0, abs_tol=1e-12)
     scene = msgspec.json.decode(next(d for t, d in runs[0] if t == "/viz/scene/map"), type=fg.SceneUpdate)
-    assert [e.id for e in scene.entities] == ["obstacles", "goal", "body/r0", "body/r1", "body/r2", "body/r3"]
+    assert [e.id for e in scene.entities] == ["obstacles", "goal", "waypoints", "body/r0", "body/r1", "body/r2",
+                                              "body/r3"]
     assert len(scene.entities[0].cylinders) == 5  # the diamond field's five posts
     assert all(c.color.a > 0 for e in scene.entities for c in e.cylinders)
+    sonar = [msgspec.json.decode(d, type=fg.SceneUpdate) for t, d in runs[0] if t == "/viz/scene/sonar"]
+    cones = [tri for s in sonar for e in s.entities for tri in e.triangles]
+    assert cones and all(len(tri.points) % 3 == 0 and tri.color.a > 0 for tri in cones)
+    ghosts = msgspec.json.decode(next(d for t, d in runs[0] if t == "/viz/scene/formation"), type=fg.SceneUpdate)
+    assert [(e.id, e.frame_id, len(e.cylinders)) for e in ghosts.entities] == [("formation", "r0", 3)]
+    logs = [msgspec.json.decode(d, type=fg.Log) for t, d in runs[0] if t == "/viz/log"]
+    assert logs[0].message.startswith("start") and logs[0].level == 2
 
 
 def test_formation_error_series_is_what_the_followers_reported() -> None:

@@ -74,6 +74,16 @@ def test_validate_fails_a_log_whose_schema_the_viewer_rejects(tmp_path: Path) ->
                         "schema bad.Type: $.p: unsupported type null (a $ref: inline it)"]
 
 
+@pytest.mark.parametrize("typ", [*MESSAGE_TYPES, fg.SceneUpdate, fg.FrameTransforms, fg.PosesInFrame, fg.Log,
+                                 fg.FormationError], ids=lambda t: t.__name__)
+def test_every_schema_is_one_the_viewer_parses(typ: type) -> None:
+    schema = json_schema(typ)
+    assert schema["type"] == "object"
+    assert viewer_schema_problems(schema) == []
+    text = json.dumps(schema)
+    assert '"$ref"' not in text and '"$defs"' not in text
+
+
 def test_foxglove_schema_names_and_fields() -> None:
     assert [fg.schema_name(t) for t in (fg.SceneUpdate, fg.FrameTransforms, fg.PosesInFrame)] == [
         "foxglove.SceneUpdate", "foxglove.FrameTransforms", "foxglove.PosesInFrame"]

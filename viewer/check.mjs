@@ -1,0 +1,126 @@
+// Opens fleet logs (or a live Foxglove WebSocket) in the prebuilt Foxglove Studio web app in headless
+// Chromium and reports, as JSON on stdout, what the viewer itself says: its Problems list, plus
+// screenshots of the whole page and of the 3D panel (tests/test_viewer.py checks their pixels).
+//
+//   node viewer/check.mjs SPEC.json
+//
+// SPEC: {"out": DIR, "chromium": PATH, "items": [{"name": N, "log": FILE | "ws": URL, "layout": FILE,
+//        "time": RFC3339 (optional), "wait_s": S}]}
+import fs from "node:fs";
+import http from "node:http";
+import path from "node:path";
+import { fileURLToPath } from "node:url";
+
+import { chromium } from "playwright-core";
+
+const here = path.dirname(fileURLToPath(import.meta.url));
+const modules = path.join(here, "node_modules");
+const TYPES = { ".html": "text/html", ".js": "text/javascript", ".json": "application/json", ".wasm": "application/wasm",
+  ".png": "image/png", ".ttf": "font/ttf", ".mcap": "application/octet-stream" };
+
+function routes(spec) {
+  const files = { "/": path.join(here, "index.html"), "/main.js": path.join(here, "main.js"),
+    "/vendor/react.js": path.join(modules, "react/umd/react.production.min.js"),
+    "/vendor/react-dom.js": path.join(modules, "react-dom/umd/react-dom.production.min.js") };
+  spec.items.forEach((item, i) => {
+    if (item.log) files[`/logs/${i}.mcap`] = item.log;
+    if (item.layout) files[`/layouts/${i}.json`] = item.layout;
+  });
+  return files;
+}
+
+function resolve(files, url) {
+  const p = decodeURIComponent(new URL(url, "http://x").pathname);
+  if (files[p]) return files[p];
+  if (p.startsWith("/app/")) {
+    const f = path.join(modules, "@foxglove/studio-base/assets", path.basename(p));
+    return fs.existsSync(f) ? f : undefined;
+  }
+  return undefined;
+}
+
+function serve(files) {
+  const current = { layout: undefined };
+  const server = http.createServer((req, res) => {
+    const f = req.url === "/layout.json" ? current.layout : resolve(files, req.url);
+    if (!f || !fs.existsSync(f)) {
+      res.writeHead(404).end();
+      return;
+    }
+    const size = fs.statSync(f).size;
+    const headers = { "Content-Type": TYPES[path.extname(f)] ?? "application/octet-stream", "Accept-Ranges": "bytes",
+      "Access-Control-Allow-Origin": "*" };
+    const m = /bytes=(\d+)-(\d*)/.exec(req.headers.range ?? "");
+    if (m) {
+      const start = Number(m[1]);
+      const end = m[2] ? Math.min(Number(m[2]), size - 1) : size - 1;
+      res.writeHead(206, { ...headers, "Content-Range": `bytes ${start}-${end}/${size}`, "Content-Length": end - start + 1 });
+      fs.createReadStream(f, { start, end }).pipe(res);
+      return;
+    }
+    res.writeHead(200, { ...headers, "Content-Length": size });
+    fs.createReadStream(f).pipe(res);
+  });
+  return new Promise((ok) => server.listen(0, "127.0.0.1", () => ok({ server, current })));
+}
+
+async function problems(page) {
+  const tab = page.getByRole("tab", { name: /Problems/ });
+  if ((await tab.count()) === 0) return { problems: ["viewer: no Problems tab (data source sidebar not shown)"] };
+  await tab.first().click();
+  await page.waitForTimeout(500);
+  const none = await page.getByText("No problems found").count();
+  if (none > 0) return { problems: [] };
+  const items = await page.locator("li").allInnerTexts();
+  return { problems: items.map((s) => s.trim()).filter(Boolean) };
+}
+
+async function panelShot(page, file) {
+  const canvas = page.locator("canvas").first();
+  const target = (await canvas.count()) > 0 ? canvas : page;
+  return target.screenshot({ path: file });
+}
+
+async function checkItem(browser, base, current, item, i, out) {
+  current.layout = item.layout;
+  const ctx = await browser.newContext({ viewport: { width: 1600, height: 1000 } });
+  const page = await ctx.newPage();
+  const consoleErrors = [];
+  page.on("console", (m) => { if (m.type() === "error") consoleErrors.push(m.text()); });
+  page.on("response", (r) => { if (r.status() >= 400) consoleErrors.push(`HTTP ${r.status()} ${r.url()}`); });
+  const params = new URLSearchParams({ layoutId: "fleet" });
+  if (item.log) { params.set("ds", "remote-file"); params.set("ds.url", `${base}/logs/${i}.mcap`); }
+  if (item.ws) { params.set("ds", "foxglove-websocket"); params.set("ds.url", item.ws); }
+  if (item.time) params.set("time", item.time);
+  await page.goto(`${base}/?${params}`);
+  await page.waitForTimeout((item.wait_s ?? 15) * 1000);
+  const found = await problems(page);
+  await page.keyboard.press("Escape");
+  // the app's first-run hint ("Open settings to configure topics and layers") would cover the 3D panel
+  await page.evaluate(() => document.querySelectorAll("[role=tooltip]").forEach((e) => e.remove()));
+  const name = item.name ?? `item${i}`;
+  const whole = path.join(out, `${name}.page.png`);
+  await page.screenshot({ path: whole });
+  const shot = path.join(out, `${name}.3d.png`);
+  await panelShot(page, shot);
+  await ctx.close();
+  return { name, ...found, page_png: whole, panel_png: shot, console_errors: consoleErrors.slice(0, 20) };
+}
+
+const spec = JSON.parse(fs.readFileSync(process.argv[2], "utf8"));
+fs.mkdirSync(spec.out, { recursive: true });
+const { server, current } = await serve(routes(spec));
+const base = `http://127.0.0.1:${server.address().port}`;
+const browser = await chromium.launch({
+  executablePath: spec.chromium ?? "/usr/bin/chromium",
+  args: ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run", "--disable-background-networking",
+    "--disable-component-update", "--disable-sync", "--use-gl=swiftshader", "--enable-unsafe-swiftshader"],
+});
+try {
+  const results = [];
+  for (const [i, item] of spec.items.entries()) results.push(await checkItem(browser, base, current, item, i, spec.out));
+  process.stdout.write(JSON.stringify({ results }, null, 1) + "\n");
+} finally {
+  await browser.close();
+  server.close();
+}
