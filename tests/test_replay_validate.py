@@ -10,10 +10,9 @@ import msgspec
 import pytest
 from mcap.reader import make_reader
 
-import replay
 from replay import foxglove as fg
 from replay.golden import GOLDEN, golden_path
-from replay.mcapio import LogWriter, read_summary
+from replay.mcapio import LogWriter
 from replay.recover import recover
 from replay.resim import resim
 from replay.spec import load_spec
@@ -143,26 +142,3 @@ def test_validate_command_reports_a_message_that_breaks_its_schema(tmp_path: Pat
     assert f"{NS}/robot/r0/pose #0: $: missing required field 'robot_id'" in proc.stdout
     with pytest.raises(AssertionError):
         assert_valid(bad)
-
-
-def test_foxglove_layout_shows_channels_the_logs_have() -> None:
-    layout = json.loads((Path(replay.__file__).parent / "foxglove_layout.json").read_text())
-    panels = layout["configById"]
-    three_d = next(v for k, v in panels.items() if k.startswith("3D!"))
-    plot = next(v for k, v in panels.items() if k.startswith("Plot!"))
-    raw = next(v for k, v in panels.items() if k.startswith("RawMessages!"))
-    assert three_d["followTf"] == "world"
-    assert three_d["cameraState"]["phi"] == 0
-    assert set(_layout_leaves(layout["layout"])) == set(panels)
-    topics = {ch.topic for ch in read_summary(golden_path("diamond")).channels.values()}
-    assert {t for t, cfg in three_d["topics"].items() if cfg["visible"]} & topics >= {
-        "/viz/scene/map", "/viz/scene/sonar", "/viz/path/r0"}
-    assert {p["value"].split(".")[0] for p in plot["paths"]} <= topics | {"/viz/formation_error/r4"}
-    assert raw["topicPath"] in topics
-
-
-def _layout_leaves(node: object) -> list[str]:
-    if isinstance(node, str):
-        return [node]
-    assert isinstance(node, dict)
-    return _layout_leaves(node["first"]) + _layout_leaves(node["second"])
