@@ -16,6 +16,7 @@ from fleet.bus import DEFAULT_ENDPOINT, BusOptions, StopFlag
 from schemas.errors import FleetError
 
 EPILOG = "Every process listens on or connects to loopback unless told otherwise."
+LIVE_DEFAULT = "127.0.0.1:8765"
 
 
 def versions() -> dict[str, str]:
@@ -103,8 +104,13 @@ def cmd_up(a: argparse.Namespace) -> int:
     extra = ["--duration", str(a.duration)] if a.duration else []
     if robots:
         extra += ["--backend", "arcos", *(x for spec in robots for x in ("--robot", spec))]
+    if a.foxglove:
+        from replay.live import describe, parse_address
+
+        host, port = parse_address(a.foxglove)
+        print(describe(f"ws://{host}:{port}"), flush=True)
     s = up(a.scenario, scn, out, _clock(a, scn), scn.seed if a.seed is None else a.seed,
-           a.listen, a.connect, _ns(a.ns), not a.no_record, not a.no_plot, StopFlag(), extra)
+           a.listen, a.connect, _ns(a.ns), not a.no_record, not a.no_plot, StopFlag(), extra, a.foxglove)
     ok = s["success"] and s["collisions"] == 0
     verdict = "INTERRUPTED" if s.get("interrupted") else ("success" if s["success"] else "FAILED")
     print(f"{scn.name}: {verdict} in {s['sim_s']} s sim ({s['wall_s']} s wall, "
@@ -161,8 +167,18 @@ def cmd_record(a: argparse.Namespace) -> int:
 
     if a.nice:
         os.nice(a.nice)  # off the lockstep critical path: world and agents never wait for the recorder
-    n = run_recorder(Path(a.out), _bus(a), StopFlag())
+    n = run_recorder(Path(a.out), _bus(a), StopFlag(), foxglove=a.foxglove)
     print(f"recorded {n} messages to {a.out}")
+    return 0
+
+
+def cmd_view(a: argparse.Namespace) -> int:
+    from replay.live import describe, parse_address, run_view
+
+    host, port = parse_address(a.foxglove)
+    n = run_view(_bus(a), host, port, StopFlag(), until_end=a.until_end,
+                 ready=lambda url: print(describe(url), flush=True))
+    print(f"view: sent {n} messages")
     return 0
 
 
@@ -214,6 +230,8 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument("--duration", type=float, default=0.0, metavar="S", help="override the scenario's duration")
     up.add_argument("--no-record", action="store_true", help="do not write run.mcap")
     up.add_argument("--no-plot", action="store_true", help="do not write trajectories.png")
+    up.add_argument("--foxglove", nargs="?", const=LIVE_DEFAULT, default="", metavar="HOST:PORT",
+                    help=f"serve the run live to Foxglove over its WebSocket protocol (default {LIVE_DEFAULT})")
     _backend_args(up)
     up.set_defaults(func=cmd_up)
 
@@ -240,10 +258,19 @@ def build_parser() -> argparse.ArgumentParser:
 
     rec = sub.add_parser("record", help="record every message of the fleet to MCAP", epilog=EPILOG)
     rec.add_argument("--out", required=True, metavar="FILE", help="MCAP file to write")
+    rec.add_argument("--foxglove", default="", metavar="HOST:PORT", help="also serve every message live to Foxglove")
     rec.add_argument("--nice", type=int, default=0, metavar="N",
                      help="lower the recorder's CPU priority by N (fleet up uses 10: nobody waits for it)")
     _bus_args(rec, "client", listen=False)
     rec.set_defaults(func=cmd_record)
+
+    vw = sub.add_parser("view", help="watch a running fleet in Foxglove: serve its channels over WebSocket",
+                        epilog=EPILOG)
+    vw.add_argument("--foxglove", default=LIVE_DEFAULT, metavar="HOST:PORT",
+                    help="address to serve on (default: %(default)s; loopback only)")
+    vw.add_argument("--until-end", action="store_true", help="exit after the run's end event")
+    _bus_args(vw, "client", listen=False)
+    vw.set_defaults(func=cmd_view)
 
     fm = sub.add_parser("formation", help="operator commands on the formation", epilog=EPILOG)
     fsub = fm.add_subparsers(dest="action", required=True, metavar="ACTION")

@@ -66,8 +66,13 @@ def _write_layout(out: Path, scn: Scenario, ns: str, recorded: bool) -> Path:
 
 
 def up(scn_path: str, scn: Scenario, out: Path, clock: str, seed: int, listen: str, connect: str,
-       ns: str, record: bool, plot: bool, stop: StopFlag, extra_world: list[str] | None = None) -> dict[str, object]:
+       ns: str, record: bool, plot: bool, stop: StopFlag, extra_world: list[str] | None = None,
+       foxglove: str = "") -> dict[str, object]:
     """Run a whole fleet; returns the summary that is also written to ``out/summary.json``.
+
+    ``foxglove`` (``HOST:PORT``) serves the run live over the Foxglove WebSocket protocol: from the
+    recorder (which derives the ``/viz`` channels anyway), or from a ``fleet view`` process
+    without recording.
 
     Raises:
         FleetError: a process failed to start or the world failed.
@@ -84,9 +89,12 @@ def up(scn_path: str, scn: Scenario, out: Path, clock: str, seed: int, listen: s
         world_args += ["--wait-for", "recorder"]
     t0 = time.monotonic()
     procs: dict[str, subprocess.Popen[bytes]] = {"world": _spawn("world", world_args, logs)}
+    live = ["--foxglove", foxglove] if foxglove else []
     if record:
-        rec_args = ["record", "--out", str(out / "run.mcap"), "--connect", endpoint, "--nice", "10", *common]
+        rec_args = ["record", "--out", str(out / "run.mcap"), "--connect", endpoint, "--nice", "10", *common, *live]
         procs["recorder"] = _spawn("recorder", rec_args, logs)
+    elif foxglove:
+        procs["view"] = _spawn("view", ["view", "--connect", endpoint, "--until-end", *common, *live], logs)
     for r in scn.robots:
         procs[r.id] = _spawn(r.id, ["agent", "--id", r.id, "--connect", endpoint, *common], logs)
     try:

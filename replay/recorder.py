@@ -60,9 +60,11 @@ def run_info(session, ns: str, timeout_s: float) -> dict[str, str]:
 class _Live:
     """The recording in progress: buffer, canonical writer and the wall-clock flush."""
 
-    def __init__(self, writer: LogWriter, flush_s: float) -> None:
+    def __init__(self, writer: LogWriter, flush_s: float, view=None) -> None:
+        from replay.live import Tee
+
         self.writer = writer
-        self.ticks = TickWriter(writer)
+        self.ticks = TickWriter(Tee(writer, view) if view is not None else writer)
         self.buf = TickBuffer()
         self.flush_s = flush_s
         self.last_flush = time.monotonic()
@@ -126,12 +128,15 @@ def _receive(session, bus: BusOptions, live: _Live, stop: StopFlag) -> int:
     return inbox.bad
 
 
-def record(out: Path, bus: BusOptions, stop: StopFlag, flush_s: float = 0.5) -> RecordStats:
-    """Record the fleet of ``bus.ns`` into ``out``; on a clean stop rewrite it canonically."""
+def record(out: Path, bus: BusOptions, stop: StopFlag, flush_s: float = 0.5, view=None) -> RecordStats:
+    """Record the fleet of ``bus.ns`` into ``out``; on a clean stop rewrite it canonically.
+
+    ``view`` (a ``replay.live.LiveSink``) also gets every message written, as it is written.
+    """
     out.parent.mkdir(parents=True, exist_ok=True)
     t0 = time.monotonic()
     with open(out, "wb") as f, open_session(bus) as session:
-        live = _Live(LogWriter(f, bus.ns), flush_s)
+        live = _Live(LogWriter(f, bus.ns), flush_s, view)
         bad = _receive(session, bus, live, stop)
         live.write(everything=True)
         if bad:
@@ -147,9 +152,22 @@ def record(out: Path, bus: BusOptions, stop: StopFlag, flush_s: float = 0.5) -> 
                        finish_s=time.monotonic() - t1)
 
 
-def run_recorder(out: Path, bus: BusOptions, stop: StopFlag, flush_s: float = 0.5) -> int:
-    """Record until the run ends or a stop signal; returns the number of messages written."""
-    stats = record(out, bus, stop, flush_s)
+def run_recorder(out: Path, bus: BusOptions, stop: StopFlag, flush_s: float = 0.5, foxglove: str = "") -> int:
+    """Record until the run ends or a stop signal; returns the number of messages written.
+
+    ``foxglove`` (``HOST:PORT``): also serve every message live over the Foxglove WebSocket protocol.
+    """
+    view = None
+    if foxglove:
+        from replay.live import LiveSink, describe, parse_address
+
+        view = LiveSink(bus.ns, *parse_address(foxglove))
+        print(describe(view.url()), flush=True)
+    try:
+        stats = record(out, bus, stop, flush_s, view)
+    finally:
+        if view is not None:
+            view.close()
     log.info("recorded %d fleet messages (%d with derived channels), %d bad dropped, %.2f s + %.2f s rewrite",
              stats.raw, stats.written, stats.bad, stats.receive_s, stats.finish_s)
     return stats.written
