@@ -10,12 +10,19 @@ from __future__ import annotations
 
 import datetime as dt
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 
+from fleet.bus import free_port
 from replay.canonical import LOCKSTEP_EPOCH_NS
-from tests.conftest import fleet_up
+from replay.layout import layout_for_scenario
+from schemas.config import load_scenario
+from tests.conftest import ROOT, fleet_up
+from tests.conftest import SCENARIOS as SCN_DIR
+from tests.test_live_view import finish
 from tests.viewer import chromium, open_in_viewer, scene_pixels
 
 SCENARIOS = {"diamond": (4, True), "fig6_transformations": (4, False), "u_trap": (2, True)}
@@ -57,3 +64,27 @@ def test_3d_panel_shows_obstacles_robots_and_sonar(opened: dict[str, dict], name
     if obstacles:
         assert px["obstacles"] > 300, px
         assert px["sonar"] > 300, px
+
+
+def test_live_run_shows_in_the_viewer(tmp_path: Path) -> None:
+    """``fleet up --foxglove`` watched from the viewer over its WebSocket: no problems, robots drawn."""
+    chromium()
+    port = free_port()
+    out = tmp_path / "run"
+    out.mkdir()
+    with open(tmp_path / "up.log", "w") as log:
+        proc = subprocess.Popen([sys.executable, "-m", "fleet", "up", str(SCN_DIR / "diamond.toml"), "--out", str(out),
+                                 "--clock", "realtime", "--duration", "25", "--no-plot", "--foxglove",
+                                 f"127.0.0.1:{port}"], cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
+    try:
+        layout = tmp_path / "layout.json"
+        layout.write_text(json.dumps(layout_for_scenario(load_scenario(SCN_DIR / "diamond.toml"), "fleet/default")))
+        (result,) = open_in_viewer([{"name": "live", "ws": f"ws://127.0.0.1:{port}", "layout": str(layout),
+                                     "wait_s": 12}], tmp_path / "shots")
+    finally:
+        finish(proc)
+    assert result["problems"] == []
+    px = scene_pixels(Path(result["panel_png"]), 4)
+    print(f"live: {json.dumps(px)}")
+    assert all(px[f"robot{i}"] > 40 for i in range(4)), px
+    assert px["obstacles"] > 300, px

@@ -81,9 +81,32 @@ async function panelShot(page, file) {
   return target.screenshot({ path: file });
 }
 
+// foxglove-sdk names the Foxglove WebSocket protocol "foxglove.sdk.v1"; Studio 1.48 asks for its former
+// name "foxglove.websocket.v1" (the same protocol: Foxglove says only the name changed) and checks the
+// name the server picked. This alias, run in the page before the app, offers both names and reports the
+// old one back, in the worker the app opens its socket from. Current Foxglove and Lichtblick need none.
+function aliasSubprotocol() {
+  const OLD = "foxglove.websocket.v1";
+  const NEW = "foxglove.sdk.v1";
+  const NativeWorker = self.Worker;
+  self.Worker = class extends NativeWorker {
+    postMessage(msg, ...rest) {
+      const protocols = msg?.type === "open" ? msg.data?.protocols : undefined;
+      if (Array.isArray(protocols) && protocols.includes(OLD)) msg = { ...msg, data: { ...msg.data, protocols: [NEW, OLD] } };
+      return super.postMessage(msg, ...rest);
+    }
+    set onmessage(fn) {
+      super.onmessage = (ev) => fn(ev.data?.type === "open" && ev.data.protocol === NEW
+        ? new MessageEvent("message", { data: { ...ev.data, protocol: OLD } }) : ev);
+    }
+    get onmessage() { return super.onmessage; }
+  };
+}
+
 async function checkItem(browser, base, current, item, i, out) {
   current.layout = item.layout;
   const ctx = await browser.newContext({ viewport: { width: 1600, height: 1000 } });
+  if (item.ws) await ctx.addInitScript(aliasSubprotocol);
   const page = await ctx.newPage();
   const consoleErrors = [];
   page.on("console", (m) => { if (m.type() === "error") consoleErrors.push(m.text()); });
