@@ -85,7 +85,7 @@ def cmd_resim(a: argparse.Namespace) -> int:
 
 
 def cmd_play(a: argparse.Namespace) -> int:
-    """Republish the log on Zenoh with its timing scaled."""
+    """Republish the log on Zenoh with its timing scaled (and to Foxglove with --foxglove)."""
     from fleet.bus import DEFAULT_ENDPOINT, BusOptions, StopFlag
     from replay.mcapio import log_ns, read_metadata, read_summary
     from replay.play import PlayOptions, play
@@ -104,7 +104,7 @@ def cmd_play(a: argparse.Namespace) -> int:
         bus = BusOptions(mode="router", listen=(a.listen or DEFAULT_ENDPOINT,), connect=(), ns=ns,
                          config_file=a.zenoh_config)
     opts = PlayOptions(rate=a.rate, topics=tuple(a.topics), exclude=tuple(a.exclude), loop=a.loop,
-                       wait_for=tuple(a.wait_for))
+                       wait_for=tuple(a.wait_for), foxglove=a.foxglove)
     n = play(a.log, bus, opts, StopFlag())
     print(f"play: published {n} messages of {a.log} on {ns}")
     return 0
@@ -206,6 +206,8 @@ def _add_replays(rsub: argparse._SubParsersAction) -> None:  # type: ignore[type
     p.add_argument("--wait-for", action="append", default=[], metavar="ROLE", help="first wait for this process: "
                    "recorder, or ROLE/NAME such as agent/r1 (repeatable)")
     p.add_argument("--zenoh-config", default="", metavar="FILE", help="zenoh JSON5 config file")
+    p.add_argument("--foxglove", nargs="?", const="127.0.0.1:8765", default="", metavar="HOST:PORT",
+                   help="also serve every channel, /viz included, to Foxglove over WebSocket (default 127.0.0.1:8765)")
     p.set_defaults(func=cmd_play)
 
 

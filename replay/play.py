@@ -4,7 +4,9 @@ Live viewers see the run again; one agent process can be driven against recorded
 its own outputs out with ``--topics``). While playing, the player answers what the world
 answers: each agent's configuration (from the log's scenario) and the run description, and it
 holds a ``world`` liveliness token, so an agent started against it runs and stops as with a
-real world. Only the fleet's keys are published, not the derived Foxglove channels.
+real world. Only the fleet's keys are published on Zenoh; with ``foxglove`` set (``HOST:PORT``)
+every channel, the derived ``/viz`` ones too, is also served over the Foxglove WebSocket protocol
+with the same pacing (``replay.live``), so a recording can be watched as if live.
 """
 
 from __future__ import annotations
@@ -38,6 +40,7 @@ class PlayOptions:
     loop: bool = False
     wait_for: tuple[str, ...] = ()
     wait_s: float = 30.0
+    foxglove: str = ""
 
 
 def select_topics(available: Sequence[str], globs: Sequence[str], exclude: Sequence[str] = ()) -> list[str]:
@@ -90,8 +93,7 @@ def _wait(session, ns: str, roles: Sequence[str], timeout_s: float, stop: StopFl
         presence.close()
 
 
-def _play_once(msgs: list[Logged], rate: float, remap, pubs: Publishers, server: Server, world: _World,
-               stop: StopFlag) -> int:
+def _play_once(msgs: list[Logged], rate: float, emit, server: Server, world: _World, stop: StopFlag) -> int:
     """Publish ``msgs`` once, paced by their log times divided by ``rate``; returns how many."""
     if not msgs:
         return 0
@@ -103,7 +105,7 @@ def _play_once(msgs: list[Logged], rate: float, remap, pubs: Publishers, server:
             time.sleep(min(wait, STEP_S))
         if stop:
             break
-        pubs.put_bytes(remap(m.topic), m.data)
+        emit(m)
         sent += 1
     return sent
 
@@ -122,20 +124,30 @@ def play(log: str | Path, bus: BusOptions, opts: PlayOptions, stop: StopFlag) ->
     except FleetError:  # a log without a scenario still plays; agents just get no config
         log_ns, scn = ns_of(summary, meta), None
     topics = select_topics(raw_topics(summary, log_ns), opts.topics, opts.exclude)
-    msgs = list(read_log(log, topics, summary))
+    raw = set(topics)
+    viz = [ch.topic for ch in summary.channels.values() if ch.topic.startswith("/viz/")] if opts.foxglove else []
+    msgs = list(read_log(log, topics + viz, summary))
 
     def remap(topic: str) -> str:
         return bus.ns + topic[len(log_ns):] if topic.startswith(log_ns + "/") else topic
 
     world = _World(bus.ns, meta, scn)
     sent = 0
+    sink = _live_sink(bus.ns, opts.foxglove)
     with open_session(bus) as session:
         pubs, server = Publishers(session), Server(session, f"{bus.ns}/world/**")
+
+        def emit(m: Logged) -> None:
+            if m.topic in raw:
+                pubs.put_bytes(remap(m.topic), m.data)
+            if sink is not None:
+                sink.write(remap(m.topic), m.log_time_ns, m.data, m.schema_name, m.schema)
+
         token = session.liveliness().declare_token(keys.alive_key(bus.ns, "world", "replay"))
         try:
             _wait(session, bus.ns, opts.wait_for, opts.wait_s, stop, server, world)
             while not stop:
-                sent += _play_once(msgs, opts.rate, remap, pubs, server, world, stop)
+                sent += _play_once(msgs, opts.rate, emit, server, world, stop)
                 if not opts.loop:
                     break
             time.sleep(0.3)  # let the last messages leave before the session closes
@@ -143,4 +155,17 @@ def play(log: str | Path, bus: BusOptions, opts: PlayOptions, stop: StopFlag) ->
             token.undeclare()
             server.close()
             pubs.close()
+            if sink is not None:
+                sink.close()
     return sent
+
+
+def _live_sink(ns: str, address: str):
+    """The Foxglove WebSocket server to play to (``HOST:PORT``), or None."""
+    if not address:
+        return None
+    from replay.live import LiveSink, describe, parse_address
+
+    sink = LiveSink(ns, *parse_address(address))
+    print(describe(sink.url()), flush=True)
+    return sink

@@ -14,6 +14,7 @@ from pathlib import Path
 import pytest
 
 from fleet.bus import free_port
+from replay.golden import golden_path
 from replay.live import parse_address
 from schemas.errors import FleetError
 from tests.conftest import ROOT, SCENARIOS
@@ -87,3 +88,15 @@ def test_address_parsing() -> None:
     assert parse_address(":0") == ("127.0.0.1", 0)
     with pytest.raises(FleetError, match="HOST:PORT"):
         parse_address("localhost:http")
+
+
+def test_replay_play_serves_the_viz_channels_of_a_recording(tmp_path: Path) -> None:
+    zport, port = free_port(), free_port()
+    proc = start("replay", "play", str(golden_path("diamond")), "--listen", f"tcp/127.0.0.1:{zport}",
+                 "--foxglove", f"127.0.0.1:{port}", out=tmp_path)
+    try:
+        got = receive_topics(f"ws://127.0.0.1:{port}", SCENE, timeout_s=30)
+    finally:
+        rc = finish(proc, 60)
+    assert_scene(got)
+    assert rc == 0, (tmp_path / "stdout").read_text()
