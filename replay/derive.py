@@ -9,7 +9,7 @@
 - ``/viz/scene/sonar`` (SceneUpdate, every tick): each sonar echo as a cone of the transducer's
   beam width (30 degrees, PIONEER.md section 5) out to the echo range, coloured by range
   (red near, green far); transducers without an echo draw nothing;
-- ``/viz/scene/formation`` (SceneUpdate, on each Formation and every tick of a switch's ramp):
+- ``/viz/scene/slots`` (SceneUpdate, on each Formation and every tick of a switch's ramp):
   each follower's slot as a ghost disc in its colour (the target of its control point) and a
   link from the leader, frame-locked to the leader's frame;
 - ``/viz/path/<id>`` (PosesInFrame, every second of sim time and on the last tick): the last
@@ -38,7 +38,8 @@ from world.sonar import P3DX_SONAR
 MAP_TOPIC = "/viz/scene/map"
 TF_TOPIC = "/viz/tf"
 SONAR_TOPIC = "/viz/scene/sonar"
-FORMATION_TOPIC = "/viz/scene/formation"
+SLOTS_TOPIC = "/viz/scene/slots"
+"""Not ending in /formation: tools that pick the fleet's Formation channel by its suffix must not take it."""
 LOG_TOPIC = "/viz/log"
 WORLD_FRAME = "world"
 PALETTE = ("#e6194b", "#4363d8", "#3cb44b", "#f58231", "#911eb4", "#42d4f4", "#f032e6", "#9a6324")
@@ -240,7 +241,7 @@ def _formation(state: DeriveState, t_ns: int, formations: list[Formation]) -> tu
     f = state.formation
     if f is None or not (formations or _ramping(f, t_ns)) or not f.slots:
         return state, []
-    return state, [(FORMATION_TOPIC, formation_scene(t_ns, state, f))]
+    return state, [(SLOTS_TOPIC, formation_scene(t_ns, state, f))]
 
 
 def derive_tick(state: DeriveState, t_ns: int, msgs: list[Stamped]) -> tuple[DeriveState, list[tuple[str, object]]]:

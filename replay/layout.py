@@ -136,7 +136,7 @@ def _grid(inp: LayoutInput) -> dict[str, Any]:
 def three_d(inp: LayoutInput) -> dict[str, Any]:
     """The 3D panel's config: scene channels, trajectories in each robot's colour, fitted camera."""
     topics: dict[str, Any] = {t: {"visible": True} for t in
-                              ("/viz/scene/map", "/viz/scene/sonar", "/viz/scene/formation")}
+                              ("/viz/scene/map", "/viz/scene/sonar", "/viz/scene/slots")}
     for r in inp.robots:
         hex_rgb = robot_hex(inp.robots, r)
         topics[path_topic(r)] = {"visible": True, "type": "line", "lineWidth": 0.05,

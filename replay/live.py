@@ -24,7 +24,7 @@ import msgspec
 
 from fleet.bus import BusOptions, Inbox, StopFlag, open_session
 from replay.canonical import TickBuffer, TickWriter
-from replay.derive import FORMATION_TOPIC, MAP_TOPIC
+from replay.derive import MAP_TOPIC, SLOTS_TOPIC
 from replay.mcapio import type_schema
 from replay.recorder import END_GRACE_S, run_epoch, run_info
 from schemas import keys
@@ -64,7 +64,7 @@ class LiveSink:
         self.ctx = foxglove.Context()
         self._channels: dict[str, Any] = {}
         self._latched: dict[int, tuple[Any, bytes, int]] = {}
-        self._latch = {keys.map_key(ns), keys.formation_key(ns), MAP_TOPIC, FORMATION_TOPIC}
+        self._latch = {keys.map_key(ns), keys.formation_key(ns), MAP_TOPIC, SLOTS_TOPIC}
         try:
             self.server = foxglove.start_server(name=name, host=host, port=port, context=self.ctx,
                                                 server_listener=self)

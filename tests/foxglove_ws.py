@@ -12,7 +12,7 @@ import struct
 import time
 from collections.abc import Iterable
 
-from websockets.exceptions import WebSocketException
+from websockets.exceptions import ConnectionClosed, WebSocketException
 from websockets.sync.client import ClientConnection, connect
 
 SUBPROTOCOL = "foxglove.sdk.v1"
@@ -31,39 +31,58 @@ def connect_retrying(url: str, timeout_s: float) -> ClientConnection:
             time.sleep(0.2)
 
 
+class _Subscriber:
+    """What one connection has seen: advertised schemas, subscriptions, messages per topic."""
+
+    def __init__(self, want: set[str]) -> None:
+        self.want = want
+        self.got: dict[str, list] = {t: [] for t in want}
+        self.schemas: dict[str, str] = {}
+        self.sub_topic: dict[int, str] = {}
+
+    def done(self) -> bool:
+        return all(self.got[t] for t in self.want)
+
+    def on_data(self, frame: bytes) -> None:
+        if frame[0] != MESSAGE_DATA:
+            return
+        (sub,) = struct.unpack_from("<I", frame, 1)
+        topic = self.sub_topic.get(sub)
+        if topic is not None and len(self.got[topic]) < 5:
+            self.got[topic].append(json.loads(frame[13:]))
+
+    def on_text(self, frame: str) -> list[dict]:
+        """The subscriptions to send for an ``advertise`` (none for other operations)."""
+        msg = json.loads(frame)
+        if msg.get("op") != "advertise":
+            return []
+        subs = []
+        for ch in msg["channels"]:
+            self.schemas[ch["topic"]] = ch.get("schemaName", "")
+            if ch["topic"] in self.want and ch["topic"] not in self.sub_topic.values():
+                self.sub_topic[ch["id"]] = ch["topic"]
+                subs.append({"id": ch["id"], "channelId": ch["id"]})
+        return subs
+
+
 def receive_topics(url: str, topics: Iterable[str], timeout_s: float = 60.0) -> dict[str, list]:
     """Subscribe to ``topics`` once advertised; return the first messages (decoded JSON) of each.
 
-    Returns as soon as every topic has a message, or at ``timeout_s`` with what arrived; also the
-    schema names seen, under the key ``"schemas"``.
+    Returns as soon as every topic has a message, when the server closes, or at ``timeout_s``,
+    with what arrived; also the schema names seen, under the key ``"schemas"``.
     """
-    want = set(topics)
-    got: dict[str, list] = {t: [] for t in want}
-    schemas: dict[str, str] = {}
-    sub_topic: dict[int, str] = {}
+    sub = _Subscriber(set(topics))
     deadline = time.monotonic() + timeout_s
     with connect_retrying(url, timeout_s) as ws:
-        while time.monotonic() < deadline and not all(got[t] for t in want):
+        while time.monotonic() < deadline and not sub.done():
             try:
                 frame = ws.recv(timeout=0.5)
             except TimeoutError:
                 continue
+            except ConnectionClosed:  # the run ended: report what arrived
+                break
             if isinstance(frame, bytes):
-                if frame[0] == MESSAGE_DATA:
-                    (sub,) = struct.unpack_from("<I", frame, 1)
-                    topic = sub_topic.get(sub)
-                    if topic is not None and len(got[topic]) < 5:
-                        got[topic].append(json.loads(frame[13:]))
-                continue
-            msg = json.loads(frame)
-            if msg.get("op") != "advertise":
-                continue
-            subs = []
-            for ch in msg["channels"]:
-                schemas[ch["topic"]] = ch.get("schemaName", "")
-                if ch["topic"] in want and ch["topic"] not in sub_topic.values():
-                    sub_topic[ch["id"]] = ch["topic"]
-                    subs.append({"id": ch["id"], "channelId": ch["id"]})
-            if subs:
+                sub.on_data(frame)
+            elif subs := sub.on_text(frame):
                 ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
-    return {**got, "schemas": [schemas]}
+    return {**sub.got, "schemas": [sub.schemas]}

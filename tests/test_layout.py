@@ -39,7 +39,7 @@ def test_layout_reads_only_channels_the_log_has(name: str) -> None:
     assert set(leaves(layout["layout"])) == set(layout["configById"])
     topics = {ch.topic for ch in read_summary(log).channels.values()}
     missing = topics_used(layout) - topics
-    assert missing <= {"/viz/scene/formation"} if name == "leader_alone" else not missing, missing
+    assert missing <= {"/viz/scene/slots"} if name == "leader_alone" else not missing, missing
 
 
 def test_layout_has_one_entry_per_robot_in_its_colour() -> None:

@@ -54,7 +54,7 @@ def assert_scene(got: dict[str, list]) -> None:
 def test_fleet_up_serves_the_run_live(tmp_path: Path) -> None:
     port = free_port()
     proc = start("up", str(SCENARIOS / "diamond.toml"), "--out", str(tmp_path), "--clock", "realtime",
-                 "--duration", "6", "--no-plot", "--foxglove", f"127.0.0.1:{port}", out=tmp_path)
+                 "--duration", "10", "--no-plot", "--foxglove", f"127.0.0.1:{port}", out=tmp_path)
     try:
         got = receive_topics(f"ws://127.0.0.1:{port}", SCENE, timeout_s=40)
     finally:

@@ -135,7 +135,7 @@ def test_derived_channels_are_deterministic_and_foxglove_valid() -> None:
     assert runs[0] == runs[1]
     topics = {t for t, _ in runs[0]}
     assert {"/viz/scene/map", "/viz/tf", "/viz/scene/sonar", "/viz/path/r0", "/viz/formation_error/r3",
-            "/viz/scene/formation", "/viz/log"} <= topics
+            "/viz/scene/slots", "/viz/log"} <= topics
     assert "/viz/formation_error/r0" not in topics  # the leader keeps no slot
     tf = msgspec.json.decode(next(d for t, d in runs[0] if t == "/viz/tf"), type=fg.FrameTransforms)
     assert [x.child_frame_id for x in tf.transforms] == ["r0", "r1", "r2", "r3"]
@@ -150,7 +150,7 @@ def test_derived_channels_are_deterministic_and_foxglove_valid() -> None:
     sonar = [msgspec.json.decode(d, type=fg.SceneUpdate) for t, d in runs[0] if t == "/viz/scene/sonar"]
     cones = [tri for s in sonar for e in s.entities for tri in e.triangles]
     assert cones and all(len(tri.points) % 3 == 0 and tri.color.a > 0 for tri in cones)
-    ghosts = msgspec.json.decode(next(d for t, d in runs[0] if t == "/viz/scene/formation"), type=fg.SceneUpdate)
+    ghosts = msgspec.json.decode(next(d for t, d in runs[0] if t == "/viz/scene/slots"), type=fg.SceneUpdate)
     assert [(e.id, e.frame_id, len(e.cylinders)) for e in ghosts.entities] == [("formation", "r0", 3)]
     logs = [msgspec.json.decode(d, type=fg.Log) for t, d in runs[0] if t == "/viz/log"]
     assert logs[0].message.startswith("start") and logs[0].level == 2
