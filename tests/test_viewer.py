@@ -61,9 +61,9 @@ def test_3d_panel_shows_obstacles_robots_and_sonar(opened: dict[str, dict], name
     px = scene_pixels(Path(opened[name]["panel_png"]), n_robots)
     print(f"{name}: {json.dumps(px)}")
     assert all(px[f"robot{i}"] > 40 for i in range(n_robots)), px
-    if obstacles:
-        assert px["obstacles"] > 300, px
-        assert px["sonar"] > 300, px
+    if obstacles:  # open space (fig6) measures ~50 and ~200 here: labels' and trails' edges
+        assert px["obstacles"] > 150, px
+        assert px["sonar"] > 1000, px
 
 
 def test_live_run_shows_in_the_viewer(tmp_path: Path) -> None:
@@ -87,4 +87,4 @@ def test_live_run_shows_in_the_viewer(tmp_path: Path) -> None:
     px = scene_pixels(Path(result["panel_png"]), 4)
     print(f"live: {json.dumps(px)}")
     assert all(px[f"robot{i}"] > 40 for i in range(4)), px
-    assert px["obstacles"] > 300, px
+    assert px["obstacles"] > 150, px
