@@ -65,6 +65,19 @@ def _write_layout(out: Path, scn: Scenario, ns: str, recorded: bool) -> Path:
     return path
 
 
+def _observers(out: Path, endpoint: str, common: list[str], record: bool,
+               foxglove: str) -> dict[str, subprocess.Popen[bytes]]:
+    """The recorder (which also serves the live view) or, without recording, a ``fleet view``."""
+    live = ["--foxglove", foxglove] if foxglove else []
+    logs = out / "logs"
+    if record:
+        rec_args = ["record", "--out", str(out / "run.mcap"), "--connect", endpoint, "--nice", "10", *common, *live]
+        return {"recorder": _spawn("recorder", rec_args, logs)}
+    if foxglove:
+        return {"view": _spawn("view", ["view", "--connect", endpoint, "--until-end", *common, *live], logs)}
+    return {}
+
+
 def up(scn_path: str, scn: Scenario, out: Path, clock: str, seed: int, listen: str, connect: str,
        ns: str, record: bool, plot: bool, stop: StopFlag, extra_world: list[str] | None = None,
        foxglove: str = "") -> dict[str, object]:
@@ -87,14 +100,11 @@ def up(scn_path: str, scn: Scenario, out: Path, clock: str, seed: int, listen: s
     world_args += ["--connect", connect, "--mode", "peer"] if connect else ["--listen", endpoint]
     if record:
         world_args += ["--wait-for", "recorder"]
+    if foxglove:  # a live viewer needs its layout now; it is made again from the log at the end
+        _write_layout(out, scn, ns, recorded=False)
     t0 = time.monotonic()
     procs: dict[str, subprocess.Popen[bytes]] = {"world": _spawn("world", world_args, logs)}
-    live = ["--foxglove", foxglove] if foxglove else []
-    if record:
-        rec_args = ["record", "--out", str(out / "run.mcap"), "--connect", endpoint, "--nice", "10", *common, *live]
-        procs["recorder"] = _spawn("recorder", rec_args, logs)
-    elif foxglove:
-        procs["view"] = _spawn("view", ["view", "--connect", endpoint, "--until-end", *common, *live], logs)
+    procs.update(_observers(out, endpoint, common, record, foxglove))
     for r in scn.robots:
         procs[r.id] = _spawn(r.id, ["agent", "--id", r.id, "--connect", endpoint, *common], logs)
     try:
