@@ -58,16 +58,24 @@ class LiveSink:
 
     def __init__(self, ns: str, host: str = "127.0.0.1", port: int = 8765, name: str = "pioneer-fleet") -> None:
         import foxglove
+        from foxglove.websocket import ServerListener
 
         self._fox = foxglove
         self.ns = ns
         self.ctx = foxglove.Context()
         self._channels: dict[str, Any] = {}
         self._latched: dict[int, tuple[Any, bytes, int]] = {}
+        self._pending: set[int] = set()
         self._latch = {keys.map_key(ns), keys.formation_key(ns), MAP_TOPIC, SLOTS_TOPIC}
+        sink = self
+
+        class Listener(ServerListener):
+            def on_subscribe(self, client: Any, channel: Any) -> None:
+                sink.on_subscribe(client, channel)
+
         try:
             self.server = foxglove.start_server(name=name, host=host, port=port, context=self.ctx,
-                                                server_listener=self)
+                                                server_listener=Listener())
         except Exception as exc:  # the SDK raises its own error type for a port in use or a bad host
             raise FleetError(f"live view: cannot serve on {host}:{port}: {exc}") from None
         self.host, self.port = host, self.server.port
@@ -88,15 +96,30 @@ class LiveSink:
               sequence: int = -1) -> None:
         """Send one message (log time ``t_ns`` [ns]) to every subscribed client."""
         del sequence  # the protocol has none
+        if self._pending:
+            self._resend()
         ch = self._channels.get(topic) or self._channel(topic, schema_name, schema)
-        ch.log(data, log_time=t_ns)
         if topic in self._latch:
             self._latched[ch.id()] = (ch, data, t_ns)
+        ch.log(data, log_time=t_ns)
         self.count += 1
 
+    def _resend(self) -> None:
+        """Send again the latched messages of channels that got a subscriber since the last write."""
+        pending, self._pending = self._pending, set()
+        for cid in pending:
+            hit = self._latched.get(cid)
+            if hit is not None:
+                hit[0].log(hit[1], log_time=hit[2])
+
     def on_subscribe(self, client: Any, channel: Any) -> None:
-        """A client subscribed: give it the latest latched message of that channel (map, formation)."""
+        """A client subscribed: give it the latest latched message of that channel (map, formation).
+
+        Sent at once (from the server's thread) and again with the next write (from the writer's),
+        in case the subscription was not in force yet when this callback ran.
+        """
         del client
+        self._pending.add(channel.id)
         hit = self._latched.get(channel.id)
         if hit is not None:
             hit[0].log(hit[1], log_time=hit[2])

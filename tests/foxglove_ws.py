@@ -39,6 +39,20 @@ class _Subscriber:
         self.got: dict[str, list] = {t: [] for t in want}
         self.schemas: dict[str, str] = {}
         self.sub_topic: dict[int, str] = {}
+        self.asked: dict[int, float] = {}
+
+    def retry(self, quiet_s: float = 2.0) -> list[dict]:
+        """Subscriptions to send again: wanted channels still silent ``quiet_s`` after asking.
+
+        foxglove-sdk can answer "subscribe to unknown channel" to a subscription sent right after
+        the advertisement (seen once in a few runs); a client then asks again.
+        """
+        now = time.monotonic()
+        again = [cid for cid, topic in self.sub_topic.items()
+                 if not self.got[topic] and now - self.asked[cid] > quiet_s]
+        for cid in again:
+            self.asked[cid] = now
+        return [{"id": cid, "channelId": cid} for cid in again]
 
     def done(self) -> bool:
         return all(self.got[t] for t in self.want)
@@ -61,6 +75,7 @@ class _Subscriber:
             self.schemas[ch["topic"]] = ch.get("schemaName", "")
             if ch["topic"] in self.want and ch["topic"] not in self.sub_topic.values():
                 self.sub_topic[ch["id"]] = ch["topic"]
+                self.asked[ch["id"]] = time.monotonic()
                 subs.append({"id": ch["id"], "channelId": ch["id"]})
         return subs
 
@@ -75,6 +90,8 @@ def receive_topics(url: str, topics: Iterable[str], timeout_s: float = 60.0) -> 
     deadline = time.monotonic() + timeout_s
     with connect_retrying(url, timeout_s) as ws:
         while time.monotonic() < deadline and not sub.done():
+            if again := sub.retry():
+                ws.send(json.dumps({"op": "subscribe", "subscriptions": again}))
             try:
                 frame = ws.recv(timeout=0.5)
             except TimeoutError:
