@@ -87,6 +87,34 @@ def _recover_log(lc: Launch, rc: int | None) -> dict[str, object]:
     return {**info, "recovered_messages": s.messages, "damaged_chunks": s.bad_chunks, "damaged_file": str(broken)}
 
 
+def _write_layout(out: Path, scn: Scenario, ns: str, recorded: bool) -> Path:
+    """The Foxglove layout made for this run, beside run.mcap (from the log, else from the scenario)."""
+    from replay.layout import layout_for_log, layout_for_scenario
+
+    log_file = out / "run.mcap"
+    try:
+        layout = layout_for_log(log_file) if recorded and log_file.exists() else layout_for_scenario(scn, ns)
+    except FleetError as exc:
+        log.warning("layout from the log failed (%s); made from the scenario instead", exc)
+        layout = layout_for_scenario(scn, ns)
+    path = out / "layout.json"
+    path.write_text(json.dumps(layout, indent=1) + "\n")
+    return path
+
+
+def _observers(lc: Launch, endpoint: str) -> dict[str, subprocess.Popen[bytes]]:
+    """The recorder (which also serves the live view) or, without recording, a ``fleet view``."""
+    live = ["--foxglove", lc.foxglove] if lc.foxglove else []
+    logs, common = lc.out / "logs", ["--ns", lc.ns]
+    if lc.record:
+        rec_args = ["record", "--out", str(lc.out / "run.mcap"), "--connect", endpoint, "--nice", "10", "--force",
+                    *common, *live]
+        return {"recorder": _spawn("recorder", rec_args, logs)}
+    if lc.foxglove:
+        return {"view": _spawn("view", ["view", "--connect", endpoint, "--until-end", *common, *live], logs)}
+    return {}
+
+
 def error_line(log_file: Path) -> str:
     """The line a process's log blames: its last ``fleet: error:`` line, else its last line."""
     try:
@@ -115,6 +143,9 @@ class Launch:
     extra_world: list[str] = field(default_factory=list)
     monitor: bool = True
     agent_args: dict[str, list[str]] = field(default_factory=dict)
+    foxglove: str = ""
+    """HOST:PORT: serve the run live over the Foxglove WebSocket protocol (from the recorder, or a
+    ``fleet view`` process without recording)."""
 
 
 def _world_args(lc: Launch, endpoint: str) -> list[str]:
@@ -190,22 +221,25 @@ def _announce(scn: Scenario, endpoint: str, lc: Launch) -> None:
 def up(scn: Scenario, lc: Launch, stop: StopFlag) -> dict[str, object]:
     """Run a whole fleet; returns the summary that is also written to ``lc.out/summary.json``.
 
+    ``lc.foxglove`` (``HOST:PORT``) serves the run live over the Foxglove WebSocket protocol: from
+    the recorder (which derives the ``/viz`` channels anyway), or from a ``fleet view`` process
+    without recording.
+
     Raises:
         FleetError: a process failed to start or the world failed.
     """
     logs = lc.out / "logs"
     logs.mkdir(parents=True, exist_ok=True)
     endpoint = lc.connect or lc.listen or f"tcp/127.0.0.1:{free_port()}"
+    if lc.foxglove:  # a live viewer needs its layout now; it is made again from the log at the end
+        _write_layout(lc.out, scn, lc.ns, recorded=False)
     t0 = time.monotonic()
     procs: dict[str, subprocess.Popen[bytes]] = {"world": _spawn("world", _world_args(lc, endpoint), logs)}
     mon = None
     try:
         if _wait_listening(procs["world"], lc, stop):
             _announce(scn, endpoint, lc)
-            if lc.record:
-                rec = ["record", "--out", str(lc.out / "run.mcap"), "--connect", endpoint, "--nice", "10",
-                       "--ns", lc.ns, "--force"]
-                procs["recorder"] = _spawn("recorder", rec, logs)
+            procs.update(_observers(lc, endpoint))
             for r in scn.robots:
                 procs[r.id] = _spawn(r.id, ["agent", "--id", r.id, "--connect", endpoint, "--ns", lc.ns,
                                             *lc.agent_args.get(r.id, [])], logs)
@@ -247,6 +281,7 @@ def _finish(scn: Scenario, lc: Launch, procs: dict[str, subprocess.Popen[bytes]]
     rec = procs.get("recorder")
     if rec is not None:
         summary["recording"] = {"complete": True} if rec.returncode == 0 else _recover_log(lc, rec.returncode)
+    summary["layout"] = str(_write_layout(lc.out, scn, lc.ns, "recorder" in procs))
     if lc.plot and "recorder" in procs and (lc.out / "run.mcap").exists():
         from replay.plot import plot_run  # matplotlib only loads when a plot is asked for
 

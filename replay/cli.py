@@ -1,4 +1,4 @@
-"""``fleet replay ...``: info, cat, filter, check, resim, play, recover, validate and plot of recorded logs."""
+"""``fleet replay ...``: info, cat, filter, check, resim, play, recover, validate, layout and plot of logs."""
 
 from __future__ import annotations
 
@@ -105,7 +105,8 @@ def cmd_resim(a: argparse.Namespace) -> int:
 
 
 def cmd_play(a: argparse.Namespace) -> int:
-    """Republish the log on Zenoh with its timing scaled; a progress line on a terminal, a final line."""
+    """Republish the log on Zenoh (and to Foxglove with --foxglove) with its timing scaled; a progress
+    line on a terminal, a final line."""
     import time
 
     from fleet.bus import DEFAULT_ENDPOINT, BusOptions, StopFlag
@@ -129,11 +130,16 @@ def cmd_play(a: argparse.Namespace) -> int:
     else:
         bus = BusOptions(mode="router", listen=(a.listen or DEFAULT_ENDPOINT,), connect=(), ns=ns,
                          config_file=a.zenoh_config)
+    from replay.canonical import log_epoch_ns
+
+    epoch = log_epoch_ns(read_metadata(a.log))  # progress in sim time: log time less the log's epoch
     st = summary.statistics
-    t0, t1 = (st.message_start_time, st.message_end_time) if st else (0, 0)
+    t0, t1 = (st.message_start_time - epoch, st.message_end_time - epoch) if st else (0, 0)
     bar = LineProgress("play", t0 + round(a.start_offset * 1e9), t1)
     opts = PlayOptions(rate=a.rate, topics=tuple(a.topics), exclude=tuple(a.exclude), loop=a.loop,
-                       wait_for=tuple(a.wait_for), start_offset_s=a.start_offset, progress=bar.update)
+                       wait_for=tuple(a.wait_for), start_offset_s=a.start_offset,
+                       progress=lambda t_ns: bar.update(t_ns - epoch),
+                       foxglove=a.foxglove)
     wall = time.monotonic()
     try:
         n = play(a.log, bus, opts, StopFlag())
@@ -214,6 +220,16 @@ def cmd_validate(a: argparse.Namespace) -> int:
     return 1 if unreadable else (EXIT_FAILED if bad else 0)
 
 
+def cmd_layout(a: argparse.Namespace) -> int:
+    """Write a Foxglove layout made for the log: its robots, namespace and extent."""
+    from replay.layout import layout_for_log
+
+    out = Path(a.output or Path(a.log).with_name("layout.json"))
+    out.write_text(json.dumps(layout_for_log(a.log), indent=1) + "\n")
+    print(f"wrote {out} (in Foxglove: Layouts > Import from file)")
+    return 0
+
+
 def cmd_plot(a: argparse.Namespace) -> int:
     """Draw the run figure (PNG, SVG or PDF from the extension) and/or an animated GIF of a log."""
     if a.dpi <= 0 or a.every <= 0:
@@ -271,6 +287,8 @@ def _add_replays(rsub: argparse._SubParsersAction) -> None:  # type: ignore[type
     p.add_argument("--wait-for", action="append", default=[], metavar="ROLE", help="first wait for this process: "
                    "recorder, or ROLE/NAME such as agent/r1 (repeatable)")
     p.add_argument("--zenoh-config", default="", metavar="FILE", help="zenoh JSON5 config file")
+    p.add_argument("--foxglove", nargs="?", const="127.0.0.1:8765", default="", metavar="HOST:PORT",
+                   help="also serve every channel, /viz included, to Foxglove over WebSocket (default 127.0.0.1:8765)")
     p.set_defaults(func=cmd_play)
 
 
@@ -320,6 +338,10 @@ def add_replay_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[
                          "(each is reported; exit 3 if any fails)")
     va.add_argument("logs", nargs="+", metavar="LOG", help="MCAP logs")
     va.set_defaults(func=cmd_validate)
+    la = rsub.add_parser("layout", help="write a Foxglove layout made for a log (its robots, namespace, extent)")
+    la.add_argument("log", help="MCAP log")
+    la.add_argument("-o", "--output", default="", metavar="FILE", help="layout JSON (default: layout.json beside LOG)")
+    la.set_defaults(func=cmd_layout)
     pl = rsub.add_parser("plot", help="draw a log's trajectories, roles, switches and events (PNG, SVG, PDF), "
                          "or animate them (GIF)")
     pl.add_argument("log", help="MCAP log")

@@ -39,13 +39,28 @@ def select_topics(available: Sequence[str], globs: Sequence[str], exclude: Seque
     return chosen
 
 
-def window_ns(start_s: float | None, end_s: float | None) -> tuple[int | None, int | None]:
-    """``--start``/``--end`` [s of log time] as [ns]; raises FleetError when end comes before start."""
+def window_ns(start_s: float | None, end_s: float | None, epoch_ns: int = 0) -> tuple[int | None, int | None]:
+    """``--start``/``--end`` [s of sim time] as log times [ns] (the log's epoch plus sim time);
+    raises FleetError when end comes before start."""
     if start_s is not None and end_s is not None and end_s < start_s:
         raise FleetError(f"--end {end_s} comes before --start {start_s}")
-    lo = None if start_s is None else round(start_s * NS_PER_S)
-    hi = None if end_s is None else round(end_s * NS_PER_S)
+    lo = None if start_s is None else epoch_ns + round(start_s * NS_PER_S)
+    hi = None if end_s is None else epoch_ns + round(end_s * NS_PER_S)
     return lo, hi
+
+
+def _epoch(log: str | Path) -> int:
+    """The log's epoch [ns]: log time = epoch + sim time (0 for logs from before real dates)."""
+    from replay.canonical import log_epoch_ns
+
+    return log_epoch_ns(read_metadata(log))
+
+
+def _iso(epoch_ns: int) -> str:
+    """An epoch [ns] as an ISO 8601 UTC date."""
+    import datetime
+
+    return datetime.datetime.fromtimestamp(epoch_ns / NS_PER_S, tz=datetime.UTC).isoformat(timespec="milliseconds")
 
 
 def _topics(summary: Summary) -> list[str]:
@@ -89,8 +104,11 @@ def log_info(log: str | Path) -> dict[str, Any]:
     run = meta.get("run", {})
     st = summary.statistics
     counts = dict(st.channel_message_counts) if st else {}
-    start_ns = st.message_start_time if st and st.message_count else 0
-    end_ns = st.message_end_time if st and st.message_count else 0
+    from replay.canonical import log_epoch_ns
+
+    epoch = log_epoch_ns(meta)
+    start_ns = st.message_start_time - epoch if st and st.message_count else 0
+    end_ns = st.message_end_time - epoch if st and st.message_count else 0
     dur = (end_ns - start_ns) / NS_PER_S
     channels = []
     for cid, ch in sorted(summary.channels.items(), key=lambda kv: kv[1].topic):
@@ -107,6 +125,7 @@ def log_info(log: str | Path) -> dict[str, Any]:
         "scenario": run.get("scenario_name", ""), "seed": run.get("seed", ""), "clock": run.get("clock", ""),
         "namespace": run.get("ns", ""), "messages": st.message_count if st else 0,
         "chunks": len(summary.chunk_indexes), "start_s": start_ns / NS_PER_S, "end_s": end_ns / NS_PER_S,
+        "epoch_ns": epoch,
         "duration_s": dur, "outcome": _outcome(events), "events": kinds,
         "switches": [{"t_s": ev.get("t_ns", 0) / NS_PER_S, "formation": ev.get("detail", "")}
                      for ev in events if ev.get("kind") == "formation"],
@@ -146,7 +165,8 @@ def info_lines(info: dict[str, Any]) -> list[str]:
         f"   namespace: {info['namespace'] or '?'}",
         f"messages:  {info['messages']}   duration: {info['duration_s']:.1f} s sim   "
         f"channels: {len(info['channels'])}   chunks: {info['chunks']}",
-        f"time:      {info['start_s']:.3f} s .. {info['end_s']:.3f} s (log time = sim time)",
+        f"time:      {info['start_s']:.3f} s .. {info['end_s']:.3f} s sim"
+        + (f" (log time = {_iso(info['epoch_ns'])} + sim time)" if info["epoch_ns"] else " (log time = sim time)"),
         f"outcome:   {outcome_line(info['outcome'], info['end_s'])}",
     ]
     if info["events"]:
@@ -176,7 +196,8 @@ def cat(log: str | Path, out: IO[bytes], globs: Sequence[str] = (), start_s: flo
     import base64
 
     summary = read_summary(log)
-    lo, hi = window_ns(start_s, end_s)
+    epoch = _epoch(log)
+    lo, hi = window_ns(start_s, end_s, epoch)
     topics = select_topics(_topics(summary), globs)
     json_topics = {ch.topic for ch in summary.channels.values() if ch.message_encoding == "json"}
     heads = {t: b'{"topic":' + msgspec.json.encode(t) + b',"log_time_ns":' for t in topics}
@@ -193,7 +214,7 @@ def cat(log: str | Path, out: IO[bytes], globs: Sequence[str] = (), start_s: flo
         else:
             tail = b',"message_base64":"' + base64.b64encode(body) + b'"}\n'
         out.write(heads[m.topic] + str(m.log_time_ns).encode() + b',"sim_s":'
-                  + repr(m.log_time_ns / NS_PER_S).encode() + tail)
+                  + repr((m.log_time_ns - epoch) / NS_PER_S).encode() + tail)
         n += 1
     return n
 
@@ -211,7 +232,7 @@ def filter_log(log: str | Path, output: str | Path, globs: Sequence[str] = (), e
     if out.resolve() == src.resolve():
         raise FleetError("filter: -o must name a new file, not the log itself")
     summary = read_summary(src)
-    lo, hi = window_ns(start_s, end_s)
+    lo, hi = window_ns(start_s, end_s, _epoch(src))
     topics = select_topics(_topics(summary), globs, exclude)
     meta = read_metadata(src)
     tmp = out.with_name(out.name + ".tmp")
@@ -232,7 +253,9 @@ def filter_log(log: str | Path, output: str | Path, globs: Sequence[str] = (), e
         if w.count == 0:
             tmp.unlink()
             st = summary.statistics
-            span = f" (the log spans {st.message_start_time / NS_PER_S:.1f} .. {st.message_end_time / NS_PER_S:.1f} s)"
+            e = _epoch(src)
+            span = f" (the log spans {(st.message_start_time - e) / NS_PER_S:.1f} .. " \
+                   f"{(st.message_end_time - e) / NS_PER_S:.1f} s)"
             window = f"{'start' if start_s is None else f'{start_s} s'} .. {'end' if end_s is None else f'{end_s} s'}"
             raise FleetError(f"filter: no message of {src} is left in {window}" + (span if st else ""))
         tmp.replace(out)

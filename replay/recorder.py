@@ -21,10 +21,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from fleet.bus import BusOptions, Inbox, StopFlag, fetch, open_session
-from replay.canonical import TickBuffer, TickWriter
+from replay.canonical import TIME_METADATA, TickBuffer, TickWriter, lockstep_time, time_metadata
 from replay.mcapio import LogWriter, copy_canonical
 from schemas import keys
-from schemas.messages import Event
+from schemas.messages import Event, Stamped
 
 log = logging.getLogger("fleet.record")
 END_GRACE_S = 0.5
@@ -60,9 +60,11 @@ def run_info(session, ns: str, timeout_s: float) -> dict[str, str]:
 class _Live:
     """The recording in progress: buffer, canonical writer and the wall-clock flush."""
 
-    def __init__(self, writer: LogWriter, flush_s: float) -> None:
+    def __init__(self, writer: LogWriter, flush_s: float, view=None) -> None:
+        from replay.live import Tee
+
         self.writer = writer
-        self.ticks = TickWriter(writer)
+        self.ticks = TickWriter(Tee(writer, view) if view is not None else writer)
         self.buf = TickBuffer()
         self.flush_s = flush_s
         self.last_flush = time.monotonic()
@@ -82,6 +84,26 @@ class _Live:
             self.last_flush = time.monotonic()
 
 
+def run_epoch(info: dict[str, str], first: Stamped, wall_ns: int) -> tuple[int, dict[str, str]]:
+    """The log's epoch and ``time`` metadata: fixed for lockstep, the wall-clock start for realtime.
+
+    A realtime run's epoch is ``wall_ns`` (when its first message ``first`` arrived) less that
+    message's sim time, rounded to the millisecond.
+    """
+    if info.get("clock") != "realtime":
+        return lockstep_time()
+    epoch = (wall_ns - max(first.t_ns, 0)) // 1_000_000 * 1_000_000
+    return epoch, time_metadata(epoch, "realtime: wall-clock start of the run + sim time")
+
+
+def _start(live: _Live, info: dict[str, str], first: Stamped) -> None:
+    """On the first message: the run description and the log's dates go first into the file."""
+    live.writer.metadata("run", info)
+    epoch, meta = run_epoch(info, first, time.time_ns())
+    live.writer.metadata(TIME_METADATA, meta)
+    live.ticks.set_epoch(epoch)
+
+
 def _receive(session, bus: BusOptions, live: _Live, stop: StopFlag) -> int:
     """Record until the world's end event (plus a short grace) or a stop signal; returns bad messages."""
     ns = bus.ns
@@ -94,8 +116,7 @@ def _receive(session, bus: BusOptions, live: _Live, stop: StopFlag) -> int:
             batch = [item, *inbox.drain()] if item is not None else []
             for key, msg, data in batch:
                 if live.raw == 0:
-                    info = run_info(session, ns, 2.0) or {"unavailable": "world did not answer"}
-                    live.writer.metadata("run", info)
+                    _start(live, run_info(session, ns, 2.0) or {"unavailable": "world did not answer"}, msg)
                 live.take(key, msg, data)
                 if isinstance(msg, Event) and msg.kind == "end":
                     live.end = time.monotonic()
@@ -107,12 +128,15 @@ def _receive(session, bus: BusOptions, live: _Live, stop: StopFlag) -> int:
     return inbox.bad
 
 
-def record(out: Path, bus: BusOptions, stop: StopFlag, flush_s: float = 0.5) -> RecordStats:
-    """Record the fleet of ``bus.ns`` into ``out``; on a clean stop rewrite it canonically."""
+def record(out: Path, bus: BusOptions, stop: StopFlag, flush_s: float = 0.5, view=None) -> RecordStats:
+    """Record the fleet of ``bus.ns`` into ``out``; on a clean stop rewrite it canonically.
+
+    ``view`` (a ``replay.live.LiveSink``) also gets every message written, as it is written.
+    """
     out.parent.mkdir(parents=True, exist_ok=True)
     t0 = time.monotonic()
     with open(out, "wb") as f, open_session(bus) as session:
-        live = _Live(LogWriter(f, bus.ns), flush_s)
+        live = _Live(LogWriter(f, bus.ns), flush_s, view)
         bad = _receive(session, bus, live, stop)
         live.write(everything=True)
         if bad:
@@ -128,9 +152,22 @@ def record(out: Path, bus: BusOptions, stop: StopFlag, flush_s: float = 0.5) -> 
                        finish_s=time.monotonic() - t1)
 
 
-def run_recorder(out: Path, bus: BusOptions, stop: StopFlag, flush_s: float = 0.5) -> int:
-    """Record until the run ends or a stop signal; returns the number of messages written."""
-    stats = record(out, bus, stop, flush_s)
+def run_recorder(out: Path, bus: BusOptions, stop: StopFlag, flush_s: float = 0.5, foxglove: str = "") -> int:
+    """Record until the run ends or a stop signal; returns the number of messages written.
+
+    ``foxglove`` (``HOST:PORT``): also serve every message live over the Foxglove WebSocket protocol.
+    """
+    view = None
+    if foxglove:
+        from replay.live import LiveSink, describe, parse_address
+
+        view = LiveSink(bus.ns, *parse_address(foxglove))
+        print(describe(view.url()), flush=True)
+    try:
+        stats = record(out, bus, stop, flush_s, view)
+    finally:
+        if view is not None:
+            view.close()
     log.info("recorded %d fleet messages (%d with derived channels), %d bad dropped, %.2f s + %.2f s rewrite",
              stats.raw, stats.written, stats.bad, stats.receive_s, stats.finish_s)
     return stats.written

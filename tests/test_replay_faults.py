@@ -26,13 +26,16 @@ def test_the_failover_golden_holds_a_succession_that_resim_and_check_reproduce()
 def _cut_with_stranger(src: Path, out: Path, cut_ns: int) -> None:
     """``src`` cut at ``cut_ns`` (as a world crash leaves it: no end event), with three commands of
     a robot r9 that its scenario does not have."""
+    from replay.canonical import log_epoch_ns
+
+    epoch = log_epoch_ns(read_metadata(src))
     with open(out, "wb") as f:
         w = LogWriter(f, "fleet/default")
         for name, md in read_metadata(src).items():
             w.metadata(name, md)
         n = 0
         for m in read_log(src):
-            if m.log_time_ns > cut_ns or not m.topic.startswith("fleet/"):
+            if m.log_time_ns - epoch > cut_ns or not m.topic.startswith("fleet/"):
                 continue
             w.write(m.topic, m.log_time_ns, m.data, m.schema_name, m.schema, m.sequence)
             if m.topic.endswith("/r1/cmd") and n < 3:

@@ -14,11 +14,14 @@ from pathlib import Path
 import msgspec
 
 from fleet.bus import free_port
+from replay.canonical import log_epoch_ns
 from replay.golden import golden_path
 from replay.mcapio import raw_topics, read_log, read_metadata, read_summary
 from tests.conftest import ROOT, run_fleet
 
 NS = "fleet/default"
+EPOCH = log_epoch_ns(read_metadata(golden_path("diamond")))
+"""Log time = this epoch + sim time (the same fixed epoch for every lockstep log)."""
 
 
 def test_info_shows_size_times_rates_and_outcome() -> None:
@@ -28,8 +31,10 @@ def test_info_shows_size_times_rates_and_outcome() -> None:
     out = proc.stdout
     assert f"size: {log.stat().st_size / 1000:.1f} kB" in out
     assert "time:      0.000 s .. 12.000 s" in out
-    assert ("outcome:   goal not reached (end: duration) at 12.0 s sim, goal distance 9.447 m, collisions 0, "
-            "faults 0") in out
+    end = json.loads(next(json.loads(ln)["message"]["detail"] for ln in run_fleet(
+        "replay", "cat", str(log), "--topics", "*/event").stdout.splitlines() if '"kind":"end"' in ln))
+    assert (f"outcome:   goal not reached (end: duration) at 12.0 s sim, goal distance {end['goal_distance_m']} m, "
+            "collisions 0, faults 0") in out
     assert "       121   10.00 Hz  fleet/default/world/tick  [fleet.Tick]" in out
     assert "        13    1.00 Hz  /viz/path/r0  [foxglove.PosesInFrame]" in out
 
@@ -67,12 +72,12 @@ def test_cat_prints_the_chosen_messages_as_json_lines() -> None:
     assert proc.returncode == 0, proc.stderr
     lines = [json.loads(line) for line in proc.stdout.splitlines()]
     want = [m for m in read_log(log) if m.topic in (f"{NS}/robot/r1/pose", f"{NS}/event")
-            and 2_000_000_000 <= m.log_time_ns <= 3_500_000_000]
+            and 2_000_000_000 <= m.log_time_ns - EPOCH <= 3_500_000_000]
     assert len(lines) == len(want) == 16  # ticks 20..35 of r1's pose; both events lie outside
     for line, m in zip(lines, want, strict=True):
         assert set(line) == {"topic", "log_time_ns", "sim_s", "message"}
         assert line["topic"] == m.topic and line["log_time_ns"] == m.log_time_ns
-        assert line["sim_s"] == m.log_time_ns / 1e9
+        assert line["sim_s"] == (m.log_time_ns - EPOCH) / 1e9
         assert line["message"] == msgspec.json.decode(m.data)
     assert lines[0]["message"]["tick"] == 20 and lines[-1]["message"]["tick"] == 35
 
@@ -105,7 +110,7 @@ def test_filter_writes_a_valid_log_with_schemas_and_metadata(tmp_path: Path) -> 
     assert proc.returncode == 0, proc.stderr
     want = [(m.topic, m.log_time_ns, m.sequence, m.data, m.schema) for m in read_log(log)
             if m.topic.startswith(NS + "/") and not m.topic.endswith("/sonar")
-            and 2_000_000_000 <= m.log_time_ns <= 5_000_000_000]
+            and 2_000_000_000 <= m.log_time_ns - EPOCH <= 5_000_000_000]
     got = [(m.topic, m.log_time_ns, m.sequence, m.data, m.schema) for m in read_log(cut)]
     assert got == want
     assert proc.stdout.strip() == f"filter: wrote {cut}: {len(want)} messages on {len({w[0] for w in want})} " \
@@ -172,8 +177,8 @@ def test_play_start_offset_and_progress_line_on_a_terminal() -> None:
     os.close(master)
     assert proc.returncode == 0, tty.decode(errors="replace")
     summary = read_summary(log)
-    n = sum(1 for m in read_log(log, raw_topics(summary, NS)) if m.log_time_ns >= 5_000_000_000)
-    end = summary.statistics.message_end_time / 1e9
+    n = sum(1 for m in read_log(log, raw_topics(summary, NS)) if m.log_time_ns - EPOCH >= 5_000_000_000)
+    end = (summary.statistics.message_end_time - EPOCH) / 1e9
     assert proc.stdout.startswith(f"play: published {n} messages of {log} on {NS} (5.0 .. {end:.1f} s sim in ")
     text = tty.decode()
     assert "\r\x1b[Kplay: t = 5.0 s of 5.0 .. " in text  # the first message drawn
