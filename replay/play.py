@@ -11,7 +11,6 @@ with the same pacing (``replay.live``), so a recording can be watched as if live
 
 from __future__ import annotations
 
-import fnmatch
 import json
 import time
 from collections.abc import Callable, Sequence
@@ -19,6 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from fleet.bus import BusOptions, Presence, Publishers, Server, StopFlag, open_session
+from replay.inspect import select_topics
 from replay.mcapio import Logged, raw_topics, read_log, read_metadata, read_summary
 from replay.mcapio import log_ns as ns_of
 from replay.spec import load_spec
@@ -45,21 +45,6 @@ class PlayOptions:
     progress: Callable[[int], None] | None = None
     """Called with the log time [ns] of every message published (a progress line)."""
     foxglove: str = ""
-
-
-def select_topics(available: Sequence[str], globs: Sequence[str], exclude: Sequence[str] = ()) -> list[str]:
-    """The topics matching any glob (all when none is given) and no ``exclude`` glob, in log order.
-
-    Raises:
-        FleetError: no topic is left.
-    """
-    chosen = [t for t in available if (not globs or any(fnmatch.fnmatchcase(t, g) for g in globs))
-              and not any(fnmatch.fnmatchcase(t, g) for g in exclude)]
-    if not chosen:
-        example = f"; its topics are e.g. {available[0]}" if available else "; it has no fleet topics"
-        raise FleetError(f"no topic of the log is left by --topics {' '.join(globs) or '*'} "
-                         f"--exclude {' '.join(exclude) or '(none)'}{example}")
-    return chosen
 
 
 class _World:

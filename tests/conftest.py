@@ -29,6 +29,20 @@ def wait_listening(endpoint: str, timeout_s: float = 60.0) -> None:
             time.sleep(0.05)
 
 
+def popen_fleet(*args: str, cwd: Path = ROOT) -> subprocess.Popen[str]:
+    """Start ``python -m fleet ARGS`` as a real process, its output piped (read it with communicate)."""
+    return subprocess.Popen([sys.executable, "-m", "fleet", *args], cwd=cwd, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+
+
+def wait_for_file(path: Path, timeout_s: float) -> None:
+    """Block until ``path`` exists (a process wrote it); fail the test after ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    while not path.exists():
+        assert time.monotonic() < deadline, f"{path} never appeared"
+        time.sleep(0.05)
+
+
 def run_fleet(*args: str, timeout: float = 300.0, cwd: Path = ROOT) -> subprocess.CompletedProcess[str]:
     """Run ``python -m fleet ARGS`` as a real process and capture its output."""
     return subprocess.run([sys.executable, "-m", "fleet", *args], cwd=cwd, capture_output=True, text=True,

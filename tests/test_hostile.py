@@ -22,7 +22,7 @@ from schemas import keys
 from schemas.codec import decode_as, encode
 from schemas.keys import DEFAULT_NS as NS
 from schemas.messages import Command, Formation, Pose, SonarScan, Tick
-from tests.conftest import ROOT, SCENARIOS, run_fleet, wait_listening
+from tests.conftest import ROOT, SCENARIOS, popen_fleet, run_fleet, wait_listening
 
 LINE = SCENARIOS / "two_robot_line.toml"
 
@@ -124,17 +124,12 @@ def test_forged_messages_move_no_robot_and_stop_no_process(tmp_path: Path) -> No
     assert sent == 200
 
 
-def _popen(*args: str) -> subprocess.Popen[str]:
-    return subprocess.Popen([sys.executable, "-m", "fleet", *args], cwd=ROOT, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
-
-
 def test_realtime_watchdog_cannot_be_fooled_by_a_far_future_command(tmp_path: Path) -> None:
     ep = f"tcp/127.0.0.1:{free_port()}"
-    world = _popen("world", str(_far_goal(tmp_path, 14)), "--listen", ep, "--clock", "realtime",
+    world = popen_fleet("world", str(_far_goal(tmp_path, 14)), "--listen", ep, "--clock", "realtime",
                    "--summary", str(tmp_path / "w.json"))
     wait_listening(ep)
-    agents = {r: _popen("agent", "--id", r, "--connect", ep) for r in ("r0", "r1")}
+    agents = {r: popen_fleet("agent", "--id", r, "--connect", ep) for r in ("r0", "r1")}
     poses: list[Pose] = []
     try:
         with zenoh.open(make_config(BusOptions(mode="client", connect=(ep,)))) as session:
@@ -164,10 +159,10 @@ def test_realtime_watchdog_cannot_be_fooled_by_a_far_future_command(tmp_path: Pa
 
 def test_agents_stop_when_the_world_is_killed(tmp_path: Path) -> None:
     ep = f"tcp/127.0.0.1:{free_port()}"
-    world = _popen("world", str(_far_goal(tmp_path, 60)), "--listen", ep, "--clock", "realtime",
+    world = popen_fleet("world", str(_far_goal(tmp_path, 60)), "--listen", ep, "--clock", "realtime",
                    "--summary", str(tmp_path / "w.json"))
     wait_listening(ep)
-    agents = [_popen("agent", "--id", r, "--connect", ep) for r in ("r0", "r1")]
+    agents = [popen_fleet("agent", "--id", r, "--connect", ep) for r in ("r0", "r1")]
     try:
         time.sleep(4.0)
         world.send_signal(signal.SIGKILL)
@@ -186,7 +181,7 @@ def test_agents_stop_when_the_world_is_killed(tmp_path: Path) -> None:
 
 def test_a_killed_recorder_does_not_abort_the_run(tmp_path: Path) -> None:
     out = tmp_path / "run"
-    up = _popen("up", str(SCENARIOS / "diamond.toml"), "--out", str(out), "--no-plot", "--clock", "realtime",
+    up = popen_fleet("up", str(SCENARIOS / "diamond.toml"), "--out", str(out), "--no-plot", "--clock", "realtime",
                 "--duration", "8")
     log = out / "run.mcap"
     deadline = time.monotonic() + 60

@@ -14,30 +14,20 @@ import time
 from pathlib import Path
 
 from fleet.bus import free_port
-from tests.conftest import ROOT, SCENARIOS, run_fleet
+from tests.conftest import ROOT, SCENARIOS, popen_fleet, run_fleet, wait_for_file
 
 DIAMOND = str(SCENARIOS / "diamond.toml")
 LINE = str(SCENARIOS / "two_robot_line.toml")
 
 
-def _popen(*args: str, cwd: Path = ROOT) -> subprocess.Popen[str]:
-    return subprocess.Popen([sys.executable, "-m", "fleet", *args], cwd=cwd, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
-
-
-def _wait_for(path: Path, timeout_s: float) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not path.exists():
-        assert time.monotonic() < deadline, f"{path} never appeared"
-        time.sleep(0.05)
 
 
 def test_steer_a_running_fleet_and_see_its_warnings(tmp_path: Path) -> None:
     out = tmp_path / "run"
-    up = _popen("up", DIAMOND, "--out", str(out), "--clock", "realtime", "--duration", "60", "--no-plot")
+    up = popen_fleet("up", DIAMOND, "--out", str(out), "--clock", "realtime", "--duration", "60", "--no-plot")
     try:
-        _wait_for(out / "run.json", 30)
-        _wait_for(out / "logs" / "r3.log", 10)
+        wait_for_file(out / "run.json", 30)
+        wait_for_file(out / "logs" / "r3.log", 10)
         time.sleep(2.0)  # the agents are up and the world ticks
         ok = run_fleet("formation", "set", "triangle", "--out", str(out))
         assert ok.returncode == 0, ok.stderr
@@ -153,8 +143,8 @@ def test_bad_values_version_and_usage() -> None:
 
 
 def test_ctrl_c_during_start_up_is_130(tmp_path: Path) -> None:
-    proc = _popen("up", DIAMOND, "--out", str(tmp_path / "r"), "--no-plot")
-    _wait_for(tmp_path / "r" / "logs" / "world.log", 20)
+    proc = popen_fleet("up", DIAMOND, "--out", str(tmp_path / "r"), "--no-plot")
+    wait_for_file(tmp_path / "r" / "logs" / "world.log", 20)
     proc.send_signal(signal.SIGINT)  # the world is still importing or waiting for its agents
     _out, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err
@@ -163,7 +153,7 @@ def test_ctrl_c_during_start_up_is_130(tmp_path: Path) -> None:
 
 def test_unknown_agent_is_refused_at_once_and_a_missing_world_is_named(tmp_path: Path) -> None:
     ep = f"tcp/127.0.0.1:{free_port()}"
-    world = _popen("world", LINE, "--listen", ep, "--summary", str(tmp_path / "w.json"), "--startup-timeout", "30")
+    world = popen_fleet("world", LINE, "--listen", ep, "--summary", str(tmp_path / "w.json"), "--startup-timeout", "30")
     try:
         t0 = time.monotonic()
         proc = run_fleet("agent", "--id", "r9", "--connect", ep)

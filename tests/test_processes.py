@@ -6,7 +6,6 @@ import json
 import os
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -16,7 +15,7 @@ import zenoh
 from fleet.bus import BusOptions, free_port, make_config
 from schemas import keys
 from schemas.keys import DEFAULT_NS as NS
-from tests.conftest import ROOT, SCENARIOS, run_fleet, wait_listening
+from tests.conftest import SCENARIOS, popen_fleet, run_fleet, wait_for_file, wait_listening
 
 
 def _alive(pid: int) -> bool:
@@ -29,16 +28,6 @@ def _alive(pid: int) -> bool:
     return stat.exists() and stat.read_text().split()[2] != "Z"
 
 
-def _popen(*args: str) -> subprocess.Popen[str]:
-    return subprocess.Popen([sys.executable, "-m", "fleet", *args], cwd=ROOT, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
-
-
-def _wait_for(path: Path, timeout_s: float) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not path.exists():
-        assert time.monotonic() < deadline, f"{path} never appeared"
-        time.sleep(0.05)
 
 
 def _wait_for_text(_tmp: Path, _world: subprocess.Popen[str], text: str, agent: subprocess.Popen[str]) -> None:
@@ -53,8 +42,9 @@ def _wait_for_text(_tmp: Path, _world: subprocess.Popen[str], text: str, agent: 
 
 
 def test_ctrl_c_stops_every_process(tmp_path: Path) -> None:
-    proc = _popen("up", str(SCENARIOS / "diamond.toml"), "--out", str(tmp_path), "--no-plot", "--clock", "realtime")
-    _wait_for(tmp_path / "logs" / "r3.log", 30)
+    proc = popen_fleet("up", str(SCENARIOS / "diamond.toml"), "--out", str(tmp_path), "--no-plot",
+                       "--clock", "realtime")
+    wait_for_file(tmp_path / "logs" / "r3.log", 30)
     time.sleep(3.0)  # let the run get going
     proc.send_signal(signal.SIGINT)
     _out, err = proc.communicate(timeout=60)
@@ -68,10 +58,10 @@ def test_ctrl_c_stops_every_process(tmp_path: Path) -> None:
 
 def test_killed_agent_is_a_fault_and_the_run_goes_on(tmp_path: Path) -> None:
     ep = f"tcp/127.0.0.1:{free_port()}"
-    world = _popen("world", str(SCENARIOS / "two_robot_line.toml"), "--listen", ep, "--summary",
+    world = popen_fleet("world", str(SCENARIOS / "two_robot_line.toml"), "--listen", ep, "--summary",
                    str(tmp_path / "w.json"), "--duration", "8", "--clock", "realtime")
     wait_listening(ep)
-    agents = {r: _popen("agent", "--id", r, "--connect", ep) for r in ("r0", "r1")}
+    agents = {r: popen_fleet("agent", "--id", r, "--connect", ep) for r in ("r0", "r1")}
     try:
         _wait_for_text(tmp_path, world, "agent r1 up", agents["r1"])
         time.sleep(2.0)
@@ -93,10 +83,14 @@ def test_killed_agent_is_a_fault_and_the_run_goes_on(tmp_path: Path) -> None:
 
 def test_malformed_messages_are_counted_and_dropped(tmp_path: Path) -> None:
     port = free_port()
-    proc = _popen("up", str(SCENARIOS / "two_robot_line.toml"), "--out", str(tmp_path), "--no-plot",
+    proc = popen_fleet("up", str(SCENARIOS / "two_robot_line.toml"), "--out", str(tmp_path), "--no-plot",
                   "--listen", f"tcp/127.0.0.1:{port}", "--clock", "realtime", "--duration", "5")
     conf = make_config(BusOptions(mode="client", connect=(f"tcp/127.0.0.1:{port}",)))
-    _wait_for(tmp_path / "logs" / "r1.log", 30)
+    wait_for_file(tmp_path / "logs" / "r1.log", 30)
+    deadline = time.monotonic() + 30  # forge only once r1 subscribes (it logs "up as" right after)
+    while "up as" not in (tmp_path / "logs" / "r1.log").read_text():
+        assert time.monotonic() < deadline, "agent r1 never came up"
+        time.sleep(0.05)
     with _open_retrying(conf, 30) as session:
         time.sleep(0.5)  # let the router tell this new session who subscribes
         for _ in range(5):
