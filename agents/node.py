@@ -6,7 +6,7 @@ import logging
 import os
 import time
 
-from agents.core import TickAssembler, agent_step, initial_state
+from engine.agent import AgentRunner
 from fleet.bus import BusOptions, Inbox, Presence, Publishers, StopFlag, connected, fetch, open_session
 from schemas import keys
 from schemas.codec import decode_as
@@ -56,8 +56,7 @@ def run_agent(robot_id: str, bus: BusOptions, stop: StopFlag, config_timeout_s: 
         pubs = Publishers(session)
         token = session.liveliness().declare_token(keys.alive_key(ns, "agent", robot_id))
         log.info("agent %s up as %s", robot_id, cfg.role)
-        state = initial_state(cfg)
-        assembler = TickAssembler(robot_id, cfg.robots)
+        agent = AgentRunner(cfg, ns)
         # The agent runs until the world's liveliness token goes away (the world leaves after its
         # final tick, or dies), not on a final flag in a message: anyone on the bus could forge that.
         served, foreign, next_check = 0, 0, 0.0
@@ -77,17 +76,16 @@ def run_agent(robot_id: str, bus: BusOptions, stop: StopFlag, config_timeout_s: 
                     foreign += 1  # identity comes from the key: a body about another robot is forged
                     log.warning("dropped #%d: %s on %s says robot %r", foreign, type(msg).__name__, key, msg.robot_id)
                     continue
-                for inp, _final in assembler.add(msg):
+                for inp in agent.inputs(msg):
                     if inp.tick == exit_at_tick:
                         log.warning("agent %s: exiting at tick %d (--exit-at-tick)", robot_id, inp.tick)
                         os._exit(9)  # no clean-up: the world must notice the loss itself
-                    state, cmd, report = agent_step(state, inp, cfg)
-                    pubs.put(keys.cmd_key(ns, robot_id), cmd)
-                    pubs.put(keys.state_key(ns, robot_id), report)
+                    for key, out in agent.keyed(agent.step(inp)):
+                        pubs.put(key, out)
                     served += 1
-            if assembler.dropped or foreign or inbox.bad:
+            if agent.dropped or foreign or inbox.bad:
                 log.warning("agent %s dropped %d bad, %d out-of-window and %d mislabelled messages",
-                            robot_id, inbox.bad, assembler.dropped, foreign)
+                            robot_id, inbox.bad, agent.dropped, foreign)
         finally:
             token.undeclare()
             pubs.close()

@@ -2,7 +2,7 @@
 
 Prints one JSON object per (scenario, delay): success, sim time, collisions, min clearance,
 formation RMS (last 10 s) and the turn-rate saturation fractions. Lockstep, world and agents
-in one process (world/inprocess.py), so it is deterministic and needs no zenoh.
+in one process (engine/lockstep.py), so it is deterministic and needs no zenoh.
 
     python benchmarks/delay_sweep.py [--delays 0,0.1,0.2,0.3,0.5] [--jobs 2] [--ideal] [SCENARIO ...]
 
@@ -23,8 +23,8 @@ import msgspec
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from engine.lockstep import run_in_process  # noqa: E402
 from schemas.config import Obstacles, load_scenario  # noqa: E402
-from world.inprocess import run_in_process  # noqa: E402
 
 
 def one(name: str, delay: float, sets: dict[str, object], compensate: bool = True) -> dict[str, object]:

@@ -18,12 +18,22 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from typing import NamedTuple
 
 import msgspec
 
 from schemas.config import DriveLimits
 
-__all__ = ["command", "delay_ticks", "execute", "ideal", "quantise", "rate_limit", "saturate"]
+__all__ = ["VelocityCommand", "command", "delay_ticks", "execute", "ideal", "quantise", "rate_limit", "saturate"]
+
+
+class VelocityCommand(NamedTuple):
+    """A velocity command (v [m/s], w [rad/s]): what an agent asks and the world executes.
+
+    A tuple, so ``v, w = cmd`` reads it as the plain pairs it replaces."""
+
+    v_mps: float
+    w_radps: float
 
 MM_PER_M = 1000.0
 """ARCOS VEL unit: 1 mm/s; a grid speed is k / MM_PER_M (the double nearest to k mm/s)."""

@@ -18,7 +18,7 @@ from typing import Any
 import msgspec
 from mcap.summary import Summary
 
-from agents.core import AgentCoreState, TickAssembler, agent_step, initial_state
+from engine.agent import AgentRunner
 from replay.compare import first_difference
 from replay.mcapio import raw_topics, read_log, read_summary
 from replay.spec import RunSpec, load_spec
@@ -65,39 +65,32 @@ class CheckResult:
 
 
 class _Agent:
-    """One rebuilt agent core with its input assembler.
+    """One rebuilt agent (the engine's runner) that knows when the recorded one answered.
 
     ``answered``: the ticks the recorded agent answered (None: all). Between them it was dead; the
     first answer after a gap is a restarted process's, from a fresh core (as ``replay.resim``).
     """
 
     def __init__(self, cfg: AgentConfig, ns: str, answered: set[int] | None = None) -> None:
-        self.cfg = cfg
-        self.state: AgentCoreState = initial_state(cfg)
-        self.asm = TickAssembler(cfg.robot_id, cfg.robots)
-        rid = cfg.robot_id
-        self.topics = (keys.cmd_key(ns, rid), keys.state_key(ns, rid))
+        self.runner = AgentRunner(cfg, ns)
         self.answered = answered
         self.alive = True
 
     def feed(self, msg: Stamped) -> list[tuple[Key, str, bytes]]:
         """Outputs of every tick this message completes: ((tick, robot, channel), topic, bytes)."""
-        done = self.asm.add(msg)
-        if not done:
-            return []
         out = []
-        rid = self.cfg.robot_id
-        for inp, _final in done:
+        run = self.runner
+        for inp in run.inputs(msg):
             if self.answered is not None:
                 answers = inp.tick in self.answered
                 if answers and not self.alive:
-                    self.state = initial_state(self.cfg)
+                    run.reset_core()
                 self.alive = answers
                 if not answers:
                     continue
-            self.state, cmd, report = agent_step(self.state, inp, self.cfg)
-            out += [((inp.tick, rid, "cmd"), self.topics[0], encode(cmd)),
-                    ((inp.tick, rid, "state"), self.topics[1], encode(report))]
+            ans = run.step(inp)
+            out += [((ans.tick, run.robot_id, "cmd"), run.cmd_key, encode(ans.cmd)),
+                    ((ans.tick, run.robot_id, "state"), run.state_key, encode(ans.report))]
         return out
 
 
@@ -222,7 +215,7 @@ class Checker:
             for m in read_log(log, raw_topics(summary, self.ns), summary):
                 if (div := self.take(m.topic, m.data)) is not None:
                     break
-                if progress and m.topic.endswith("/world/tick"):
+                if progress and keys.is_tick_key(m.topic):
                     progress(1)
         except (msgspec.ValidationError, msgspec.DecodeError) as exc:
             raise FleetError(f"{log}: a recorded message does not decode: {exc}") from None
@@ -295,7 +288,7 @@ def check_log(log: str | Path, sets: Sequence[str] = (), jobs: int = 0,
     n_robots = len(spec.scenario.robots)
     if jobs <= 0:
         tick_counts = [summary.statistics.channel_message_counts.get(cid, 0) for cid, ch in summary.channels.items()
-                       if ch.topic.endswith("/world/tick")] if summary.statistics else []
+                       if keys.is_tick_key(ch.topic)] if summary.statistics else []
         jobs = os.cpu_count() or 1 if max(tick_counts, default=0) >= PARALLEL_MIN_TICKS else 1
     jobs = max(1, min(jobs, n_robots))
     answered = _lost_agents_answers(str(log), spec)

@@ -1,9 +1,8 @@
 """Resimulation: rerun world and agents from a log's scenario and seed in one process, no zenoh.
 
-The world core (world.run.WorldRun) and every agent core (agents.core.agent_step, fed through
-the same TickAssembler the agent process uses) are stepped exactly as the processes step them
-in lockstep, and the messages go through the recorder's canonical writer, so for a lockstep
-log without faults the new file equals the old one byte for byte.
+The lockstep engine (engine.lockstep: the world core and every agent runner, stepped exactly as
+the processes step them in lockstep) runs the scenario, and the messages go through the
+recorder's canonical writer, so for a lockstep log the new file equals the old one byte for byte.
 
 Inputs from outside the fleet come from the log: operators' formation requests (copied and
 applied at the tick the world applied them: the first formation event that names each), and the
@@ -20,22 +19,18 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import IO
 
-from agents.core import AgentCoreState, TickAssembler, agent_step, initial_state
+from engine.lockstep import Fleet, Keyed, Script, lockstep
+from fleetmath.drive import VelocityCommand
 from replay.canonical import TickBuffer, TickWriter
 from replay.mcapio import LogWriter, read_log
 from replay.spec import RunSpec
 from schemas import keys
 from schemas.codec import decode_as, encode
-from schemas.config import AgentConfig, agent_config
-from schemas.messages import Command, Event, Formation, FormationRequest, Pose, SonarScan, Stamped, Tick
+from schemas.events import REPRODUCIBLE, RUN_KINDS, SHELL_KINDS
+from schemas.messages import Command, Event, FormationRequest
 from world.run import WorldRun
 
-SHELL_KINDS = ("agent-lost", "agent-back", "late-command")
-"""Events the world's shell publishes about the agents' timing: resim replays them from the log."""
-RUN_KINDS = ("formation", "bad-formation-request", "leader-succession", "formation-failed")
-"""Events the pure WorldRun publishes itself."""
-REPRODUCIBLE = ("start", "end", *RUN_KINDS, *SHELL_KINDS)
-"""Event kinds resim reproduces; the others (stale-command, link-lost, ...) depend on wall time."""
+__all__ = ["LogScript", "Outside", "ResimStats", "outside_inputs", "resim"]
 
 
 @dataclass
@@ -111,42 +106,7 @@ def _cmd_topics(log: str, ns: str) -> list[str]:
             if keys.type_for_key(ns, ch.topic) is Command]
 
 
-class Fleet:
-    """Every agent core of a run, fed the world's messages as the agent processes are."""
-
-    def __init__(self, spec: RunSpec, robot_ids: tuple[str, ...]) -> None:
-        self.ns = spec.ns
-        self.cfgs: dict[str, AgentConfig] = {r: agent_config(spec.scenario, r) for r in robot_ids}
-        self.states: dict[str, AgentCoreState] = {r: initial_state(c) for r, c in self.cfgs.items()}
-        self.assemblers = {r: TickAssembler(r, c.robots) for r, c in self.cfgs.items()}
-
-    def restart(self, rid: str) -> None:
-        """A restarted agent process: a fresh core and assembler."""
-        self.states[rid] = initial_state(self.cfgs[rid])
-        self.assemblers[rid] = TickAssembler(rid, self.cfgs[rid].robots)
-
-    def step(self, outs: list[tuple[str, Stamped]], answering: set[str] | None = None,
-             ) -> tuple[list[tuple[str, Stamped]], dict[str, tuple[float, float]]]:
-        """The agents' answers to one tick's world messages: (key, message) list and commands.
-
-        ``answering``: the agents alive this tick (None: all of them).
-        """
-        feed = [m for _, m in outs if isinstance(m, (Pose, SonarScan, Formation, Tick))]
-        answers: list[tuple[str, Stamped]] = []
-        cmds: dict[str, tuple[float, float]] = {}
-        for rid, asm in self.assemblers.items():
-            if answering is not None and rid not in answering:
-                continue
-            cfg = self.cfgs[rid]
-            for msg in feed:
-                for inp, _final in asm.add(msg):
-                    self.states[rid], cmd, report = agent_step(self.states[rid], inp, cfg)
-                    answers += [(keys.cmd_key(self.ns, rid), cmd), (keys.state_key(self.ns, rid), report)]
-                    cmds[rid] = (cmd.v_mps, cmd.w_radps)
-        return answers, cmds
-
-
-def _shell_event(run: WorldRun, ev: Event) -> tuple[str, Stamped]:
+def _shell_event(run: WorldRun, ev: Event) -> Keyed:
     """Replay one of the shell's events on the run, as the shell did: the same message, the same effect."""
     if ev.kind == "agent-lost":
         run.agent_lost(ev.robot_id)
@@ -155,24 +115,40 @@ def _shell_event(run: WorldRun, ev: Event) -> tuple[str, Stamped]:
     return run.event(ev.kind, ev.robot_id, ev.detail)
 
 
-class _Alive:
-    """Which agents answer each tick: every one, or (a log with lost agents) those whose command
-    the log has for that tick; an agent that answers again after a gap was restarted."""
+class LogScript(Script):
+    """The log's outside inputs as the engine's script: operators' requests applied where the world
+    applied them, the shell's events where it published them, and (a log with lost agents) only
+    the agents whose command the log has for a tick answer it; one that answers again after a gap
+    was restarted."""
 
     def __init__(self, outside: Outside, robots: tuple[str, ...]) -> None:
-        self.answered = outside.answered
+        self.outside = outside
         self.robots = robots
         self.last: dict[str, bool] = dict.fromkeys(robots, True)
 
-    def at(self, tick: int, fleet: Fleet) -> set[str] | None:
-        if self.answered is None:
+    def before(self, run: WorldRun, fleet: Fleet) -> list[Keyed]:
+        for name in self.outside.apply.get(run.tick, []):
+            run.request_formation(name)
+        return [_shell_event(run, ev) for ev, before in self.outside.shell.get(run.tick, []) if before]
+
+    def answering(self, run: WorldRun, fleet: Fleet) -> set[str] | None:
+        answered = self.outside.answered
+        if answered is None:
             return None
-        now = {r for r in self.robots if tick in self.answered.get(r, ())}
+        now = {r for r in self.robots if run.tick in answered.get(r, ())}
         for r in now:
             if not self.last[r]:
                 fleet.restart(r)
         self.last = {r: r in now for r in self.robots}
         return now
+
+    def after(self, run: WorldRun, fleet: Fleet, cmds: dict[str, VelocityCommand]) -> list[Keyed]:
+        shell = self.outside.shell.get(run.tick, [])
+        late = [_shell_event(run, ev) for ev, before in shell if not before]
+        for ev, _before in shell:
+            if ev.kind == "late-command":
+                cmds.pop(ev.robot_id, None)  # the world gave it a zero command that tick
+        return late
 
 
 @dataclass(frozen=True)
@@ -196,38 +172,19 @@ def resim(spec: RunSpec, out: IO[bytes], outside: Outside | None = None,
     """
     outside = outside or Outside()
     run = WorldRun(spec.scenario, spec.seed, spec.ns)
-    fleet = Fleet(spec, run.robot_ids)
+    fleet = Fleet(spec.scenario, spec.ns, run.robot_ids)
     writer = LogWriter(out, spec.ns)
     writer.metadata("run", spec.meta)
     tw, buf = TickWriter(writer), TickBuffer()
-    pending: list[tuple[str, Stamped]] = [run.start_event(spec.clock)]
-    alive = _Alive(outside, run.robot_ids)
-    while True:
-        for name in outside.apply.get(run.tick, []):
-            run.request_formation(name)
-        shell = outside.shell.get(run.tick, [])
-        early = [_shell_event(run, ev) for ev, before in shell if before]
-        outs = run.outputs()
-        answering = alive.at(run.tick, fleet)
-        answers, cmds = fleet.step(outs, answering)
-        late = [_shell_event(run, ev) for ev, before in shell if not before]
-        for ev, _before in shell:
-            if ev.kind == "late-command":
-                cmds.pop(ev.robot_id, None)  # the world gave it a zero command that tick
-        for key, msg in [*pending, *early, *outs, *answers, *late]:
+    for step in lockstep(run, fleet, LogScript(outside, run.robot_ids), spec.clock):
+        for key, msg in step.messages:
             buf.add(key, msg, encode(msg))
-        for data, req in outside.copies.get(run.tick, []):
+        for data, req in outside.copies.get(step.tick, []):
             buf.add(keys.formation_request_key(spec.ns), req, data)
-        pending = []
-        final = outs[-1][1].final  # type: ignore[attr-defined]
-        if final:
-            key, end = run.end_event()
-            buf.add(key, end, encode(end))
+        if step.end is not None:
+            buf.add(*step.end, encode(step.end[1]))
         tw.write_ready(buf.ready(everything=True))
         if progress:
-            progress(run.tick)
-        if final:
-            break
-        run.advance(cmds)
+            progress(step.tick)
     writer.finish()
     return ResimStats(ticks=run.tick + 1, messages=writer.count, end_reason=run.end_reason)

@@ -1,5 +1,5 @@
-"""Behaviours end to end through the pure cores: the world's run coordinator and simulator
-(world.run, world.sim) driving every robot's agent core (agents.core), no processes.
+"""Behaviours end to end through the lockstep engine (engine.lockstep: the world's run coordinator
+and simulator driving every robot's agent runner), no processes.
 
 Stall recovery (ARIA ArActionStallRecover, PIONEER.md 6), follower reverse mode (CONTROL.md 2.9),
 the leader's no-backing-up policy, waypoints, and what each AgentState says the robot is doing.
@@ -12,10 +12,11 @@ from dataclasses import dataclass, field
 
 import pytest
 
-from agents.core import AgentCoreState, TickInputs, agent_step, initial_state
+from agents.core import AgentCoreState
 from agents.stall import SEQUENCE
-from schemas.config import Scenario, agent_config, decode_scenario, load_scenario
-from schemas.messages import AgentState, Formation, Pose, SonarScan, Tick
+from engine.lockstep import Fleet, lockstep
+from schemas.config import Scenario, decode_scenario, load_scenario
+from schemas.messages import AgentState, Pose
 from tests.conftest import SCENARIOS
 from world.run import WorldRun
 
@@ -35,31 +36,17 @@ class Trace:
 
 
 def run_pure(scn: Scenario, seed: int = 0) -> Trace:
-    """Run a scenario to its end with the same messages the processes exchange, in-process."""
+    """Run a scenario to its end through the lockstep engine: the messages the processes exchange."""
     run = WorldRun(scn, seed, "fleet/test")
-    cfgs = {r.id: agent_config(scn, r.id) for r in scn.robots}
-    states = {rid: initial_state(c) for rid, c in cfgs.items()}
-    formation: Formation | None = None
+    fleet = Fleet(scn, "fleet/test")
     trace = Trace(run)
-    while True:
-        outs = [m for _, m in run.outputs()]
-        poses = tuple(m for m in outs if isinstance(m, Pose))
-        sonars = {m.robot_id: m for m in outs if isinstance(m, SonarScan)}
-        formation = next((m for m in outs if isinstance(m, Formation)), formation)
-        tick = outs[-1]
-        assert isinstance(tick, Tick)
-        cmds, reports = {}, {}
-        for rid, cfg in cfgs.items():
-            inp = TickInputs(tick=tick.tick, t_ns=tick.t_ns, poses=poses, sonar=sonars[rid], formation=formation)
-            states[rid], cmd, reports[rid] = agent_step(states[rid], inp, cfg)
-            cmds[rid] = (cmd.v_mps, cmd.w_radps)
-        trace.poses.append({p.robot_id: p for p in poses})
-        trace.reports.append(reports)
-        trace.cmds.append(cmds)
-        trace.states.append(dict(states))
-        if tick.final:
-            return trace
-        run.advance(cmds)
+    for step in lockstep(run, fleet):
+        msgs = [m for _, m in step.messages]
+        trace.poses.append({m.robot_id: m for m in msgs if isinstance(m, Pose)})
+        trace.reports.append({m.robot_id: m for m in msgs if isinstance(m, AgentState)})
+        trace.cmds.append(dict(step.commands))
+        trace.states.append({rid: a.state for rid, a in fleet.agents.items()})
+    return trace
 
 
 ROBOT = """

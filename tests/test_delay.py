@@ -1,6 +1,6 @@
 """Issue 15: the actuation delay, and the agents' compensation of it.
 
-The sweep runs world and agent cores in one process in lockstep (world/inprocess.py: the same
+The sweep runs world and agent cores in one process in lockstep (engine/lockstep.py: the same
 cores and messages as ``fleet up``, no zenoh), so it is deterministic and quick. Run with ``-s``
 to see the formation RMS per delay, with and without the compensation.
 """
@@ -15,10 +15,10 @@ import numpy as np
 import pytest
 
 from agents.predict import extrapolate, predict_own, push
+from engine.lockstep import run_in_process
 from schemas.config import DriveLimits, Goal, Obstacles, RobotSpec, Scenario, load_scenario
 from schemas.messages import Pose
 from tests.conftest import SCENARIOS
-from world.inprocess import run_in_process
 from world.sim import initial_state, obstacles_of, world_step
 
 DELAYS = (0.0, 0.1, 0.2, 0.3, 0.5)

@@ -12,12 +12,12 @@ import pytest
 import zenoh
 
 from agents.core import TickInputs, role_now
+from engine.lockstep import Fleet, Script, lockstep
 from fleet.bus import BusOptions, make_config
 from replay.mcapio import read_log
-from replay.resim import Fleet
 from schemas import keys
 from schemas.codec import decode_as
-from schemas.config import agent_config, decode_scenario, load_scenario
+from schemas.config import Scenario, agent_config, decode_scenario, load_scenario
 from schemas.keys import DEFAULT_NS as NS
 from schemas.messages import Event, Formation, Pose
 from tests.conftest import ROOT, SCENARIOS, wait_listening
@@ -26,47 +26,35 @@ from world.run import WorldRun
 FAILOVER = SCENARIOS / "leader_failover.toml"
 
 
-class _Spec:
-    ns = NS
+class _Kill(Script):
+    """``kill``'s agent stops once its robot passes x = at_x (and comes back ``back_after`` ticks
+    later, if >= 0), as the world's shell would see it: lost at once, held stopped."""
 
-    def __init__(self, scn: object) -> None:
-        self.scenario = scn
+    def __init__(self, kill: str, at_x: float, back_after: int) -> None:
+        self.kill, self.at_x, self.back_after = kill, at_x, back_after
+        self.dead_since = -1
+
+    def after(self, run: WorldRun, fleet: Fleet, cmds: dict) -> list:
+        if self.dead_since >= 0:
+            cmds.pop(self.kill, None)
+        if self.dead_since < 0 and run._pose_of(self.kill)[0] > self.at_x:
+            run.agent_lost(self.kill)
+            self.dead_since = run.tick
+            cmds.pop(self.kill, None)
+        elif self.dead_since >= 0 and self.back_after >= 0 and run.tick == self.dead_since + self.back_after:
+            run.agent_back(self.kill)
+            fleet.restart(self.kill)
+            self.dead_since, self.back_after, self.at_x = -1, -1, float("inf")
+        return []
 
 
-def _run_in_process(scn: object, kill: str, at_x: float, back_after: int = -1) -> tuple[WorldRun, list[Event]]:
-    """World and agents in one process; ``kill``'s agent stops once its robot passes x = at_x
-    (and comes back ``back_after`` ticks later, if >= 0)."""
-    run = WorldRun(scn, scn.seed, NS)  # type: ignore[attr-defined]
-    fleet = Fleet(_Spec(scn), run.robot_ids)  # type: ignore[arg-type]
+def _run_in_process(scn: Scenario, kill: str, at_x: float, back_after: int = -1) -> tuple[WorldRun, list[Event]]:
+    """World and agents in one process (the lockstep engine); ``kill``'s agent dies past x = at_x."""
+    run = WorldRun(scn, scn.seed, NS)
     events: list[Event] = []
-    dead_since = -1
-    while True:
-        outs = run.outputs()
-        events += [m for _, m in outs if isinstance(m, Event)]
-        _answers, cmds = fleet.step(outs)
-        if dead_since >= 0:
-            cmds.pop(kill, None)
-        if outs[-1][1].final:  # type: ignore[attr-defined]
-            return run, events
-        if dead_since < 0 and run._pose_of(kill)[0] > at_x:
-            run.agent_lost(kill)
-            dead_since = run.tick
-            cmds.pop(kill, None)
-        elif dead_since >= 0 and back_after >= 0 and run.tick == dead_since + back_after:
-            run.agent_back(kill)
-            fleet = _rejoin(fleet, scn, kill)
-            dead_since, back_after = -1, -1
-            at_x = float("inf")
-        run.advance(cmds)
-
-
-def _rejoin(fleet: Fleet, scn: object, rid: str) -> Fleet:
-    from agents.core import TickAssembler, initial_state
-
-    cfg = agent_config(scn, rid)  # type: ignore[arg-type]
-    fleet.states[rid] = initial_state(cfg)
-    fleet.assemblers[rid] = TickAssembler(rid, cfg.robots)
-    return fleet
+    for step in lockstep(run, Fleet(scn, NS, run.robot_ids), _Kill(kill, at_x, back_after)):
+        events += [m for _, m in step.messages if isinstance(m, Event) and m.kind not in ("start",)]
+    return run, events
 
 
 def test_a_killed_leader_has_a_successor_that_finishes_the_mission() -> None:

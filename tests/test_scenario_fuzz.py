@@ -10,7 +10,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from replay.resim import Fleet
+from engine.lockstep import Fleet
 from schemas.codec import decode_as, encode
 from schemas.config import AgentConfig, agent_config, decode_scenario
 from schemas.errors import ConfigError
@@ -48,13 +48,6 @@ def mutated(draw: st.DrawFn) -> bytes:
     return text.encode()
 
 
-class _Spec:
-    ns = "fleet/default"
-
-    def __init__(self, scn: object) -> None:
-        self.scenario = scn
-
-
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(data=mutated())
 def test_every_mutated_scenario_is_a_clear_error_or_a_run_that_ends(data: bytes) -> None:
@@ -70,9 +63,9 @@ def test_every_mutated_scenario_is_a_clear_error_or_a_run_that_ends(data: bytes)
         cfg = agent_config(scn, r.id)
         assert decode_as(encode(cfg), AgentConfig) == cfg
     run = WorldRun(scn, scn.seed, "fleet/default")
-    fleet = Fleet(_Spec(scn), run.robot_ids)  # type: ignore[arg-type]
+    fleet = Fleet(scn, "fleet/default", run.robot_ids)
     for _ in range(min(ticks, 15)):  # it starts and steps without raising
-        _answers, cmds = fleet.step(run.outputs())
+        _answers, cmds = fleet.step(run.tick_group().messages)
         run.advance(cmds)
 
 

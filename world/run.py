@@ -8,19 +8,27 @@ from __future__ import annotations
 
 import json
 import math
+from typing import NamedTuple
 
 from agents.formations import current_offsets
 from fleetmath import trig
 from schemas import keys
 from schemas.config import Scenario
+from schemas.events import is_fault
 from schemas.messages import Event, Formation, Point, Pose, SonarScan, Stamped, Tick, WorldMap
 from world import metrics
 from world.formation import initial_formation, reform, switch
 from world.sim import ObstacleSet, WorldState, initial_state, sense, world_step
 
 NS_PER_S = 1_000_000_000
-NOT_FAULTS = ("start", "end", "formation", "leader-succession", "agent-back")
-"""Event kinds that are not faults (every other kind counts in ``faults``)."""
+
+
+class TickGroup(NamedTuple):
+    """One tick's messages, in publishing order, and whether the tick is the run's last."""
+
+    tick: int
+    messages: list[tuple[str, Stamped]]
+    final: bool
 
 
 class WorldRun:
@@ -84,8 +92,9 @@ class WorldRun:
         self.pending_switch = name
 
     def event(self, kind: str, robot_id: str = "", detail: str = "") -> tuple[str, Event]:
-        """A keyed event message stamped with the current tick; faults are counted."""
-        if kind not in NOT_FAULTS:
+        """Publish an event: the keyed message stamped with the current tick; a fault is counted
+        (``schemas.events`` says which kinds are)."""
+        if is_fault(kind):
             self.faults += 1
             self.faults_by_kind[kind] = self.faults_by_kind.get(kind, 0) + 1
         ev = Event(tick=self.tick, t_ns=self.t_ns, kind=kind, robot_id=robot_id, detail=detail)
@@ -193,8 +202,18 @@ class WorldRun:
             out.append(self.event("formation", detail=name))
         return out
 
+    def tick_group(self) -> TickGroup:
+        """The current tick's messages and whether it is the last (read from its Tick marker)."""
+        msgs = self.outputs()
+        final = next(m.final for _, m in reversed(msgs) if isinstance(m, Tick))
+        return TickGroup(self.tick, msgs, final)
+
     def outputs(self) -> list[tuple[str, Stamped]]:
-        """Messages of the current tick, in publishing order; the Tick marker comes last."""
+        """Messages of the current tick, in publishing order (the Tick marker last).
+
+        Publishing a tick is a step of the run: pending presence changes and formation switches
+        are applied, and the tick's ground truth is folded into the metrics (once per tick).
+        """
         out: list[tuple[str, Stamped]] = []
         tick, t_ns = self.tick, self.t_ns
         if tick == 0:
@@ -213,7 +232,7 @@ class WorldRun:
             out.append((keys.sonar_key(self.ns, r.id), SonarScan(
                 tick=tick, t_ns=t_ns, robot_id=r.id, ranges_m=tuple(rng), max_range_m=self.scn.sonar.max_range_m,
             )))
-        final = self.finished_after_this()
+        final = self._close_tick()
         out.append((keys.tick_key(self.ns), Tick(tick=tick, t_ns=t_ns, dt_s=self.scn.dt_s, robots=self.robot_ids,
                                                  formation_tick=self.formation.tick, final=final)))
         return out
@@ -249,8 +268,9 @@ class WorldRun:
             self.window_ticks, goal_open=self.waypoints_passed == len(wps),
         )
 
-    def finished_after_this(self) -> bool:
-        """True when the current tick is the run's last one (goal settled, or duration)."""
+    def _close_tick(self) -> bool:
+        """Fold the current tick into the metrics (once) and decide whether it is the run's last
+        one (goal settled, or duration), setting ``end_reason``."""
         self._observe_once()
         if self.metrics.settled_ticks >= self.settle_ticks:
             self.end_reason = "goal"

@@ -20,12 +20,10 @@ from typing import Protocol
 import msgspec
 
 from schemas.config import Scenario
-from schemas.messages import Event, SonarScan, Stamped
+from schemas.messages import SonarScan, Stamped
 from world.arcos.track import LinkReport, Track, fold, hull_clearance, initial_track
 from world.run import WorldRun
 from world.sim import RobotState, WorldState
-
-NOT_FAULTS = frozenset({"link-up", "true-pose"})  # informative events that do not count as faults
 
 
 class LinkSource(Protocol):
@@ -49,13 +47,6 @@ class ArcosRun(WorldRun):
         self.tracks: dict[str, Track] = {
             r.id: initial_track(r.x_m, r.y_m, r.theta_rad, scn.sonar.max_range_m) for r in self.state.robots
         }
-
-    def event(self, kind: str, robot_id: str = "", detail: str = "") -> tuple[str, Event]:
-        """As WorldRun.event; ``link-up`` is not counted as a fault."""
-        out = super().event(kind, robot_id, detail)
-        if kind in NOT_FAULTS:
-            self.faults -= 1
-        return out
 
     def _fold(self, reports: dict[str, LinkReport]) -> list[tuple[str, Stamped]]:
         """Fold the links' reports into the tracks and the world state; returns the link events."""
