@@ -6,6 +6,7 @@ import argparse
 import json
 from pathlib import Path
 
+from schemas import keys
 from schemas.errors import EXIT_FAILED, FleetError
 
 DIVERGED = EXIT_FAILED
@@ -65,7 +66,7 @@ def cmd_check(a: argparse.Namespace) -> int:
 
     summary = read_summary(a.log)
     counts = summary.statistics.channel_message_counts if summary.statistics else {}
-    ticks = sum(counts.get(cid, 0) for cid, ch in summary.channels.items() if ch.topic.endswith("/world/tick"))
+    ticks = sum(counts.get(cid, 0) for cid, ch in summary.channels.items() if keys.is_tick_key(ch.topic))
     with bar(ticks, "check") as advance:
         r = check_log(a.log, tuple(a.set), a.jobs, advance)
     if r.divergence is not None:

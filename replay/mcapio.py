@@ -18,6 +18,7 @@ from mcap.reader import make_reader
 from mcap.summary import Summary
 from mcap.writer import CompressionType, Writer
 
+from schemas import keys
 from schemas.codec import json_schema
 from schemas.errors import FleetError
 from schemas.keys import type_for_key
@@ -250,8 +251,8 @@ def log_ns(summary: Summary, meta: dict[str, str]) -> str:
     if meta.get("ns"):
         return meta["ns"]
     for ch in summary.channels.values():
-        if ch.topic.endswith("/world/tick"):
-            return ch.topic[: -len("/world/tick")]
+        if keys.is_tick_key(ch.topic):
+            return keys.ns_of_tick_key(ch.topic)
     raise FleetError("log has no world/tick channel: cannot tell its namespace")
 
 

@@ -81,7 +81,7 @@ def _wait(session, ns: str, roles: Sequence[str], timeout_s: float, stop: StopFl
     if not roles:
         return
     want = {keys.alive_key(ns, *r.split("/", 1)) if "/" in r else keys.alive_key(ns, r, r) for r in roles}
-    presence = Presence(session, f"{ns}/alive/**")
+    presence = Presence(session, keys.all_alive(ns))
     deadline = time.monotonic() + timeout_s
     try:
         while not stop and not want <= presence.alive:
@@ -141,7 +141,7 @@ def play(log: str | Path, bus: BusOptions, opts: PlayOptions, stop: StopFlag) ->
     world = _World(bus.ns, meta, scn)
     sent = 0
     with open_session(bus) as session:
-        pubs, server = Publishers(session), Server(session, f"{bus.ns}/world/**")
+        pubs, server = Publishers(session), Server(session, keys.world_queryables(bus.ns))
         token = session.liveliness().declare_token(keys.alive_key(bus.ns, "world", "replay"))
         try:
             _wait(session, bus.ns, opts.wait_for, opts.wait_s, stop, server, world)

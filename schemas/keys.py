@@ -93,6 +93,26 @@ def alive_key(ns: str, role: str, name: str) -> str:
     return f"{ns}/alive/{role}/{name}"
 
 
+def all_alive(ns: str) -> str:
+    """Every liveliness token of the namespace."""
+    return f"{ns}/alive/**"
+
+
+def world_queryables(ns: str) -> str:
+    """Every key the world answers queries on (configs, the run description)."""
+    return f"{ns}/world/**"
+
+
+def is_tick_key(key: str) -> bool:
+    """Whether ``key`` is some namespace's tick key (``<ns>/world/tick``)."""
+    return key.endswith("/world/tick")
+
+
+def ns_of_tick_key(key: str) -> str:
+    """The namespace of a tick key."""
+    return key[: -len("/world/tick")]
+
+
 def all_key(ns: str) -> str:
     """Every key of the namespace."""
     return f"{ns}/**"

@@ -8,18 +8,19 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from fleet.bus import BusOptions, Inbox, Presence, Publishers, Server, StopFlag, open_session
+from fleet.bus import BusOptions, Inbox, Publishers, Server, StopFlag, open_session
+from fleet.bus import Presence as BusPresence
+from fleetmath.drive import VelocityCommand
 from schemas import keys
 from schemas.codec import encode
 from schemas.config import Scenario, agent_config
 from schemas.errors import FleetError
 from schemas.messages import Command, FormationRequest
+from world.barrier import STALE_S, Barrier, Presence, Watchdog, admit
 from world.run import WorldRun
 
 log = logging.getLogger("fleet.world")
 PROGRESS_LOG_S = 5.0
-STALE_S = 0.5
-"""Realtime: a robot whose agent sent nothing for this long (world clock) is stopped."""
 
 
 @dataclass(frozen=True)
@@ -46,14 +47,13 @@ class WorldShell:
         self.pubs = Publishers(session)
         self.cmds = Inbox(session, ns, (keys.all_of(ns, "cmd"),))
         self.requests = Inbox(session, ns, (keys.formation_request_key(ns),))
-        self.configs = Server(session, f"{ns}/world/**")
-        self.presence = Presence(session, f"{ns}/alive/**")
+        self.configs = Server(session, keys.world_queryables(ns))
+        self.presence = BusPresence(session, keys.all_alive(ns))
         self.token = session.liveliness().declare_token(keys.alive_key(ns, "world", "world"))
-        self.lost: set[str] = set()
+        self.agents = Presence(ns, run.robot_ids)  # whose agent is gone
         self._announced: set[str] = set()
-        self.latest: dict[str, tuple[int, float, float]] = {}  # realtime: rid -> (tick it arrived in, v, w)
+        self.watchdog = Watchdog.for_dt(run.scn.dt_s)  # realtime: the latest command of each robot
         self.foreign = 0  # commands whose body names another robot than their key, or a tick far off
-        self.stale_after = max(1, round(STALE_S / run.scn.dt_s))
 
     def answer(self, key: str) -> bytes | str | None:
         """A query's reply: bytes, or the text of an error reply (an unknown robot id)."""
@@ -75,21 +75,16 @@ class WorldShell:
             if isinstance(msg, FormationRequest):
                 self.run.request_formation(msg.name)
         came, went = self.presence.poll()
-        for key in went:
-            rid = key.rsplit("/", 1)[-1]
-            if f"/alive/agent/{rid}" in key and rid not in self.lost:
-                self.lost.add(rid)
-                self.latest.pop(rid, None)  # held stopped from this tick on, as the event says
-                self.run.agent_lost(rid)
-                log.warning("agent %s lost (liveliness token gone): robot held stopped", rid)
-                self.publish([self.run.event("agent-lost", rid, "liveliness token gone; robot held stopped")])
-        for key in came:
-            rid = key.rsplit("/", 1)[-1]
-            if f"/alive/agent/{rid}" in key and rid in self.lost:
-                self.lost.discard(rid)
-                self.run.agent_back(rid)
-                log.info("agent %s is back: it gets a slot again", rid)
-                self.publish([self.run.event("agent-back", rid, "liveliness token back; rejoins the formation")])
+        lost, back = self.agents.update(came, went)
+        for rid in lost:
+            self.watchdog.forget(rid)  # held stopped from this tick on, as the event says
+            self.run.agent_lost(rid)
+            log.warning("agent %s lost (liveliness token gone): robot held stopped", rid)
+            self.publish([self.run.event("agent-lost", rid, "liveliness token gone; robot held stopped")])
+        for rid in back:
+            self.run.agent_back(rid)
+            log.info("agent %s is back: it gets a slot again", rid)
+            self.publish([self.run.event("agent-back", rid, "liveliness token back; rejoins the formation")])
 
     def publish(self, msgs) -> None:
         for key, msg in msgs:
@@ -119,64 +114,47 @@ class WorldShell:
                     f"world: still waiting for {', '.join(missing)} after {self.opts.startup_timeout_s:.0f} s")
             time.sleep(0.01)
 
-    def collect_lockstep(self, tick: int) -> dict[str, tuple[float, float]]:
+    def collect_lockstep(self, tick: int) -> dict[str, VelocityCommand]:
         """Commands for ``tick`` from every live robot, or zero for those late past the timeout."""
-        expected = [r for r in self.run.robot_ids if r not in self.lost]
-        got: dict[str, tuple[float, float]] = {}
-        deadline = time.monotonic() + self.run.scn.tick_timeout_s
-        while len(got) < len(expected) and not self.stop:
-            item = self.cmds.recv(min(0.05, max(0.0, deadline - time.monotonic())))
+        run = self.run
+        barrier = Barrier.open(tick, run.robot_ids, self.agents.lost, time.monotonic(), run.scn.tick_timeout_s)
+        while not barrier.complete() and not self.stop:
+            item = self.cmds.recv(barrier.wait_s(time.monotonic()))
             if item is None:
                 self.service()
-                expected = [r for r in expected if r not in self.lost]
-                if time.monotonic() >= deadline:
+                barrier.forget(self.agents.lost)
+                if barrier.expired(time.monotonic()):
                     break
                 continue
-            rid = self._command_of(item, tick, 0)
-            if rid in expected:
-                got[rid] = (item[1].v_mps, item[1].w_radps)  # type: ignore[attr-defined]
-        late = [r for r in expected if r not in got]
-        for rid in late:
+            if rid := self._command_of(item, tick, 0):
+                barrier.offer(rid, VelocityCommand(item[1].v_mps, item[1].w_radps))
+        for rid in barrier.late():
             self.publish([self.run.event("late-command", rid, f"no command for tick {tick}: zero command applied")])
-        return got
+        return barrier.got
 
     def _command_of(self, item: tuple, tick: int, slack: int) -> str:
-        """The robot a received command is for (from its key), or '' when it is not usable.
-
-        A body naming another robot than its key is forged or broken; a tick farther than
-        ``slack`` ticks behind ``tick`` (or any tick ahead) is stale or forged: dropped, counted.
-        """
+        """The robot a received command is for (from its key), or '' when it is not usable
+        (``world.barrier.admit``: forged, broken, stale or far off: dropped, counted)."""
         key, msg, _ = item
         if not isinstance(msg, Command):
             return ""
         rid = keys.robot_of(key)
-        if msg.robot_id != rid or rid not in self.run.robot_ids or not tick - slack <= msg.tick <= tick:
-            if msg.tick != tick - 1 or msg.robot_id != rid:  # a lockstep straggler of the last tick is normal
-                self.foreign += 1
-                log.warning("dropped command #%d on %s: robot %r, tick %d (now %d)", self.foreign, key,
-                            msg.robot_id, msg.tick, tick)
-            return ""
-        return rid
+        verdict = admit(rid, msg, self.run.robot_ids, tick, slack)
+        if verdict == "foreign":
+            self.foreign += 1
+            log.warning("dropped command #%d on %s: robot %r, tick %d (now %d)", self.foreign, key,
+                        msg.robot_id, msg.tick, tick)
+        return rid if verdict == "use" else ""
 
-    def collect_realtime(self, tick: int) -> dict[str, tuple[float, float]]:
-        """Latest command per robot, aged on the world's own clock (the tick it arrived in, not a
-        tick its sender wrote); a robot without a fresh one for 0.5 s is stopped."""
+    def collect_realtime(self, tick: int) -> dict[str, VelocityCommand]:
+        """Latest command per robot, aged on the world's own clock (``world.barrier.Watchdog``)."""
         for item in self.cmds.drain():
-            rid = self._command_of(item, tick, self.stale_after)
-            if rid and rid not in self.lost:
-                self.latest[rid] = (tick, item[1].v_mps, item[1].w_radps)
-        out: dict[str, tuple[float, float]] = {}
-        for rid in self.run.robot_ids:
-            arrived, v, w = self.latest.get(rid, (-1, 0.0, 0.0))
-            if arrived < 0:
-                continue
-            if tick - arrived >= self.stale_after:
-                del self.latest[rid]
-                if v != 0.0 or w != 0.0:
-                    self.publish([self.run.event("stale-command", rid,
-                                                 f"no fresh command for {STALE_S:g} s: stopped")])
-                continue
-            out[rid] = (v, w)
+            rid = self._command_of(item, tick, self.watchdog.stale_after)
+            if rid and rid not in self.agents.lost:
+                self.watchdog.offer(rid, tick, VelocityCommand(item[1].v_mps, item[1].w_radps))
+        out, stopped = self.watchdog.commands(tick, self.run.robot_ids)
+        for rid in stopped:
+            self.publish([self.run.event("stale-command", rid, f"no fresh command for {STALE_S:g} s: stopped")])
         return out
 
     def loop(self) -> None:
@@ -189,16 +167,15 @@ class WorldShell:
                 next_log += PROGRESS_LOG_S
                 log.info("tick %d, t = %.1f s sim, faults %d", run.tick, run.tick * run.scn.dt_s, run.faults)
             self.service()
-            outs = run.outputs()
-            self.publish(outs)
-            final = outs[-1][1].final  # type: ignore[attr-defined]
+            group = run.tick_group()
+            self.publish(group.messages)
             if self.opts.clock == "lockstep":
                 cmds = self.collect_lockstep(run.tick)
             else:
                 next_t += run.scn.dt_s
                 time.sleep(max(0.0, next_t - time.monotonic()))
                 cmds = self.collect_realtime(run.tick)
-            if final:
+            if group.final:
                 break
             run.advance(cmds)
         self.publish([run.end_event()])

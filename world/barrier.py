@@ -1,0 +1,163 @@
+"""The world's pure timing rules: the lockstep barrier, the realtime stale-command watchdog, and
+which agents are present. The world's shell (world/node.py) feeds them what arrived and the time
+it read; they decide. No I/O, no clock: the tests drive them with arrivals and times.
+
+* **Lockstep** (:class:`Barrier`): tick k waits for a command for tick k from every live robot,
+  or until ``tick_timeout_s`` (the scenario's) has passed; a robot still missing then is late
+  (a zero command and a ``late-command`` event).
+* **Realtime** (:class:`Watchdog`): the latest command per robot wins, aged on the world's own
+  tick count (the tick it arrived in, not a tick its sender wrote); one older than
+  :data:`STALE_S` (in ticks of the scenario's ``dt_s``) is dropped: the robot stops, and a
+  ``stale-command`` event says so if it was moving.
+* **Admission** (:func:`admit`): a command is used only when its body names the robot of its
+  key, a robot of the run, and a tick in the window; anything else is forged or broken.
+* **Presence** (:class:`Presence`): liveliness tokens of agents gone (``agent-lost``) and back
+  (``agent-back``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from typing import Literal
+
+from fleetmath.drive import VelocityCommand
+from schemas import keys
+from schemas.messages import Command
+
+STALE_S = 0.5
+"""Realtime: a robot whose agent sent nothing fresh for this long [s] is stopped."""
+POLL_S = 0.05
+"""Lockstep: the longest the shell blocks on its inbox before it services queries and presence [s]."""
+
+Verdict = Literal["use", "straggler", "foreign"]
+
+
+def stale_ticks(dt_s: float, stale_s: float = STALE_S) -> int:
+    """:data:`STALE_S` in whole ticks of ``dt_s`` [s] (at least one)."""
+    return max(1, round(stale_s / dt_s))
+
+
+def admit(key_robot: str, msg: Command, robots: tuple[str, ...], tick: int, slack: int) -> Verdict:
+    """Whether a command received on ``key_robot``'s key may be used for ``tick``.
+
+    ``use``: its body names the robot of its key, a robot of the run, and a tick from ``slack``
+    ticks behind ``tick`` up to ``tick``. ``straggler``: the lockstep answer to the last tick,
+    normal when the barrier timed out. ``foreign``: anything else (forged, broken, far off): dropped
+    and counted.
+    """
+    if msg.robot_id == key_robot and key_robot in robots and tick - slack <= msg.tick <= tick:
+        return "use"
+    if msg.tick == tick - 1 and msg.robot_id == key_robot:
+        return "straggler"
+    return "foreign"
+
+
+@dataclass
+class Barrier:
+    """One lockstep tick's wait for the live robots' commands (times in seconds, any origin)."""
+
+    tick: int
+    expected: list[str]
+    deadline_s: float
+    got: dict[str, VelocityCommand] = field(default_factory=dict)
+
+    @classmethod
+    def open(cls, tick: int, robots: Iterable[str], lost: Iterable[str], now_s: float,
+             timeout_s: float) -> Barrier:
+        """The barrier of ``tick`` for every robot not ``lost``, opened at ``now_s``."""
+        gone = set(lost)
+        return cls(tick=tick, expected=[r for r in robots if r not in gone], deadline_s=now_s + timeout_s)
+
+    def offer(self, robot_id: str, cmd: VelocityCommand) -> None:
+        """An admitted command for this tick (one for a robot not expected is ignored)."""
+        if robot_id in self.expected:
+            self.got[robot_id] = cmd
+
+    def forget(self, lost: Iterable[str]) -> None:
+        """Robots whose agent was lost while waiting: no longer waited for."""
+        gone = set(lost)
+        self.expected = [r for r in self.expected if r not in gone]
+
+    def complete(self) -> bool:
+        """Every live robot has answered."""
+        return len(self.got) >= len(self.expected)
+
+    def expired(self, now_s: float) -> bool:
+        """The timeout has passed."""
+        return now_s >= self.deadline_s
+
+    def wait_s(self, now_s: float) -> float:
+        """How long the shell may block on its inbox now [s]."""
+        return min(POLL_S, max(0.0, self.deadline_s - now_s))
+
+    def late(self) -> list[str]:
+        """The robots that did not answer (they get a zero command), in scenario order."""
+        return [r for r in self.expected if r not in self.got]
+
+
+@dataclass
+class Watchdog:
+    """Realtime: the latest command of each robot, aged in ticks of the world's own clock."""
+
+    stale_after: int
+    latest: dict[str, tuple[int, VelocityCommand]] = field(default_factory=dict)
+
+    @classmethod
+    def for_dt(cls, dt_s: float) -> Watchdog:
+        return cls(stale_after=stale_ticks(dt_s))
+
+    def offer(self, robot_id: str, arrived_tick: int, cmd: VelocityCommand) -> None:
+        """A command admitted in tick ``arrived_tick``: it replaces the robot's last one."""
+        self.latest[robot_id] = (arrived_tick, cmd)
+
+    def forget(self, robot_id: str) -> None:
+        """A lost robot: held stopped from now on."""
+        self.latest.pop(robot_id, None)
+
+    def commands(self, tick: int, robots: Iterable[str]) -> tuple[dict[str, VelocityCommand], list[str]]:
+        """The commands to apply at ``tick`` and the robots just stopped while moving (stale).
+
+        A command that has grown stale is dropped (the robot gets a zero command from now on).
+        """
+        out: dict[str, VelocityCommand] = {}
+        stopped: list[str] = []
+        for rid in robots:
+            if rid not in self.latest:
+                continue
+            arrived, cmd = self.latest[rid]
+            if tick - arrived >= self.stale_after:
+                del self.latest[rid]
+                if cmd[0] != 0.0 or cmd[1] != 0.0:
+                    stopped.append(rid)
+                continue
+            out[rid] = cmd
+        return out, stopped
+
+
+@dataclass
+class Presence:
+    """Which robots' agents are gone, from the liveliness tokens that went and came."""
+
+    ns: str
+    robots: tuple[str, ...]
+    lost: set[str] = field(default_factory=set)
+
+    def _robot(self, key: str) -> str:
+        rid = key.rsplit("/", 1)[-1]
+        return rid if rid in self.robots and key == keys.alive_key(self.ns, "agent", rid) else ""
+
+    def update(self, came: Iterable[str], went: Iterable[str]) -> tuple[list[str], list[str]]:
+        """Tokens that ``went`` and ``came`` since the last call: (robots lost now, robots back now)."""
+        lost_now, back_now = [], []
+        for key in went:
+            rid = self._robot(key)
+            if rid and rid not in self.lost:
+                self.lost.add(rid)
+                lost_now.append(rid)
+        for key in came:
+            rid = self._robot(key)
+            if rid and rid in self.lost:
+                self.lost.discard(rid)
+                back_now.append(rid)
+        return lost_now, back_now
