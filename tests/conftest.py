@@ -60,3 +60,21 @@ def channels(log: Path) -> dict[str, list[bytes]]:
 @pytest.fixture(scope="session")
 def scenarios_dir() -> Path:
     return SCENARIOS
+
+
+@pytest.fixture(scope="session")
+def fleet_up_once(tmp_path_factory: pytest.TempPathFactory):
+    """``fleet up`` a shipped scenario once per test session: (summary, output folder).
+
+    The process smoke tests share these runs (tests/test_integration.py, tests/test_determinism.py)
+    rather than each starting its own fleet.
+    """
+    cache: dict[str, tuple[dict, Path]] = {}
+
+    def run(name: str) -> tuple[dict, Path]:
+        if name not in cache:
+            out = tmp_path_factory.mktemp(f"up-{name}")
+            cache[name] = (fleet_up(name, out), out)
+        return cache[name]
+
+    return run

@@ -8,7 +8,6 @@ to see the formation RMS per delay, with and without the compensation.
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import msgspec
 import numpy as np
@@ -131,15 +130,3 @@ def test_extrapolation_of_another_robot() -> None:
     q = extrapolate(p, 3, 0.1, (-6.0, 0.0))  # never through zero: a robot braking stops
     assert q.v_mps == 0.0 and q.x_m == 1.0
     assert extrapolate(p, 0, 0.1, (1.0, 1.0)) is p
-
-
-def test_in_process_run_is_the_fleet_up_run(tmp_path: Path) -> None:
-    """The sweep's in-process lockstep runner gives the world summary ``fleet up`` gives (real
-    processes, real zenoh), so the sweep's figures are the fleet's."""
-    from tests.conftest import fleet_up
-
-    real = fleet_up("two_robot_line", tmp_path / "up")
-    mine = run_in_process(load_scenario(SCENARIOS / "two_robot_line.toml")).summary
-    for key in ("success", "end_reason", "ticks", "sim_s", "collisions", "min_clearance_m", "formation_rms_m",
-                "final_slot_errors_m", "goal_distance_m"):
-        assert real[key] == mine[key], key

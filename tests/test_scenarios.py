@@ -1,32 +1,33 @@
-"""Every shipped scenario through ``fleet up``: real processes, real zenoh on loopback, real MCAP.
+"""Every shipped scenario through the lockstep engine (engine.lockstep: the cores and messages of
+``fleet up``, in one process; tests/test_integration.py shows the engine's summary is ``fleet up``'s).
 
 Run with ``-s`` to see one table row per scenario (success, sim time to goal, minimum clearance,
 formation RMS). Also: the CBF safety filter against the paper-literal follower, a formation
-switch read back from the log, an operator's switch request while a fleet runs, and a stall
-recovery seen in the agent state messages.
+switch seen in the published messages, an operator's switch request while a fleet runs, and a
+stall recovery seen in the agent state messages. The processes themselves (``fleet up``,
+``fleet formation set``) are smoke-tested in tests/test_integration.py and tests/test_operator.py.
 """
 
 from __future__ import annotations
 
-import json
 import math
-import subprocess
-import sys
+import re
 import time
 from collections import defaultdict
 from collections.abc import Callable
-from pathlib import Path
+from typing import NamedTuple
 
 import pytest
 
 from agents.formations import current_offsets
-from fleet.bus import free_port
-from replay.mcapio import read_log
-from schemas.codec import decode_as
-from schemas.config import load_scenario
-from schemas.messages import AgentState, Event, Formation, FormationRequest, Pose
-from tests.conftest import ROOT, SCENARIOS, fleet_up, run_fleet
+from engine.lockstep import Fleet, Script, lockstep
+from schemas.config import Scenario, decode_scenario, load_scenario
+from schemas.messages import AgentState, Event, Formation, Pose
+from tests.conftest import SCENARIOS
 from world.metrics import slot_error_m
+from world.run import WorldRun
+
+NS = "fleet/default"
 
 # Every file of scenarios/ and what it reproduces (the test below keeps the two in step).
 SCENARIO_TABLE: dict[str, str] = {
@@ -46,18 +47,59 @@ SCENARIO_TABLE: dict[str, str] = {
     "leader_failover": "a diamond with a waypoint (tests/test_failover.py kills its leader)",
 }
 
-Runner = Callable[[str], tuple[dict, Path]]
+class Trace(NamedTuple):
+    """A lockstep run: its summary and every message published, tick by tick."""
+
+    summary: dict
+    poses: dict[int, dict[str, Pose]]
+    formations: list[Formation]
+    states: list[AgentState]
+    events: list[Event]
+
+
+class _Requests(Script):
+    """An operator's formation requests, ``{tick: name}``, as the world's shell applies them."""
+
+    def __init__(self, at: dict[int, str]) -> None:
+        self.at = at
+
+    def before(self, run: WorldRun, fleet: Fleet) -> list:
+        if run.tick in self.at:
+            run.request_formation(self.at[run.tick])
+        return []
+
+
+def trace(scn: Scenario, script: Script | None = None) -> Trace:
+    """Run ``scn`` through the engine, keeping what a log would hold."""
+    run = WorldRun(scn, scn.seed, NS)
+    poses: dict[int, dict[str, Pose]] = defaultdict(dict)
+    forms, states, events = [], [], []
+    t0 = time.perf_counter()
+    for step in lockstep(run, Fleet(scn, NS, run.robot_ids), script):
+        for _, m in step.messages:
+            if isinstance(m, Pose):
+                poses[m.tick][m.robot_id] = m
+            elif isinstance(m, Formation):
+                forms.append(m)
+            elif isinstance(m, AgentState):
+                states.append(m)
+            elif isinstance(m, Event):
+                events.append(m)
+    summary = dict(run.summary(), wall_s=time.perf_counter() - t0)
+    return Trace(summary, dict(poses), forms, states, events)
+
+
+Runner = Callable[[str], Trace]
 
 
 @pytest.fixture(scope="module")
-def fleet_run(tmp_path_factory: pytest.TempPathFactory) -> Runner:
-    """``fleet up`` a shipped scenario once per module; returns (summary, output folder)."""
-    cache: dict[str, tuple[dict, Path]] = {}
+def engine_run() -> Runner:
+    """A shipped scenario through the engine, once per module."""
+    cache: dict[str, Trace] = {}
 
-    def run(name: str) -> tuple[dict, Path]:
+    def run(name: str) -> Trace:
         if name not in cache:
-            out = tmp_path_factory.mktemp(name)
-            cache[name] = (fleet_up(name, out), out)
+            cache[name] = trace(load_scenario(SCENARIOS / f"{name}.toml"))
         return cache[name]
 
     return run
@@ -88,52 +130,30 @@ def test_every_scenario_file_is_listed_and_reproducible() -> None:
 
 
 @pytest.mark.parametrize("name", list(SCENARIO_TABLE))
-def test_scenario_succeeds_without_collision(fleet_run: Runner, name: str) -> None:
-    s, out = fleet_run(name)
+def test_scenario_succeeds_without_collision(engine_run: Runner, name: str) -> None:
+    s = engine_run(name).summary
     _row(name, s)
     assert s["success"] is True, s
     assert s["end_reason"] == "goal"
     assert s["collisions"] == 0
     assert s["min_clearance_m"] > 0.1
     assert s["faults"] == 0
-    assert all(rc == 0 for rc in s["exit_codes"].values()), s["exit_codes"]
-    assert (out / "trajectories.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert s["lost"] == []
 
 
-def test_cbf_filter_is_what_saves_the_follower(fleet_run: Runner, tmp_path: Path) -> None:
+def test_cbf_filter_is_what_saves_the_follower(engine_run: Runner) -> None:
     """shell_post: the paper-literal follower (eq. 13 shell alone, follower.cbf = false) runs into
     the post on its path; the default (shell + h-point CBF) passes it."""
-    s, _ = fleet_run("shell_post")
+    s = engine_run("shell_post").summary
     assert s["collisions"] == 0
     assert s["success"] is True
-    variant = tmp_path / "shell_post_paper.toml"
-    variant.write_text((SCENARIOS / "shell_post.toml").read_text() + "\n[follower]\ncbf = false\n")
-    out = tmp_path / "paper"
-    proc = run_fleet("up", str(variant), "--out", str(out), "--duration", "40")
-    paper = json.loads((out / "summary.json").read_text())
+    text = (SCENARIOS / "shell_post.toml").read_text() + "\n[follower]\ncbf = false\n"
+    text = re.sub(r"(?m)^duration_s = .*$", "duration_s = 40", text)
+    paper = trace(decode_scenario(text)).summary
     print(f"\nshell_post  default: collisions {s['collisions']}, min clearance {s['min_clearance_m']} m; "
           f"paper (cbf = false): collisions {paper['collisions']}, min clearance {paper['min_clearance_m']} m")
-    assert proc.returncode == 3  # fleet up: a collision is a failed run
-    assert paper["collisions"] >= 1
+    assert paper["collisions"] >= 1  # fleet up exits 3 on it: a collision is a failed run
     assert paper["min_clearance_m"] < 0.01
-
-
-def _log(path: Path) -> tuple[dict[int, dict[str, Pose]], list[Formation], list[AgentState], list[Event], list]:
-    poses: dict[int, dict[str, Pose]] = defaultdict(dict)
-    forms, states, events, requests = [], [], [], []
-    for m in read_log(path):
-        if m.topic.endswith("/pose"):
-            p = decode_as(m.data, Pose)
-            poses[p.tick][p.robot_id] = p
-        elif m.topic.endswith("/formation"):
-            forms.append(decode_as(m.data, Formation))
-        elif m.topic.endswith("/state"):
-            states.append(decode_as(m.data, AgentState))
-        elif m.topic.endswith("/event"):
-            events.append(decode_as(m.data, Event))
-        elif m.topic.endswith("/formation/request"):
-            requests.append(decode_as(m.data, FormationRequest))
-    return dict(poses), sorted(forms, key=lambda f: f.tick), states, events, requests
 
 
 def _slot_errors(poses: dict[str, Pose], f: Formation, t_ns: int, offset_m: float) -> dict[str, float]:
@@ -148,11 +168,11 @@ def _min_centre_distance(poses: dict[str, Pose]) -> float:
     return min(math.hypot(a.x_m - b.x_m, a.y_m - b.y_m) for i, a in enumerate(ps) for b in ps[i + 1:])
 
 
-def test_diamond_to_triangle_switch_from_the_log(fleet_run: Runner) -> None:
+def test_diamond_to_triangle_switch(engine_run: Runner) -> None:
     """fig6: after the diamond -> triangle switch every follower is within 0.05 m of its new slot
-    within 15 s, and no two robot centres ever come closer than 0.8 m (poses from run.mcap)."""
-    _, out = fleet_run("fig6_transformations")
-    poses, forms, *_ = _log(out / "run.mcap")
+    within 15 s, and no two robot centres ever come closer than 0.8 m (the published poses)."""
+    tr = engine_run("fig6_transformations")
+    poses, forms = tr.poses, tr.formations
     names = [f.name for f in forms]
     assert names == ["diamond", "triangle", "line", "triangle", "trapezoid"]
     tri, nxt = forms[1], forms[2]
@@ -208,40 +228,18 @@ y_m = 0.0
 """
 
 
-def test_operator_requests_a_switch_while_the_fleet_runs(tmp_path: Path) -> None:
-    """``fleet up --listen EP`` in the background, then ``fleet formation set triangle --connect EP``."""
-    scn = tmp_path / "operator.toml"
-    scn.write_text(OPERATOR)
-    out = tmp_path / "run"
-    ep = f"tcp/127.0.0.1:{free_port()}"
-    up = subprocess.Popen([sys.executable, "-m", "fleet", "up", str(scn), "--out", str(out), "--listen", ep],
-                          cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)  # fmt: skip
-    try:
-        deadline = time.monotonic() + 60.0
-        logs = [out / "logs" / f"r{i}.log" for i in range(4)]
-        while not all(p.exists() and "up as" in p.read_text() for p in logs):
-            assert up.poll() is None, up.communicate()[0]
-            assert time.monotonic() < deadline, "the agents never came up"
-            time.sleep(0.1)
-        time.sleep(0.3)  # the world is ticking by now
-        req = run_fleet("formation", "set", "triangle", "--connect", ep, timeout=60.0)
-        assert req.returncode == 0, req.stdout + req.stderr
-        assert "formation triangle: accepted by the world" in req.stdout
-        text = up.communicate(timeout=120.0)[0]
-    finally:
-        if up.poll() is None:
-            up.kill()
-            up.wait()
-    assert up.returncode == 0, text
-    poses, forms, _, events, requests = _log(out / "run.mcap")
-    assert [f.name for f in forms] == ["diamond", "triangle"]
-    tri = forms[1]
-    assert tri.tick > 0  # applied while running, not before the first tick
-    assert [r.name for r in requests] == ["triangle"]
-    assert any(e.kind == "formation" and e.detail == "triangle" and e.tick == tri.tick for e in events)
-    last = max(poses)
+def test_operator_requests_a_switch_while_the_fleet_runs() -> None:
+    """An operator's request for a triangle, 3 s into a diamond's run: applied at the next tick,
+    announced by a formation event, and the followers settle in the new slots."""
+    tr = trace(decode_scenario(OPERATOR), _Requests({30: "triangle"}))
+    assert tr.summary["success"] is True
+    assert [f.name for f in tr.formations] == ["diamond", "triangle"]
+    tri = tr.formations[1]
+    assert tri.tick == 30  # applied while running, not before the first tick
+    assert any(e.kind == "formation" and e.detail == "triangle" and e.tick == tri.tick for e in tr.events)
+    last = max(tr.poses)
     assert last * 0.1 > tri.ramp_s + tri.tick * 0.1  # the run outlived the ramp
-    errs = _slot_errors(poses[last], tri, last * 100_000_000, 0.2)
+    errs = _slot_errors(tr.poses[last], tri, last * 100_000_000, 0.2)
     assert max(errs.values()) < 0.1
     print(f"\noperator switch applied at tick {tri.tick} (t = {tri.tick * 0.1:.1f} s), ramp {tri.ramp_s:.1f} s")
 
@@ -269,17 +267,12 @@ r_m = 0.03
 """
 
 
-def test_stall_recovery_in_a_fleet_run(tmp_path: Path) -> None:
+def test_stall_recovery_in_a_fleet_run() -> None:
     """The leader's state messages: goal, then stall-recover (backing up), then goal again, done."""
-    scn = tmp_path / "stall_pole.toml"
-    scn.write_text(POLE)
-    out = tmp_path / "run"
-    proc = run_fleet("up", str(scn), "--out", str(out))
-    summary = json.loads((out / "summary.json").read_text())
-    assert proc.returncode == 3  # a stall is a contact
+    tr = trace(decode_scenario(POLE))
+    summary, poses, states = tr.summary, tr.poses, tr.states
     assert summary["success"] is True
-    assert summary["collisions"] >= 1
-    poses, _, states, _, _ = _log(out / "run.mcap")
+    assert summary["collisions"] >= 1  # a stall is a contact: fleet up exits 3
     seq = [s.behaviour for s in sorted(states, key=lambda s: s.tick) if s.robot_id == "r0"]
     compact = [b for i, b in enumerate(seq) if i == 0 or b != seq[i - 1]]
     assert compact[0] == "goal"
