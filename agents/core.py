@@ -12,9 +12,9 @@ from typing import cast
 import msgspec
 
 from agents.follower import FollowerState, follower_step, initial_follower_state
-from agents.formations import governor_slots, slot_motion
 from agents.leader import LeaderState, initial_leader_state, leader_step
 from fleetmath import trig
+from fleetmath.formations import governor_slots, slot_motion
 from schemas.config import AgentConfig
 from schemas.messages import AgentState, Command, Formation, Pose, SonarScan, Tick
 

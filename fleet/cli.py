@@ -7,28 +7,16 @@ import json
 import logging
 import math
 import os
-import platform
 import sys
-from importlib import metadata
 from pathlib import Path
 
 import msgspec
 
 from fleet.bus import DEFAULT_ENDPOINT, BusOptions, StopFlag
+from replay.spec import run_meta, versions
 from schemas.errors import EXIT_BROKEN_PIPE, EXIT_ERROR, EXIT_FAILED, EXIT_INTERRUPTED, FleetError
 
 EPILOG = "Every process listens on or connects to loopback unless told otherwise."
-
-
-def versions() -> dict[str, str]:
-    """Versions of the packages a run depends on (stored in every log)."""
-    out = {"python": platform.python_version()}
-    for dist in ("pioneer-fleet", "eclipse-zenoh", "mcap", "msgspec", "numpy", "scipy"):
-        try:
-            out[dist] = metadata.version(dist)
-        except metadata.PackageNotFoundError:
-            out[dist] = "not installed"
-    return out
 
 
 def _bus_args(p: argparse.ArgumentParser, mode: str, listen: bool) -> None:
@@ -190,12 +178,7 @@ def cmd_world(a: argparse.Namespace) -> int:
         scn = msgspec.structs.replace(scn, duration_s=a.duration)
     seed = scn.seed if a.seed is None else a.seed
     clock = _clock(a, scn)
-    info = {"scenario_name": scn.name, "scenario_file": Path(a.scenario).name,
-            "scenario_toml": Path(a.scenario).read_text(), "seed": str(seed), "clock": clock,
-            "versions": json.dumps(versions(), sort_keys=True),
-            # what replay needs beyond the TOML: the namespace, the --duration override, and every
-            # parameter as resolved at record time (defaults included)
-            "ns": _ns(a.ns), "duration_s": repr(scn.duration_s), "parameters": msgspec.json.encode(scn).decode()}
+    info = run_meta(scn, Path(a.scenario).name, Path(a.scenario).read_text(), seed, clock, _ns(a.ns))
     if robots:
         info.update(backend="arcos", robots=json.dumps(robots))
     opts = WorldOptions(clock=clock, seed=seed, wait_for=tuple(a.wait_for),
@@ -231,9 +214,9 @@ def cmd_record(a: argparse.Namespace) -> int:
 
 
 def cmd_formation(a: argparse.Namespace) -> int:
-    from agents.formations import FORMATIONS
     from fleet.operator import request_formation
     from fleet.rundir import find_run
+    from fleetmath.formations import FORMATIONS
 
     if a.name not in FORMATIONS:
         raise FleetError(f"unknown formation {a.name!r}; expected one of {', '.join(sorted(FORMATIONS))}")

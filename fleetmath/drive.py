@@ -18,11 +18,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import msgspec
 
-from schemas.config import DriveLimits
+if TYPE_CHECKING:  # fleetmath is the bottom layer: it reads the limits' fields, never imports schemas
+    from schemas.config import DriveLimits
 
 __all__ = ["VelocityCommand", "command", "delay_ticks", "execute", "ideal", "quantise", "rate_limit", "saturate"]
 

@@ -1,4 +1,4 @@
-"""docs/formations.png: the slots of every formation of agents/formations.py, one panel per robot count.
+"""docs/formations.png: the slots of every formation of fleetmath/formations.py, one panel per robot count.
 
 ``python -m replay.formations_figure [-o docs/formations.png]``. Drawn in the leader's frame with
 forward up and left to the left, for a spacing of 1 m and the P3-DX body radius.
@@ -16,7 +16,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 from matplotlib.patches import Circle as CirclePatch
 
-from agents.formations import FORMATIONS, slot_offsets
+from fleetmath.formations import FORMATIONS, slot_offsets
 from replay.plot import COLORS
 
 OUT = Path(__file__).resolve().parent.parent / "docs" / "formations.png"

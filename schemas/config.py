@@ -367,7 +367,7 @@ def _validate(scn: Scenario) -> list[tuple[str, str]]:
 
 
 def _check_formations(scn: Scenario) -> list[tuple[str, str]]:
-    from agents.formations import FORMATIONS, slot_offsets  # pure table; imported late
+    from fleetmath.formations import FORMATIONS, slot_offsets  # pure table; imported late
 
     errs: list[tuple[str, str]] = []
     n = len(scn.robots)

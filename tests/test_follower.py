@@ -305,8 +305,8 @@ def test_slot_error_helper() -> None:
 
 def test_diamond_through_post_field_with_leader() -> None:
     """exp6-like full system: APF leader + 3 followers (shell + CBF), sonar sees posts and robots."""
-    from agents.formations import slot_offsets
     from agents.leader import initial_leader_state, leader_step
+    from fleetmath.formations import slot_offsets
 
     posts = [(3.0, 0.3, 0.4), (5.5, -0.5, 0.5), (7.5, 0.6, 0.4)]
     lcfg = make_cfg(ideal(DriveLimits()), role="leader", goal=(10.0, 0.0))

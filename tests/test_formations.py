@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from agents.formations import FORMATIONS, current_offsets, governor_slots, ramp_fraction, slot_motion, slot_offsets
+from fleetmath.formations import FORMATIONS, current_offsets, governor_slots, ramp_fraction, slot_motion, slot_offsets
 from schemas.config import decode_scenario
 from schemas.messages import Formation, Slot
 from world.formation import assign, initial_formation, switch

@@ -19,8 +19,8 @@ from typing import NamedTuple
 
 import pytest
 
-from agents.formations import current_offsets
 from engine.lockstep import Fleet, Script, lockstep
+from fleetmath.formations import current_offsets
 from schemas.config import Scenario, decode_scenario, load_scenario
 from schemas.messages import AgentState, Event, Formation, Pose
 from tests.conftest import SCENARIOS

@@ -14,7 +14,7 @@ import math
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from agents.formations import current_offsets, slot_offsets
+from fleetmath.formations import current_offsets, slot_offsets
 from schemas.config import Scenario
 from schemas.messages import Formation, Slot
 

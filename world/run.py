@@ -10,8 +10,8 @@ import json
 import math
 from typing import NamedTuple
 
-from agents.formations import current_offsets
 from fleetmath import trig
+from fleetmath.formations import current_offsets
 from schemas import keys
 from schemas.config import Scenario
 from schemas.events import is_fault

@@ -1,0 +1,124 @@
+"""Imports run one way (CONVENTIONS.md "Layering"), read from the source by an AST scan.
+
+    fleetmath (pure shared math, imports nothing of the project)  <-  schemas (wire contract, config)
+      <-  world, agents (pure cores; neither imports the other)  <-  engine (the one lockstep loop)
+      <-  replay (record, check, resim)  <-  process shells and CLI (the only place that starts things)
+    fleet.bus (the only zenoh import) sits beside schemas; only process shells import it.
+
+Imports under ``if TYPE_CHECKING:`` are annotations, not imports, and are not counted; late
+imports inside functions are.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+from tests.conftest import ROOT
+
+PACKAGES = ("fleetmath", "schemas", "world", "agents", "engine", "replay", "fleet", "benchmarks")
+RANK = {"fleetmath": 0, "schemas": 1, "world": 2, "agents": 2, "engine": 3, "replay": 4, "fleet": 5, "benchmarks": 6}
+BUS = "fleet.bus"
+SHELLS = frozenset({
+    "agents.node", "world.node", "world.arcos.cli", "replay.play", "replay.recorder", "replay.cli",
+})
+"""Process shells that live beside the core they run: they are of the process layer."""
+KNOWN = frozenset({
+    ("schemas.config", "world.geometry"),  # the start-position check uses the world's clearance (issue 10: left)
+})
+"""Imports that still run the wrong way, each with its reason: this list only shrinks."""
+
+
+def _module(path: Path) -> str:
+    rel = path.relative_to(ROOT).with_suffix("")
+    parts = rel.parts[:-1] if rel.name == "__init__" else rel.parts
+    return ".".join(parts)
+
+
+def _layer(mod: str) -> int:
+    if mod in SHELLS or (mod.startswith("fleet.") and mod != BUS):
+        return RANK["fleet"]
+    if mod == BUS:
+        return RANK["schemas"]
+    return RANK[mod.split(".")[0]]
+
+
+def _imports(tree: ast.AST) -> set[str]:
+    """Project modules imported at run time (``if TYPE_CHECKING:`` blocks skipped)."""
+    out: set[str] = set()
+
+    def visit(node: ast.AST) -> None:
+        if isinstance(node, ast.If) and isinstance(node.test, ast.Name) and node.test.id == "TYPE_CHECKING":
+            return
+        if isinstance(node, ast.Import):
+            out.update(a.name for a in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            out.add(node.module)
+        for child in ast.iter_child_nodes(node):
+            visit(child)
+
+    visit(tree)
+    return {m for m in out if m.split(".")[0] in PACKAGES}
+
+
+def _graph() -> dict[str, set[str]]:
+    graph = {}
+    for pkg in PACKAGES:
+        for path in sorted((ROOT / pkg).rglob("*.py")):
+            graph[_module(path)] = _imports(ast.parse(path.read_text(encoding="utf-8")))
+    return graph
+
+
+def _wrong_way(graph: dict[str, set[str]]) -> list[str]:
+    bad = []
+    for mod, deps in graph.items():
+        for dep in deps:
+            if dep.startswith(mod.split(".")[0] + ".") and mod not in SHELLS:
+                continue  # within a package
+            lo, hi = _layer(dep), _layer(mod)
+            sideways = {mod.split(".")[0], dep.split(".")[0]} == {"world", "agents"} and hi == lo
+            if (lo > hi or sideways) and (mod, dep) not in KNOWN:
+                bad.append(f"{mod} imports {dep}")
+            if dep == BUS and _layer(mod) < RANK["fleet"]:
+                bad.append(f"{mod} imports the bus but is no process shell")
+    return sorted(bad)
+
+
+def test_imports_run_one_way() -> None:
+    bad = _wrong_way(_graph())
+    assert not bad, "\n".join(bad)
+
+
+def test_the_bus_and_fleetmath_import_nothing_above_them() -> None:
+    graph = _graph()
+    assert {d.split(".")[0] for d in graph[BUS]} <= {"schemas"}
+    assert all(d.startswith("fleetmath") for m, deps in graph.items() if m.startswith("fleetmath") for d in deps)
+
+
+def test_no_import_cycle() -> None:
+    graph = _graph()
+    state: dict[str, int] = {}
+
+    def cycle_from(mod: str, path: list[str]) -> list[str] | None:
+        state[mod] = 1
+        for dep in sorted(graph.get(mod, ())):
+            dep = dep if dep in graph else next((m for m in graph if dep.startswith(m + ".")), dep)
+            if mod.startswith(dep + "."):
+                continue  # a module and its own package's __init__ (importing a submodule first runs it)
+            if state.get(dep) == 1:
+                return [*path, mod, dep]
+            if dep in graph and state.get(dep) is None and (found := cycle_from(dep, [*path, mod])):
+                return found
+        state[mod] = 2
+        return None
+
+    for mod in sorted(graph):
+        if state.get(mod) is None:
+            assert (found := cycle_from(mod, [])) is None, " -> ".join(found)
+
+
+def test_the_scan_sees_a_wrong_import() -> None:
+    """The rule bites: world importing agents, schemas importing world, a core importing the bus."""
+    assert _wrong_way({"world.run": {"agents.core"}, "schemas.x": {"world.sim"}, "agents.core": {BUS}}) == [
+        "agents.core imports the bus but is no process shell", "schemas.x imports world.sim",
+        "world.run imports agents.core"]
