@@ -13,7 +13,7 @@ from pathlib import Path
 import msgspec
 
 from fleet.bus import DEFAULT_ENDPOINT, BusOptions, StopFlag
-from replay.spec import run_meta, versions
+from replay.runinfo import run_meta, versions
 from schemas.errors import EXIT_BROKEN_PIPE, EXIT_ERROR, EXIT_FAILED, EXIT_INTERRUPTED, FleetError
 
 EPILOG = "Every process listens on or connects to loopback unless told otherwise."

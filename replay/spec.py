@@ -9,10 +9,8 @@ from __future__ import annotations
 
 import difflib
 import json
-import platform
 import re
 from collections.abc import Sequence
-from importlib import metadata
 from pathlib import Path
 from typing import Any
 
@@ -20,6 +18,7 @@ import msgspec
 from mcap.summary import Summary
 
 from replay.mcapio import log_ns, read_metadata, read_summary
+from replay.runinfo import run_meta
 from schemas.config import Scenario, decode_scenario, load_scenario
 from schemas.errors import ConfigError, FleetError
 
@@ -169,28 +168,6 @@ def spec_from_scenario(path: str | Path, seed: int | None = None, ns: str = "fle
     seed = scn.seed if seed is None else seed
     meta = run_meta(scn, p.name, p.read_text(), seed, scn.clock, ns)
     return RunSpec(scenario=scn, seed=seed, clock=scn.clock, ns=ns, meta=meta)
-
-
-def versions() -> dict[str, str]:
-    """Versions of the packages a run depends on (stored in every log)."""
-    out = {"python": platform.python_version()}
-    for dist in ("pioneer-fleet", "eclipse-zenoh", "mcap", "msgspec", "numpy", "scipy"):
-        try:
-            out[dist] = metadata.version(dist)
-        except metadata.PackageNotFoundError:
-            out[dist] = "not installed"
-    return out
-
-
-def run_meta(scn: Scenario, file_name: str, toml_text: str, seed: int, clock: str, ns: str) -> dict[str, str]:
-    """The run description every log stores (and the world serves): the one place it is built.
-
-    Beyond the TOML, what replay needs: the namespace, a --duration override, and every parameter
-    as resolved at record time (defaults included).
-    """
-    return {"scenario_name": scn.name, "scenario_file": file_name, "scenario_toml": toml_text, "seed": str(seed),
-            "clock": clock, "versions": json.dumps(versions(), sort_keys=True), "ns": ns,
-            "duration_s": repr(scn.duration_s), "parameters": msgspec.json.encode(scn).decode()}
 
 
 def _leaves(node: Any) -> dict[str, Any]:
