@@ -23,6 +23,7 @@ from typing import Any
 
 import zenoh
 
+from schemas import keys
 from schemas.codec import decode, encode
 from schemas.errors import FleetError, SchemaMismatch
 from schemas.messages import Stamped
@@ -299,3 +300,14 @@ def fetch(session: zenoh.Session, key: str, timeout_s: float) -> bytes | None:
     if error is not None:
         raise FleetError(error)
     return None
+
+
+def run_info(session, ns: str, timeout_s: float) -> dict[str, str]:
+    """The world's run description (scenario, seed, clock, versions), or {} if it does not answer."""
+    data = fetch(session, keys.run_key(ns), timeout_s)
+    if data is None:
+        return {}
+    try:
+        return {k: str(v) for k, v in json.loads(data).items()}
+    except (ValueError, AttributeError):
+        return {}

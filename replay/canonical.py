@@ -28,6 +28,8 @@ from schemas.messages import Stamped
 LOCKSTEP_EPOCH_NS = 1_735_689_600_000_000_000
 """2025-01-01T00:00:00Z [ns since 1970]: log time of sim time 0 in a lockstep run."""
 TIME_METADATA = "time"
+END_GRACE_S = 0.5
+"""A recorder or live view keeps taking messages this long after the world's end event [s]."""
 
 
 def time_metadata(epoch_ns: int, basis: str) -> dict[str, str]:
@@ -38,6 +40,18 @@ def time_metadata(epoch_ns: int, basis: str) -> dict[str, str]:
 def lockstep_time() -> tuple[int, dict[str, str]]:
     """The epoch of a lockstep (or resimulated) run and its metadata record."""
     return LOCKSTEP_EPOCH_NS, time_metadata(LOCKSTEP_EPOCH_NS, "lockstep: fixed epoch 2025-01-01T00:00:00Z + sim time")
+
+
+def run_epoch(info: dict[str, str], first: Stamped, wall_ns: int) -> tuple[int, dict[str, str]]:
+    """The log's epoch and ``time`` metadata: fixed for lockstep, the wall-clock start for realtime.
+
+    A realtime run's epoch is ``wall_ns`` (when its first message ``first`` arrived) less that
+    message's sim time, rounded to the millisecond.
+    """
+    if info.get("clock") != "realtime":
+        return lockstep_time()
+    epoch = (wall_ns - max(first.t_ns, 0)) // 1_000_000 * 1_000_000
+    return epoch, time_metadata(epoch, "realtime: wall-clock start of the run + sim time")
 
 
 def log_epoch_ns(meta: dict[str, dict[str, str]]) -> int:

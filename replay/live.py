@@ -22,11 +22,10 @@ from typing import Any
 
 import msgspec
 
-from fleet.bus import BusOptions, Inbox, StopFlag, open_session
-from replay.canonical import TickBuffer, TickWriter
+from fleet.bus import BusOptions, Inbox, StopFlag, open_session, run_info
+from replay.canonical import END_GRACE_S, TickBuffer, TickWriter, run_epoch
 from replay.derive import MAP_TOPIC, SLOTS_TOPIC
 from replay.mcapio import type_schema
-from replay.recorder import END_GRACE_S, run_epoch, run_info
 from schemas import keys
 from schemas.config import Scenario
 from schemas.errors import FleetError
@@ -131,19 +130,6 @@ class LiveSink:
     def close(self) -> None:
         """Stop the server."""
         self.server.stop()
-
-
-class Tee:
-    """Writes to several LogWriter-like sinks at once (the MCAP file and the live view)."""
-
-    def __init__(self, *sinks: Any) -> None:
-        self.sinks = sinks
-
-    def write(self, topic: str, t_ns: int, data: bytes, schema_name: str = "", schema: bytes = b"",
-              sequence: int = -1) -> None:
-        """Write one message to every sink."""
-        for s in self.sinks:
-            s.write(topic, t_ns, data, schema_name, schema, sequence)
 
 
 def scenario_map(info: dict[str, str], first: Stamped) -> WorldMap | None:

@@ -18,6 +18,7 @@ from mcap.reader import make_reader
 from mcap.summary import Summary
 from mcap.writer import CompressionType, Writer
 
+from schemas import keys
 from schemas.codec import json_schema
 from schemas.errors import FleetError
 from schemas.keys import type_for_key
@@ -250,8 +251,8 @@ def log_ns(summary: Summary, meta: dict[str, str]) -> str:
     if meta.get("ns"):
         return meta["ns"]
     for ch in summary.channels.values():
-        if ch.topic.endswith("/world/tick"):
-            return ch.topic[: -len("/world/tick")]
+        if keys.is_tick_key(ch.topic):
+            return keys.ns_of_tick_key(ch.topic)
     raise FleetError("log has no world/tick channel: cannot tell its namespace")
 
 
@@ -268,3 +269,16 @@ def copy_canonical(src: str | Path, dst: IO[bytes], ns: str = "") -> int:
         w.write(m.topic, m.log_time_ns, m.data, m.schema_name, m.schema, m.sequence)
     w.finish()
     return w.count
+
+
+class Tee:
+    """Writes to several LogWriter-like sinks at once (the MCAP file and the live view)."""
+
+    def __init__(self, *sinks: Any) -> None:
+        self.sinks = sinks
+
+    def write(self, topic: str, t_ns: int, data: bytes, schema_name: str = "", schema: bytes = b"",
+              sequence: int = -1) -> None:
+        """Write one message to every sink."""
+        for s in self.sinks:
+            s.write(topic, t_ns, data, schema_name, schema, sequence)

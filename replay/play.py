@@ -69,7 +69,7 @@ def _wait(session, ns: str, roles: Sequence[str], timeout_s: float, stop: StopFl
     if not roles:
         return
     want = {keys.alive_key(ns, *r.split("/", 1)) if "/" in r else keys.alive_key(ns, r, r) for r in roles}
-    presence = Presence(session, f"{ns}/alive/**")
+    presence = Presence(session, keys.all_alive(ns))
     deadline = time.monotonic() + timeout_s
     try:
         while not stop and not want <= presence.alive:
@@ -140,7 +140,7 @@ def play(log: str | Path, bus: BusOptions, opts: PlayOptions, stop: StopFlag) ->
     sent = 0
     sink = _live_sink(bus.ns, opts.foxglove)
     with open_session(bus) as session:
-        pubs, server = Publishers(session), Server(session, f"{bus.ns}/world/**")
+        pubs, server = Publishers(session), Server(session, keys.world_queryables(bus.ns))
 
         def emit(m: Logged) -> None:
             if m.topic in raw:

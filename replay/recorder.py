@@ -13,21 +13,19 @@ lockstep runs with the same seed then give byte-identical files.
 
 from __future__ import annotations
 
-import json
 import logging
 import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from fleet.bus import BusOptions, Inbox, StopFlag, fetch, open_session
-from replay.canonical import TIME_METADATA, TickBuffer, TickWriter, lockstep_time, time_metadata
-from replay.mcapio import LogWriter, copy_canonical
+from fleet.bus import BusOptions, Inbox, StopFlag, open_session, run_info
+from replay.canonical import END_GRACE_S, TIME_METADATA, TickBuffer, TickWriter, run_epoch
+from replay.mcapio import LogWriter, Tee, copy_canonical
 from schemas import keys
 from schemas.messages import Event, Stamped
 
 log = logging.getLogger("fleet.record")
-END_GRACE_S = 0.5
 
 
 @dataclass(frozen=True)
@@ -46,23 +44,10 @@ class RecordStats:
     finish_s: float
 
 
-def run_info(session, ns: str, timeout_s: float) -> dict[str, str]:
-    """The world's run description (scenario, seed, clock, versions), or {} if it does not answer."""
-    data = fetch(session, keys.run_key(ns), timeout_s)
-    if data is None:
-        return {}
-    try:
-        return {k: str(v) for k, v in json.loads(data).items()}
-    except (ValueError, AttributeError):
-        return {}
-
-
 class _Live:
     """The recording in progress: buffer, canonical writer and the wall-clock flush."""
 
     def __init__(self, writer: LogWriter, flush_s: float, view=None) -> None:
-        from replay.live import Tee
-
         self.writer = writer
         self.ticks = TickWriter(Tee(writer, view) if view is not None else writer)
         self.buf = TickBuffer()
@@ -82,18 +67,6 @@ class _Live:
         if time.monotonic() - self.last_flush >= self.flush_s:
             self.writer.flush()
             self.last_flush = time.monotonic()
-
-
-def run_epoch(info: dict[str, str], first: Stamped, wall_ns: int) -> tuple[int, dict[str, str]]:
-    """The log's epoch and ``time`` metadata: fixed for lockstep, the wall-clock start for realtime.
-
-    A realtime run's epoch is ``wall_ns`` (when its first message ``first`` arrived) less that
-    message's sim time, rounded to the millisecond.
-    """
-    if info.get("clock") != "realtime":
-        return lockstep_time()
-    epoch = (wall_ns - max(first.t_ns, 0)) // 1_000_000 * 1_000_000
-    return epoch, time_metadata(epoch, "realtime: wall-clock start of the run + sim time")
 
 
 def _start(live: _Live, info: dict[str, str], first: Stamped) -> None:

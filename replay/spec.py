@@ -18,6 +18,7 @@ import msgspec
 from mcap.summary import Summary
 
 from replay.mcapio import log_ns, read_metadata, read_summary
+from replay.runinfo import run_meta
 from schemas.config import Scenario, decode_scenario, load_scenario
 from schemas.errors import ConfigError, FleetError
 
@@ -162,14 +163,10 @@ def spec_from_scenario(path: str | Path, seed: int | None = None, ns: str = "fle
     Raises:
         ConfigError: the scenario file is missing or invalid.
     """
-    from fleet.cli import versions  # the same version table the world stores
-
     p = Path(path)
     scn = load_scenario(p)
     seed = scn.seed if seed is None else seed
-    meta = {"scenario_name": scn.name, "scenario_file": p.name, "scenario_toml": p.read_text(), "seed": str(seed),
-            "clock": scn.clock, "versions": json.dumps(versions(), sort_keys=True), "ns": ns,
-            "duration_s": repr(scn.duration_s), "parameters": msgspec.json.encode(scn).decode()}
+    meta = run_meta(scn, p.name, p.read_text(), seed, scn.clock, ns)
     return RunSpec(scenario=scn, seed=seed, clock=scn.clock, ns=ns, meta=meta)
 
 

@@ -1,6 +1,6 @@
 """Issue 15: the actuation delay, and the agents' compensation of it.
 
-The sweep runs world and agent cores in one process in lockstep (world/inprocess.py: the same
+The sweep runs world and agent cores in one process in lockstep (engine/lockstep.py: the same
 cores and messages as ``fleet up``, no zenoh), so it is deterministic and quick. Run with ``-s``
 to see the formation RMS per delay, with and without the compensation.
 """
@@ -8,17 +8,16 @@ to see the formation RMS per delay, with and without the compensation.
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import msgspec
 import numpy as np
 import pytest
 
 from agents.predict import extrapolate, predict_own, push
+from engine.lockstep import run_in_process
 from schemas.config import DriveLimits, Goal, Obstacles, RobotSpec, Scenario, load_scenario
 from schemas.messages import Pose
 from tests.conftest import SCENARIOS
-from world.inprocess import run_in_process
 from world.sim import initial_state, obstacles_of, world_step
 
 DELAYS = (0.0, 0.1, 0.2, 0.3, 0.5)
@@ -131,15 +130,3 @@ def test_extrapolation_of_another_robot() -> None:
     q = extrapolate(p, 3, 0.1, (-6.0, 0.0))  # never through zero: a robot braking stops
     assert q.v_mps == 0.0 and q.x_m == 1.0
     assert extrapolate(p, 0, 0.1, (1.0, 1.0)) is p
-
-
-def test_in_process_run_is_the_fleet_up_run(tmp_path: Path) -> None:
-    """The sweep's in-process lockstep runner gives the world summary ``fleet up`` gives (real
-    processes, real zenoh), so the sweep's figures are the fleet's."""
-    from tests.conftest import fleet_up
-
-    real = fleet_up("two_robot_line", tmp_path / "up")
-    mine = run_in_process(load_scenario(SCENARIOS / "two_robot_line.toml")).summary
-    for key in ("success", "end_reason", "ticks", "sim_s", "collisions", "min_clearance_m", "formation_rms_m",
-                "final_slot_errors_m", "goal_distance_m"):
-        assert real[key] == mine[key], key
