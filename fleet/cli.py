@@ -151,8 +151,14 @@ def cmd_up(a: argparse.Namespace) -> int:
     if robots:
         extra += ["--backend", "arcos", "--link-timeout", str(a.link_timeout),
                   *(x for spec in robots for x in ("--robot", spec))]
+    if a.secure:
+        from fleet.secure import check_dir
+
+        if a.zenoh_config:
+            raise FleetError("give --secure DIR (a config per process) or --zenoh-config FILE (one for all), not both")
+        check_dir(Path(a.secure), scn, ns)
     lc = Launch(a.scenario, out, clock, scn.seed if a.seed is None else a.seed, ns, a.listen, a.connect,
-                not a.no_record, not a.no_plot, extra)
+                not a.no_record, not a.no_plot, extra, zenoh_config=a.zenoh_config, secure=a.secure)
     try:
         s = up(scn, lc, StopFlag())
     finally:
@@ -231,6 +237,10 @@ def cmd_formation(a: argparse.Namespace) -> int:
             raise FleetError("give --out (a fleet up directory) or --connect, not both")
         run = find_run(Path(a.out))
         a.connect, a.ns = str(run["endpoint"]), str(run["ns"])
+        if run.get("secure") and not a.zenoh_config:  # a secured run: steer it as its operator
+            from fleet.secure import role_file
+
+            a.zenoh_config = role_file(Path(str(run["secure"])), "operator")
     bus = _bus(a)
     accepted, text = request_formation(bus, a.name, a.timeout)
     where = f"{bus.ns} at {bus.connect[0]}"
@@ -277,6 +287,10 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument("--no-record", action="store_true", help="do not write run.mcap")
     up.add_argument("--no-plot", action="store_true", help="do not write trajectories.png")
     up.add_argument("--force", action="store_true", help="replace the run already in --out DIR")
+    up.add_argument("--zenoh-config", default="", metavar="FILE",
+                    help="zenoh JSON5 config file for every process of the run (TLS, auth, ...)")
+    up.add_argument("--secure", default="", metavar="DIR",
+                    help="run secured with the configs of fleet secure init (mutual TLS, passwords, access control)")
     _backend_args(up)
     up.set_defaults(func=cmd_up)
 
@@ -324,10 +338,12 @@ def build_parser() -> argparse.ArgumentParser:
     _bus_args(rt, "router", listen=True)
     rt.set_defaults(func=cmd_router)
 
+    from fleet.secure_cli import add_secure_parser
     from replay.cli import add_replay_parser
     from world.arcos.cli import add_pioneer_sim_parser
 
     add_pioneer_sim_parser(sub, EPILOG)
+    add_secure_parser(sub, EPILOG)
     add_replay_parser(sub)
     return p
 

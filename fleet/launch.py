@@ -114,12 +114,25 @@ class Launch:
     plot: bool = True
     extra_world: list[str] = field(default_factory=list)
     monitor: bool = True
+    zenoh_config: str = ""  # one zenoh config file for every process
+    secure: str = ""  # a fleet secure init directory: each process gets its role's config
+
+
+def _config(lc: Launch, role: str) -> list[str]:
+    """``--zenoh-config FILE`` for a process of ``role`` (world, recorder, agent-r1, viewer), or nothing."""
+    if lc.secure:
+        from fleet.secure import role_file
+
+        return ["--zenoh-config", role_file(Path(lc.secure), role)]
+    return ["--zenoh-config", lc.zenoh_config] if lc.zenoh_config else []
 
 
 def _world_args(lc: Launch, endpoint: str) -> list[str]:
     args = ["world", lc.scn_path, "--clock", lc.clock, "--seed", str(lc.seed), "--summary",
             str(lc.out / "world.json"), "--ns", lc.ns, "--ready-file", str(lc.out / READY_FILE), *lc.extra_world]
     args += ["--connect", lc.connect, "--mode", "peer"] if lc.connect else ["--listen", endpoint]
+    # secured: a world that listens is the fleet's router (it checks everyone); one that joins a router is a world
+    args += _config(lc, "world" if lc.connect else "router")
     if lc.record:
         args += ["--wait-for", "recorder"]
     return args
@@ -171,15 +184,18 @@ def _start_monitor(endpoint: str, lc: Launch, scn: Scenario) -> object:
     from fleet.monitor import Monitor
 
     try:
-        return Monitor(endpoint, lc.ns, scn, live=sys.stderr.isatty())
+        cfg = _config(lc, "viewer")
+        return Monitor(endpoint, lc.ns, scn, live=sys.stderr.isatty(), config_file=cfg[1] if cfg else "")
     except FleetError as exc:
         print(f"fleet up: warning: no live monitor: {exc}", file=sys.stderr)
         return None
 
 
 def _announce(scn: Scenario, endpoint: str, lc: Launch) -> None:
-    (lc.out / RUN_FILE).write_text(json.dumps({"endpoint": endpoint, "ns": lc.ns, "pid": os.getpid(),
-                                               "scenario": scn.name, "clock": lc.clock}, indent=1) + "\n")
+    run = {"endpoint": endpoint, "ns": lc.ns, "pid": os.getpid(), "scenario": scn.name, "clock": lc.clock}
+    if lc.secure:
+        run["secure"] = str(Path(lc.secure).resolve())  # fleet formation set --out DIR uses its operator config
+    (lc.out / RUN_FILE).write_text(json.dumps(run, indent=1) + "\n")
     steer = f"fleet formation set NAME --out {lc.out}"
     print(f"fleet up: {scn.name} ({lc.clock}, seed {lc.seed}) on {endpoint}, namespace {lc.ns}, into {lc.out}/",
           file=sys.stderr, flush=True)
@@ -194,7 +210,7 @@ def up(scn: Scenario, lc: Launch, stop: StopFlag) -> dict[str, object]:
     """
     logs = lc.out / "logs"
     logs.mkdir(parents=True, exist_ok=True)
-    endpoint = lc.connect or lc.listen or f"tcp/127.0.0.1:{free_port()}"
+    endpoint = lc.connect or lc.listen or f"{'tls' if lc.secure else 'tcp'}/127.0.0.1:{free_port()}"
     t0 = time.monotonic()
     procs: dict[str, subprocess.Popen[bytes]] = {"world": _spawn("world", _world_args(lc, endpoint), logs)}
     mon = None
@@ -203,10 +219,11 @@ def up(scn: Scenario, lc: Launch, stop: StopFlag) -> dict[str, object]:
             _announce(scn, endpoint, lc)
             if lc.record:
                 rec = ["record", "--out", str(lc.out / "run.mcap"), "--connect", endpoint, "--nice", "10",
-                       "--ns", lc.ns, "--force"]
+                       "--ns", lc.ns, "--force", *_config(lc, "recorder")]
                 procs["recorder"] = _spawn("recorder", rec, logs)
             for r in scn.robots:
-                procs[r.id] = _spawn(r.id, ["agent", "--id", r.id, "--connect", endpoint, "--ns", lc.ns], logs)
+                procs[r.id] = _spawn(r.id, ["agent", "--id", r.id, "--connect", endpoint, "--ns", lc.ns,
+                                            *_config(lc, f"agent-{r.id}")], logs)
             mon = _start_monitor(endpoint, lc, scn)
             _watch(procs, lc, stop, mon)
     finally:

@@ -1,0 +1,279 @@
+"""``fleet secure init``: per-role Zenoh configs with mutual TLS, user/password and access control.
+
+One directory holds everything a secured fleet needs:
+
+* ``ca.pem`` (and ``ca.key``, kept 0600 to sign more hosts later: keep it off the robots), a
+  certificate authority made for this fleet alone;
+* ``<role>.pem`` / ``<role>.key``: a certificate per role, common name = the role
+  (``router``, ``world``, ``agent-r1``, ``bridge-r1``, ``recorder``, ``operator``, ``viewer``);
+* ``passwords.txt``: the router's user/password dictionary (``user:password`` per line);
+* ``<role>.json5``: the Zenoh config of each role. ``router.json5`` listens (TLS, mTLS, the
+  dictionary, the access-control rules): it is for ``fleet router`` or a world that is itself the
+  router (``fleet up --secure``); every other role connects with its own certificate and its own
+  user and password.
+
+The rules are enforced by the router (default deny) on what each authenticated peer sends it
+(ingress): only the world (or r1's bridge) publishes r1's pose and sonar and the tick; only r1's
+agent publishes r1's command and state; the operator publishes formation requests; the recorder
+and viewers only subscribe. What the router forwards to its peers (egress) is not filtered: the
+data is not secret, its origin is what matters. A subject is a user name AND a certificate
+common name, so a stolen password without the matching key, or a key without the password, is
+refused (the TLS handshake already refuses a certificate of another CA).
+"""
+
+from __future__ import annotations
+
+import datetime
+import ipaddress
+import json
+import os
+import secrets
+from dataclasses import dataclass
+from pathlib import Path
+
+from schemas import keys
+from schemas.config import Scenario
+from schemas.errors import FleetError
+
+LEASE_MS = 5000
+"""Zenoh link lease: a peer silent this long is declared gone (4 keep-alives per lease)."""
+CERT_DAYS = 825
+ALL_MESSAGES = ("put", "delete", "declare_subscriber", "query", "reply", "declare_queryable",
+                "liveliness_token", "liveliness_query", "declare_liveliness_subscriber")
+
+
+@dataclass(frozen=True)
+class Grant:
+    """What one role may send the router: message kinds on key expressions (relative to the namespace)."""
+
+    put: tuple[str, ...] = ()
+    subscribe: tuple[str, ...] = ("**",)
+    query: tuple[str, ...] = ()
+    queryable: tuple[str, ...] = ()
+    token: tuple[str, ...] = ()
+
+
+def grants(scn: Scenario) -> dict[str, Grant]:
+    """Every role of ``scn``'s fleet and what it may publish, query, serve and declare."""
+    robots = [r.id for r in scn.robots]
+    out = {
+        "world": Grant(put=("world/tick", "world/map", "robot/*/pose", "robot/*/sonar", "formation", "event"),
+                       queryable=("world/**",), token=("alive/world/world",)),
+        "recorder": Grant(query=("world/run",), token=("alive/recorder/recorder",)),
+        "operator": Grant(put=("formation/request",), subscribe=("event",)),
+        "viewer": Grant(query=("world/run",)),
+    }
+    for rid in robots:
+        out[f"agent-{rid}"] = Grant(put=(f"robot/{rid}/cmd", f"robot/{rid}/state"), query=(f"world/config/{rid}",),
+                                    token=(f"alive/agent/{rid}",))
+        out[f"bridge-{rid}"] = Grant(put=(f"robot/{rid}/pose", f"robot/{rid}/sonar"),
+                                     subscribe=("world/tick", f"robot/{rid}/cmd", "alive/**"),
+                                     token=(f"alive/bridge/{rid}",))
+    return out
+
+
+def _rules(role: str, g: Grant, ns: str) -> list[dict[str, object]]:
+    def rule(kind: str, messages: list[str], exprs: tuple[str, ...]) -> dict[str, object]:
+        return {"id": f"{role}-{kind}", "permission": "allow", "flows": ["ingress"], "messages": messages,
+                "key_exprs": [f"{ns}/{e}" for e in exprs]}
+
+    out = [rule("sub", ["declare_subscriber"], g.subscribe),
+           # every role may see who is alive (agents watch the world, the world every process)
+           rule("alive", ["declare_liveliness_subscriber", "liveliness_query"], ("alive/**",))]
+    for kind, messages, exprs in (("put", ["put"], g.put), ("query", ["query"], g.query),
+                                  ("serve", ["declare_queryable", "reply"], g.queryable),
+                                  ("token", ["liveliness_token"], g.token)):
+        if exprs:
+            out.append(rule(kind, messages, exprs))
+    return out
+
+
+def access_control(scn: Scenario, ns: str) -> dict[str, object]:
+    """The router's ``access_control`` section: default deny, one subject per role."""
+    rules: list[dict[str, object]] = [{"id": "egress", "permission": "allow", "flows": ["egress"],
+                                       "messages": list(ALL_MESSAGES), "key_exprs": [f"{ns}/**"]}]
+    subjects, policies = [], []
+    for role, g in grants(scn).items():
+        mine = _rules(role, g, ns)
+        rules += mine
+        subjects.append({"id": role, "usernames": [role], "cert_common_names": [role]})
+        policies.append({"id": role, "subjects": [role], "rules": ["egress", *(r["id"] for r in mine)]})
+    return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
+            "policies": policies}
+
+
+def transport_common() -> dict[str, object]:
+    """Lease and keep-alive shared by every role (see README, Deploying on real robots)."""
+    return {"link": {"tx": {"lease": LEASE_MS, "keep_alive": 4}}}
+
+
+def _tls(d: Path, role: str, listen: bool) -> dict[str, object]:
+    tls: dict[str, object] = {"root_ca_certificate": str(d / "ca.pem"), "enable_mtls": True,
+                              "connect_certificate": str(d / f"{role}.pem"),
+                              "connect_private_key": str(d / f"{role}.key"), "verify_name_on_connect": True}
+    if listen:
+        tls.update(listen_certificate=str(d / f"{role}.pem"), listen_private_key=str(d / f"{role}.key"))
+    return tls
+
+
+def role_config(d: Path, role: str, password: str | None) -> dict[str, object]:
+    """The Zenoh config of ``role``: the router's (password None) checks, the others authenticate."""
+    transport = transport_common()
+    transport["link"]["tls"] = _tls(d, role, listen=password is None)  # type: ignore[index]
+    transport["link"]["protocols"] = ["tls"]  # type: ignore[index]
+    if password is None:
+        transport["auth"] = {"usrpwd": {"dictionary_file": str(d / "passwords.txt")}}
+    else:
+        transport["auth"] = {"usrpwd": {"user": role, "password": password}}
+    return {"scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}}, "transport": transport}
+
+
+def _name(cn: str):
+    from cryptography import x509
+    from cryptography.x509.oid import NameOID
+
+    return x509.Name([x509.NameAttribute(NameOID.ORGANIZATION_NAME, "pioneer-fleet"),
+                      x509.NameAttribute(NameOID.COMMON_NAME, cn)])
+
+
+def _write_key(path: Path, key: object) -> None:
+    from cryptography.hazmat.primitives import serialization
+
+    data = key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,  # type: ignore[attr-defined]
+                             serialization.NoEncryption())
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "wb") as f:
+        f.write(data)
+
+
+def _san(hosts: tuple[str, ...]):
+    from cryptography import x509
+
+    names: list[x509.GeneralName] = []
+    for h in hosts:
+        try:
+            names.append(x509.IPAddress(ipaddress.ip_address(h)))
+        except ValueError:
+            names.append(x509.DNSName(h))
+    return x509.SubjectAlternativeName(names)
+
+
+def make_ca(d: Path, cn: str = "pioneer-fleet CA") -> tuple[object, object]:
+    """A new CA key and self-signed certificate, written to ``d/ca.key`` and ``d/ca.pem``."""
+    from cryptography import x509
+    from cryptography.hazmat.primitives import hashes, serialization
+    from cryptography.hazmat.primitives.asymmetric import ec
+
+    key = ec.generate_private_key(ec.SECP256R1())
+    now = datetime.datetime.now(datetime.UTC)
+    cert = (x509.CertificateBuilder().subject_name(_name(cn)).issuer_name(_name(cn)).public_key(key.public_key())
+            .serial_number(x509.random_serial_number()).not_valid_before(now - datetime.timedelta(hours=1))
+            .not_valid_after(now + datetime.timedelta(days=CERT_DAYS))
+            .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
+            .add_extension(x509.KeyUsage(digital_signature=True, key_cert_sign=True, crl_sign=True,
+                                         content_commitment=False, key_encipherment=False, data_encipherment=False,
+                                         key_agreement=False, encipher_only=False, decipher_only=False), critical=True)
+            .sign(key, hashes.SHA256()))
+    _write_key(d / "ca.key", key)
+    (d / "ca.pem").write_bytes(cert.public_bytes(serialization.Encoding.PEM))
+    return key, cert
+
+
+def make_cert(d: Path, role: str, ca: tuple[object, object], hosts: tuple[str, ...]) -> None:
+    """``d/role.pem`` and ``d/role.key``: common name ``role``, signed by ``ca``, for servers and clients.
+
+    ``hosts`` (names or IP addresses) go into the subject alternative names, so a client that
+    connects to one of them can check it reached the real router.
+    """
+    from cryptography import x509
+    from cryptography.hazmat.primitives import hashes, serialization
+    from cryptography.hazmat.primitives.asymmetric import ec
+    from cryptography.x509.oid import ExtendedKeyUsageOID
+
+    ca_key, ca_cert = ca
+    key = ec.generate_private_key(ec.SECP256R1())
+    now = datetime.datetime.now(datetime.UTC)
+    cert = (x509.CertificateBuilder().subject_name(_name(role)).issuer_name(ca_cert.subject)  # type: ignore[attr-defined]
+            .public_key(key.public_key()).serial_number(x509.random_serial_number())
+            .not_valid_before(now - datetime.timedelta(hours=1))
+            .not_valid_after(now + datetime.timedelta(days=CERT_DAYS))
+            .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
+            .add_extension(x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH]),
+                           critical=False)
+            .add_extension(_san((role, *hosts)), critical=False)
+            .sign(ca_key, hashes.SHA256()))  # type: ignore[arg-type]
+    _write_key(d / f"{role}.key", key)
+    (d / f"{role}.pem").write_bytes(cert.public_bytes(serialization.Encoding.PEM))
+
+
+def init(scn: Scenario, out: Path, ns: str = keys.DEFAULT_NS, hosts: tuple[str, ...] = (),
+         force: bool = False) -> dict[str, object]:
+    """Write a secured fleet's CA, certificates, passwords and per-role configs into ``out``.
+
+    ``hosts``: the names or addresses the router is reached at (127.0.0.1 and localhost always).
+
+    Raises:
+        FleetError: ``out`` already holds a CA and ``force`` is off, or it cannot be written.
+    """
+    keys.check_ns(ns)
+    d = out.resolve()
+    if (d / "ca.pem").exists() and not force:
+        raise FleetError(f"{out} already holds a fleet CA: choose another -o, or --force to replace it")
+    try:
+        d.mkdir(parents=True, exist_ok=True)
+        ca = make_ca(d)
+        router_hosts = ("127.0.0.1", "localhost", *hosts)
+        roles = list(grants(scn))
+        passwords = {role: secrets.token_urlsafe(24) for role in roles}
+        for role in ["router", *roles]:
+            make_cert(d, role, ca, router_hosts if role in ("router", "world") else ())
+        fd = os.open(d / "passwords.txt", os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+        with os.fdopen(fd, "w") as f:
+            f.write("".join(f"{role}:{pw}\n" for role, pw in passwords.items()))
+        router = role_config(d, "router", None)
+        router["access_control"] = access_control(scn, ns)
+        _write_json(d / "router.json5", router)
+        for role in roles:
+            _write_json(d / f"{role}.json5", role_config(d, role, passwords[role]), private=True)
+    except OSError as exc:
+        raise FleetError(f"cannot write {out}: {exc.strerror or exc}") from None
+    info = {"dir": str(d), "ns": ns, "scenario": scn.name, "roles": roles, "router_hosts": list(router_hosts)}
+    _write_json(d / "secure.json", info)
+    return info
+
+
+def _write_json(path: Path, obj: object, private: bool = False) -> None:
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600 if private else 0o644)
+    with os.fdopen(fd, "w") as f:
+        f.write(json.dumps(obj, indent=2) + "\n")
+
+
+def role_file(secure_dir: Path, role: str) -> str:
+    """The config file of ``role`` in a ``fleet secure init`` directory.
+
+    Raises:
+        FleetError: the directory has no config for that role (another scenario's directory?).
+    """
+    path = secure_dir.resolve() / f"{role}.json5"
+    if not path.exists():
+        raise FleetError(f"{secure_dir} has no {path.name}: make it with fleet secure init SCENARIO -o {secure_dir}")
+    return str(path)
+
+
+def check_dir(secure_dir: Path, scn: Scenario, ns: str) -> None:
+    """Refuse a secure directory made for another namespace or lacking a robot of ``scn``.
+
+    Raises:
+        FleetError: what does not match.
+    """
+    try:
+        info = json.loads((secure_dir / "secure.json").read_text())
+    except (OSError, ValueError):
+        raise FleetError(f"{secure_dir} is not a fleet secure init directory (no secure.json)") from None
+    if info.get("ns") != ns:
+        raise FleetError(f"{secure_dir} was made for namespace {info.get('ns')}, not {ns}: "
+                         f"fleet secure init SCENARIO -o DIR --ns {ns}")
+    missing = [r.id for r in scn.robots if f"agent-{r.id}" not in info.get("roles", [])]
+    if missing:
+        raise FleetError(f"{secure_dir} has no credentials for robot {', '.join(missing)}: "
+                         "fleet secure init this scenario")
