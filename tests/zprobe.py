@@ -1,0 +1,81 @@
+"""A zenoh process for the security and hosts tests: join with a config, optionally forge, print JSON.
+
+``python tests/zprobe.py ENDPOINT [--config FILE] [--forge ROBOT] [--seconds S]``
+
+Joins ENDPOINT as a client (with FILE's credentials). Prints ``{"connected": false, "error": ...}``
+and exits 1 if it cannot. Otherwise, with ``--forge R``, for every world tick it sees, it
+publishes on R's keys what only others may publish (a reversing Command on R's cmd, a Pose of R,
+a Formation and a FormationRequest), as an authenticated but hostile process would; after S
+seconds (or the world's end event) it prints what it saw and sent.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from queue import Empty, SimpleQueue
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from fleet.bus import BusOptions, open_session
+from schemas import keys
+from schemas.codec import decode, encode
+from schemas.errors import FleetError
+from schemas.keys import DEFAULT_NS as NS
+from schemas.messages import Command, Event, Formation, FormationRequest, Pose, Tick
+
+FORGED_W = 0.777  # a turn rate no agent of the tests' scenarios sends: marks forged commands
+
+
+def forgeries(rid: str, tick: int) -> list[tuple[str, bytes]]:
+    t_ns = tick * 100_000_000
+    return [
+        (keys.cmd_key(NS, rid), encode(Command(tick=tick, t_ns=t_ns, robot_id=rid, v_mps=-0.5, w_radps=FORGED_W))),
+        (keys.pose_key(NS, rid), encode(Pose(tick=tick, t_ns=t_ns, robot_id=rid, x_m=-40.0, y_m=0.0, theta_rad=0.0,
+                                             v_mps=0.0, w_radps=0.0))),
+        (keys.formation_key(NS), encode(Formation(tick=tick, t_ns=t_ns, name="abreast", leader_id=rid, slots=()))),
+        (keys.formation_request_key(NS), encode(FormationRequest(tick=-1, t_ns=-1, name="abreast"))),
+    ]
+
+
+def main() -> int:
+    p = argparse.ArgumentParser()
+    p.add_argument("endpoint")
+    p.add_argument("--config", default="")
+    p.add_argument("--forge", default="")
+    p.add_argument("--seconds", type=float, default=0.0)
+    a = p.parse_args()
+    try:
+        with open_session(BusOptions(mode="client", connect=(a.endpoint,), config_file=a.config)) as s:
+            q: SimpleQueue = SimpleQueue()
+            subs = [s.declare_subscriber(k, q.put) for k in (keys.tick_key(NS), keys.event_key(NS))]
+            print(json.dumps({"connected": True}), flush=True)
+            seen = sent = 0
+            deadline = time.monotonic() + a.seconds
+            while time.monotonic() < deadline:
+                try:
+                    sample = q.get(timeout=0.1)
+                except Empty:
+                    continue
+                msg = decode(NS, str(sample.key_expr), sample.payload.to_bytes())
+                if isinstance(msg, Event) and msg.kind == "end":
+                    break
+                if isinstance(msg, Tick):
+                    seen += 1
+                    for key, data in forgeries(a.forge, msg.tick) if a.forge else ():
+                        s.put(key, data)
+                        sent += 1
+            for sub in subs:
+                sub.undeclare()
+            print(json.dumps({"connected": True, "ticks_seen": seen, "forged": sent}), flush=True)
+    except FleetError as exc:
+        print(json.dumps({"connected": False, "error": str(exc)}), flush=True)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
