@@ -65,8 +65,9 @@ def make_config(opts: BusOptions) -> zenoh.Config:
         conf.insert_json5("scouting/multicast/enabled", "false")
         conf.insert_json5("listen/endpoints", json.dumps(list(opts.listen)))
         conf.insert_json5("connect/endpoints", json.dumps(list(opts.connect)))
-        if opts.mode != "router":
-            # A client or peer that cannot reach its endpoint fails fast (2 s) instead of waiting.
+        if opts.mode != "router" and conf.get_json("connect/timeout_ms") == "null":
+            # A client or peer that cannot reach its endpoint fails fast (2 s) instead of waiting;
+            # a config file may give its own (a lossy radio link needs longer to connect).
             conf.insert_json5("connect/timeout_ms", str(CONNECT_TIMEOUT_MS))
     except (zenoh.ZError, OSError, ValueError) as exc:
         raise FleetError(f"bad zenoh configuration: {exc}") from None

@@ -35,8 +35,9 @@ from schemas import keys
 from schemas.config import Scenario
 from schemas.errors import FleetError
 
-LEASE_MS = 5000
+LEASE_MS = 10000
 """Zenoh link lease: a peer silent this long is declared gone (4 keep-alives per lease)."""
+CONNECT_TIMEOUT_MS = 10000
 CERT_DAYS = 825
 ALL_MESSAGES = ("put", "delete", "declare_subscriber", "query", "reply", "declare_queryable",
                 "liveliness_token", "liveliness_query", "declare_liveliness_subscriber")
@@ -125,7 +126,11 @@ def role_config(d: Path, role: str, password: str | None) -> dict[str, object]:
         transport["auth"] = {"usrpwd": {"dictionary_file": str(d / "passwords.txt")}}
     else:
         transport["auth"] = {"usrpwd": {"user": role, "password": password}}
-    return {"scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}}, "transport": transport}
+    conf: dict[str, object] = {"scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
+                               "transport": transport}
+    if password is not None:  # a radio link can lose the first handshake: keep trying 10 s, not 2 s
+        conf["connect"] = {"timeout_ms": CONNECT_TIMEOUT_MS}
+    return conf
 
 
 def _name(cn: str):

@@ -1,12 +1,14 @@
 """A zenoh process for the security and hosts tests: join with a config, optionally forge, print JSON.
 
-``python tests/zprobe.py ENDPOINT [--config FILE] [--forge ROBOT] [--seconds S]``
+``python tests/zprobe.py ENDPOINT [--config FILE] [--forge ROBOT | --watch] [--seconds S]``
 
 Joins ENDPOINT as a client (with FILE's credentials). Prints ``{"connected": false, "error": ...}``
 and exits 1 if it cannot. Otherwise, with ``--forge R``, for every world tick it sees, it
 publishes on R's keys what only others may publish (a reversing Command on R's cmd, a Pose of R,
 a Formation and a FormationRequest), as an authenticated but hostile process would; after S
-seconds (or the world's end event) it prints what it saw and sent.
+seconds (or the world's end event) it prints what it saw and sent. With ``--watch`` it prints a
+JSON line per event, command and pose with the time it arrived (``time.monotonic``, one clock
+for every namespace of the machine), for the hosts tests to measure hold and rejoin times.
 """
 
 from __future__ import annotations
@@ -47,7 +49,10 @@ def main() -> int:
     p.add_argument("--config", default="")
     p.add_argument("--forge", default="")
     p.add_argument("--seconds", type=float, default=0.0)
+    p.add_argument("--watch", action="store_true")
     a = p.parse_args()
+    if a.watch:
+        return watch(a)
     try:
         with open_session(BusOptions(mode="client", connect=(a.endpoint,), config_file=a.config)) as s:
             q: SimpleQueue = SimpleQueue()
@@ -71,6 +76,47 @@ def main() -> int:
             for sub in subs:
                 sub.undeclare()
             print(json.dumps({"connected": True, "ticks_seen": seen, "forged": sent}), flush=True)
+    except FleetError as exc:
+        print(json.dumps({"connected": False, "error": str(exc)}), flush=True)
+        return 1
+    return 0
+
+
+def _line(msg: object, now: float) -> dict | None:
+    if isinstance(msg, Event):
+        return {"t": now, "kind": "event", "event": msg.kind, "robot": msg.robot_id, "tick": msg.tick}
+    if isinstance(msg, Command):
+        return {"t": now, "kind": "cmd", "robot": msg.robot_id, "tick": msg.tick}
+    if isinstance(msg, Pose):
+        return {"t": now, "kind": "pose", "robot": msg.robot_id, "tick": msg.tick, "v": msg.v_mps,
+                "x": msg.x_m, "y": msg.y_m}
+    if isinstance(msg, Tick):
+        return {"t": now, "kind": "tick", "tick": msg.tick}
+    return None
+
+
+def watch(a: argparse.Namespace) -> int:
+    """Print a line per event, tick, command and pose until the world's end event or S seconds."""
+    exprs = (keys.event_key(NS), keys.tick_key(NS), keys.all_of(NS, "cmd"), keys.all_of(NS, "pose"))
+    try:
+        with open_session(BusOptions(mode="client", connect=(a.endpoint,), config_file=a.config)) as s:
+            q: SimpleQueue = SimpleQueue()
+            subs = [s.declare_subscriber(k, q.put) for k in exprs]
+            print(json.dumps({"connected": True, "t": time.monotonic()}), flush=True)
+            deadline = time.monotonic() + (a.seconds or 1e9)
+            while time.monotonic() < deadline:
+                try:
+                    sample = q.get(timeout=0.1)
+                except Empty:
+                    continue
+                msg = decode(NS, str(sample.key_expr), sample.payload.to_bytes())
+                line = _line(msg, time.monotonic())
+                if line is not None:
+                    print(json.dumps(line), flush=True)
+                if isinstance(msg, Event) and msg.kind == "end":
+                    break
+            for sub in subs:
+                sub.undeclare()
     except FleetError as exc:
         print(json.dumps({"connected": False, "error": str(exc)}), flush=True)
         return 1
