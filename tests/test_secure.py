@@ -161,3 +161,17 @@ def test_an_authenticated_agent_cannot_steer_another_robot(secure_dir: Path, sec
     assert got == _fleet_channels(secured_run)  # r1 moved exactly as without the intruder; nothing else changed
     assert not any(b"0.777" in m for m in got["fleet/default/robot/r1/cmd"])
     assert "fleet/default/formation/request" not in got
+
+
+def test_fleet_up_passes_one_zenoh_config_to_every_process(tmp_path: Path) -> None:
+    """One file with a user/password dictionary (for the world, the router) and the credentials (for
+    everyone else): a process that did not get it could not log in, and the run would fail."""
+    (tmp_path / "passwords.txt").write_text("fleet:not-a-default\n")
+    conf = {"transport": {"auth": {"usrpwd": {"user": "fleet", "password": "not-a-default",
+                                              "dictionary_file": str(tmp_path / "passwords.txt")}}}}
+    (tmp_path / "auth.json5").write_text(json.dumps(conf))
+    s = fleet_up("two_robot_line", tmp_path / "run", "--zenoh-config", str(tmp_path / "auth.json5"), "--no-plot")
+    assert s["success"] and s["exit_codes"] == {"world": 0, "recorder": 0, "r0": 0, "r1": 0}, s
+    both = run_fleet("up", str(SCENARIOS / "two_robot_line.toml"), "--out", str(tmp_path / "x"), "--secure",
+                     str(tmp_path), "--zenoh-config", str(tmp_path / "auth.json5"))
+    assert both.returncode == 1 and "not both" in both.stderr
