@@ -97,8 +97,13 @@ def open_session(opts: BusOptions) -> Iterator[zenoh.Session]:
         session = zenoh.open(make_config(opts))
     except zenoh.ZError as exc:
         raise FleetError(describe_open_error(opts, exc)) from None
-    with session:
+    try:
         yield session
+    finally:
+        try:
+            session.close()
+        except zenoh.ZError as exc:  # e.g. a lossy link timing out the last flush: the work is done
+            log.warning("zenoh session did not close cleanly: %s", _RUST_PATH.sub("", str(exc)).strip())
 
 
 @dataclass

@@ -167,9 +167,9 @@ def test_a_robot_behind_a_delaying_lossy_link_keeps_formation(net: Net, tmp_path
     f = Fleet(net, SCENARIOS / "fig8_three.toml", tmp_path, relayed={"r1": relay})
     f.start()
     s = f.finish()
-    counts = net.relay_stats("r1")
-    for name, p in f.procs.items():
+    for name, p in f.procs.items():  # every process ends by itself, the lossy one too
         assert p.wait(timeout=30) == 0, (name, (tmp_path / f"{name}.log").read_text()[-2000:])
+    counts = net.relay_stats("r1")
     r1 = f.of("cmd", "r1")
     gaps = sorted((round(b["t"] - a["t"], 3) for a, b in itertools.pairwise(r1)), reverse=True)
     figures = {"relay": counts, "r1_cmd_gaps_longest_s": gaps[:5],
