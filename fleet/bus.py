@@ -66,8 +66,9 @@ def make_config(opts: BusOptions) -> zenoh.Config:
         conf.insert_json5("scouting/multicast/enabled", "false")
         conf.insert_json5("listen/endpoints", json.dumps(list(opts.listen)))
         conf.insert_json5("connect/endpoints", json.dumps(list(opts.connect)))
-        if opts.mode != "router":
-            # A client or peer that cannot reach its endpoint fails fast (2 s) instead of waiting.
+        if opts.mode != "router" and conf.get_json("connect/timeout_ms") == "null":
+            # A client or peer that cannot reach its endpoint fails fast (2 s) instead of waiting;
+            # a config file may give its own (a lossy radio link needs longer to connect).
             conf.insert_json5("connect/timeout_ms", str(CONNECT_TIMEOUT_MS))
     except (zenoh.ZError, OSError, ValueError) as exc:
         raise FleetError(f"bad zenoh configuration: {exc}") from None
@@ -97,8 +98,13 @@ def open_session(opts: BusOptions) -> Iterator[zenoh.Session]:
         session = zenoh.open(make_config(opts))
     except zenoh.ZError as exc:
         raise FleetError(describe_open_error(opts, exc)) from None
-    with session:
+    try:
         yield session
+    finally:
+        try:
+            session.close()
+        except zenoh.ZError as exc:  # e.g. a lossy link timing out the last flush: the work is done
+            log.warning("zenoh session did not close cleanly: %s", _RUST_PATH.sub("", str(exc)).strip())
 
 
 @dataclass
