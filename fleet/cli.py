@@ -338,11 +338,13 @@ def build_parser() -> argparse.ArgumentParser:
     _bus_args(rt, "router", listen=True)
     rt.set_defaults(func=cmd_router)
 
+    from evaluate.cli import add_parser as add_eval_parser
     from replay.cli import add_replay_parser
     from world.arcos.cli import add_pioneer_sim_parser
 
     add_pioneer_sim_parser(sub, EPILOG)
     add_replay_parser(sub)
+    add_eval_parser(sub)
     return p
 
 

@@ -115,6 +115,9 @@ class LeaderParams(Base, frozen=True, kw_only=True, forbid_unknown_fields=True):
     waypoint_tolerance_m: Annotated[PosFloat, doc("a waypoint counts as passed within this distance")] = 0.3
     compensate_delay: Annotated[bool, doc(
         "predict over limits.delay_s (agents/predict.py, a Smith predictor); false: the first wave's law")] = True
+    planner: Annotated[bool, doc(
+        "remember the sonar in an occupancy grid and head along a grid search to the goal over it, the APF "
+        "kept as the reactive layer (agents/mapping.py, agents/planner.py); false: the paper's pure APF")] = False
 
 
 class FollowerParams(Base, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -145,6 +148,9 @@ class FollowerParams(Base, frozen=True, kw_only=True, forbid_unknown_fields=True
         "predict over limits.delay_s (agents/predict.py, a Smith predictor); false: the first wave's law")] = True
     predict_accel: Annotated[bool, doc(
         "delay compensation: extrapolate the leader with its estimated acceleration")] = True
+    breadcrumbs: Annotated[bool, doc(
+        "when the way to the slot is blocked, follow the leader's own path (a column) until it is free "
+        "(agents/breadcrumbs.py); false: always head for the slot")] = False
 
 
 class RobotSpec(Base, frozen=True, kw_only=True, forbid_unknown_fields=True):

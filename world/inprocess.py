@@ -9,12 +9,13 @@ one). Besides the summary it measures the turn-rate saturation of every robot.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import msgspec
 
 from agents.core import TickAssembler, agent_step, initial_state
 from schemas.config import Scenario, agent_config
-from schemas.messages import Command, Formation, Pose, SonarScan, Tick
+from schemas.messages import AgentState, Command, Formation, Pose, SonarScan, Tick
 from world.run import WorldRun
 
 __all__ = ["InProcessResult", "run_in_process"]
@@ -34,7 +35,14 @@ class InProcessResult(msgspec.Struct, frozen=True, kw_only=True):
     saturated_window: dict[str, float]
 
 
-def run_in_process(scn: Scenario, seed: int | None = None, ns: str = "fleet/inprocess") -> InProcessResult:
+TickObserver = Callable[[WorldRun, dict[str, AgentState]], None]
+"""Called once per tick, after the agents answered and before the world steps: the run (ground
+truth, read only) and each agent's AgentState report of this tick (for evaluation metrics)."""
+
+
+def run_in_process(
+    scn: Scenario, seed: int | None = None, ns: str = "fleet/inprocess", on_tick: TickObserver | None = None
+) -> InProcessResult:
     """Run ``scn`` to its end in lockstep, in this process; ``seed`` defaults to the scenario's."""
     run = WorldRun(scn, scn.seed if seed is None else seed, ns)
     cfgs = {rid: agent_config(scn, rid) for rid in run.robot_ids}
@@ -46,12 +54,15 @@ def run_in_process(scn: Scenario, seed: int | None = None, ns: str = "fleet/inpr
         outs = run.outputs()
         feed = [m for _, m in outs if isinstance(m, (Pose, SonarScan, Formation, Tick))]
         cmds: dict[str, tuple[float, float]] = {}
+        reports: dict[str, AgentState] = {}
         for rid, asm in asms.items():
             for msg in feed:
                 for inp, _final in asm.add(msg):
-                    states[rid], cmd, _ = agent_step(states[rid], inp, cfgs[rid])
+                    states[rid], cmd, reports[rid] = agent_step(states[rid], inp, cfgs[rid])
                     cmds[rid] = _vw(cmd)
                     sat[rid].append(abs(cmd.w_radps) >= w_max - SAT_EPS_RADPS)
+        if on_tick is not None:
+            on_tick(run, reports)
         final = outs[-1][1].final  # type: ignore[attr-defined]
         if final:
             break

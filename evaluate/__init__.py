@@ -1,0 +1,5 @@
+"""``fleet eval``: seeded suites of generated worlds run in process, metrics, reports, CI gate (issue 16).
+
+Nothing here is on the deterministic path: it drives ``world.inprocess.run_in_process`` and
+summarises what the runs did (docs/NUMERICS.md does not apply to the statistics).
+"""
