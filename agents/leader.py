@@ -18,6 +18,7 @@ import numpy as np
 
 from agents.apf import Cluster, attraction, cluster_nearest, force_to_command, governor, obstacle_force
 from agents.escape import History, choose_side, corridor_free, is_stuck, may_leave, update_history, wall_direction
+from agents import mapping, planner
 from agents.geometry import TWO_PI
 from agents.predict import Inflight, horizon, pending, predict_own, push
 from agents.sonar import ALL_SONAR_IDS, EMPTY_MEMORY, beam_points, update_memory
@@ -46,6 +47,9 @@ class LeaderState(msgspec.Struct, frozen=True, kw_only=True, eq=False):
         stall: the stall-recover manoeuvre (ARIA ArActionStallRecover sequence state).
         waypoint: index of the next waypoint to visit (len(cfg.waypoints): the final goal).
         inflight: the commands sent and not yet executed (the actuation delay), oldest first.
+        grid: the occupancy map of every scan so far (leader.planner; None before the first).
+        path: the planned path to the current target over the map (world points [m]).
+        plan_t_s: when that path was planned [s].
     """
 
     v_prev_mps: float = 0.0
@@ -61,6 +65,9 @@ class LeaderState(msgspec.Struct, frozen=True, kw_only=True, eq=False):
     stall: Recovery = Recovery()
     waypoint: int = 0
     inflight: Inflight = ()
+    grid: mapping.Grid | None = None
+    path: tuple[tuple[float, float], ...] = ()
+    plan_t_s: float = -1e9
 
 
 Target = tuple[float, float, bool]
@@ -107,6 +114,46 @@ def next_target(state: LeaderState, own: Pose, cfg: AgentConfig) -> tuple[Target
     return (cfg.goal.x_m, cfg.goal.y_m, True), i
 
 
+PLAN_PERIOD_S = 1.0
+"""Re-plan at least this often (and whenever the path ahead is blocked by what the map learnt)."""
+LOOKAHEAD_M = 0.8
+"""The leader heads for the point this far along its planned path."""
+BLOCK_HORIZON_M = 2.5
+
+
+def _planned(
+    state: LeaderState, t_s: float, own: Pose, measured: Pose, sonar: SonarScan, others: tuple[Pose, ...],
+    target: Target, cfg: AgentConfig,
+) -> tuple[dict[str, object], Target]:
+    """Map the scan, re-plan when due, and aim at the carrot on the path (leader.planner).
+
+    Returns the changed state fields and the point to head for (the target itself once it is
+    within the look-ahead)."""
+    g = state.grid
+    if g is None:
+        pts = [(measured.x_m, measured.y_m), (cfg.goal.x_m, cfg.goal.y_m)] + [(w.x_m, w.y_m) for w in cfg.waypoints]
+        g = mapping.new_grid(pts)
+    g = mapping.update(g, measured, sonar, cfg.sonar.min_range_m, cfg.sonar.max_range_m, others)
+    gx, gy, final = target
+    path, plan_t = state.path, state.plan_t_s
+    lethal = cfg.robot_radius_m + LETHAL_MARGIN_M
+    near = 0
+    if path:
+        _, _, near = planner.carrot(list(path), own.x_m, own.y_m, LOOKAHEAD_M)
+    stale = not path or path[-1] != (gx, gy) and math.hypot(path[-1][0] - gx, path[-1][1] - gy) > mapping.CELL_M
+    if stale or t_s - plan_t >= PLAN_PERIOD_S - 1e-9 or planner.blocked(g, list(path), near, BLOCK_HORIZON_M, lethal):
+        found = planner.plan(g, planner.cost_map(g, lethal), (own.x_m, own.y_m), (gx, gy))
+        path, plan_t = (tuple(found[:-1]) + ((gx, gy),) if found else ()), t_s
+    fields: dict[str, object] = {"grid": g, "path": path, "plan_t_s": plan_t}
+    if not path or math.hypot(gx - own.x_m, gy - own.y_m) <= LOOKAHEAD_M:
+        return fields, target
+    cx, cy, _ = planner.carrot(list(path), own.x_m, own.y_m, LOOKAHEAD_M)
+    return fields, (cx, cy, False)
+
+
+LETHAL_MARGIN_M = 0.03
+
+
 def _wall_command(own: Pose, mx: np.ndarray, my: np.ndarray, side: int, cfg: AgentConfig) -> tuple[float, float]:
     """Boundary-following (v, w) around the nearest remembered point (4.9)."""
     lp = cfg.leader
@@ -149,7 +196,8 @@ def _step_modes(
     hist = update_history(state.history, t_s, x, y, lp.stuck_window_s)
     if final and dg <= lp.goal_tolerance_m:
         return 0.0, 0.0, "done", {"history": hist, "mode": "apf"}
-    if state.mode == "wall" and lp.escape:
+    escape = lp.escape and not lp.planner  # the map remembers dead ends: no boundary following
+    if state.mode == "wall" and escape:
         free = corridor_free(x, y, gx, gy, mx, my, cfg.robot_radius_m)
         if not may_leave(t_s, state.wall_entered_s, dg, state.d_hit_m, free, lp):
             v, w = _wall_command(own, mx, my, state.wall_side, cfg)
@@ -158,7 +206,7 @@ def _step_modes(
     clusters = cluster_nearest(x, y, mx, my, lp.cluster_gap_m, cfg.robot_radius_m + lp.rho0_m)
     v, w, latch, clear, active = _apf(state, dt_s, own, clusters, target, cfg)
     fields: dict[str, object] = {"history": hist, "mode": "apf", "vortex_side": latch, "vortex_clear_s": clear}
-    if lp.escape and active and dg > 3.0 * lp.goal_tolerance_m and is_stuck(hist, lp):
+    if escape and active and dg > 3.0 * lp.goal_tolerance_m and is_stuck(hist, lp):
         side = choose_side(own.theta_rad, x, y, gx, gy)
         fields.update(mode="wall", d_hit_m=dg, wall_side=side, wall_entered_s=t_s, history=((t_s, x, y),))
         v, w = _wall_command(own, mx, my, side, cfg)
@@ -231,6 +279,9 @@ def leader_step(
     target, wp = next_target(state, own, cfg)
     if wp != state.waypoint:  # a new target: any wall following was about the old one
         state = msgspec.structs.replace(state, waypoint=wp, mode="apf", history=())
+    plan_fields: dict[str, object] = {}
+    if lp.planner:
+        plan_fields, target = _planned(state, t_s, own, measured, sonar, others, target, cfg)
     stall = _stall(state, t_s, measured, sonar, cfg, own.theta_rad)
     if stall is not None and stall[1:] == (0.0, 0.0):  # the manoeuvre just ended: resume now
         state, stall = msgspec.structs.replace(state, stall=stall[0]), None
@@ -244,7 +295,7 @@ def leader_step(
     v, w = governor(v, w, slots, lp.governor_margin, lim.v_max_mps, lim.w_max_radps)
     v, w = command(state.v_prev_mps, state.w_prev_radps, v, w, cfg.dt_s, lim)
     new = msgspec.structs.replace(state, v_prev_mps=v, w_prev_radps=w, memory=mem,
-                                  inflight=push(inflight, n, v, w), **fields)
+                                  inflight=push(inflight, n, v, w), **fields, **plan_fields)
     near = _nearest_distance(measured.x_m, measured.y_m, px, py)
     info = LeaderInfo(behaviour=behaviour, nearest_obstacle_m=near, goal_distance_m=dg)
     return new, v, w, info

@@ -1,0 +1,165 @@
+"""The leader's memory of its sonar: a log-odds occupancy grid with the sonar cone model (issue 16).
+
+Pure. The grid is fixed in the world frame, sized from what the leader knows before it moves (its
+start, the goal and the waypoints, plus a margin): never from the map. Every scan updates it with
+all 16 transducers:
+
+* free evidence (``L_FREE``) along the beam axis up to the echo (or ``MAP_RANGE_M`` without one), a
+  narrow cone of +-``FREE_HALF_RAD`` (the simulated sonar and ARIA place a reading on its axis);
+* occupied evidence at the echo's range across the transducer's beam, +-``CONE_HALF_RAD`` (the
+  P3-DX's 30 deg cone, PIONEER.md 3): ``L_OCC_CORE`` within +-``CORE_HALF_RAD`` of the axis,
+  ``L_OCC_WING`` in the rest of the cone, so a wing cell counts only after repeated echoes that no
+  later ray sees through.
+
+Echoes on other robots' bodies (``others``) add no occupied evidence. Log-odds are clamped to
+[L_MIN, L_MAX]; a cell is occupied above ``OCCUPIED``. Units: m, rad.
+"""
+
+from __future__ import annotations
+
+import math
+
+import msgspec
+import numpy as np
+
+from fleetmath import trig
+from schemas.messages import Pose, SonarScan
+from schemas.pioneer import P3DX_SONAR
+
+CELL_M = 0.1
+MARGIN_M = 5.0
+MAP_RANGE_M = 3.0
+CONE_HALF_RAD = math.radians(15.0)
+CORE_HALF_RAD = math.radians(5.0)
+FREE_HALF_RAD = math.radians(3.0)
+L_FREE = -0.4
+L_OCC_CORE = 0.9
+L_OCC_WING = 0.3
+L_MIN, L_MAX = -2.0, 3.0
+OCCUPIED = 0.5
+STEP_M = 0.5 * CELL_M
+MASK_M = 0.4
+"""An echo within this of another robot's broadcast centre is that robot (R + 0.15)."""
+
+
+class Grid(msgspec.Struct, frozen=True, kw_only=True, eq=False):
+    """A log-odds grid: cell (iy, ix) covers [x0 + ix c, x0 + (ix + 1) c) x [y0 + iy c, ...)."""
+
+    x0_m: float
+    y0_m: float
+    nx: int
+    ny: int
+    logodds: np.ndarray  # (ny, nx), read-only
+
+
+def new_grid(points: list[tuple[float, float]], margin_m: float = MARGIN_M) -> Grid:
+    """An empty (unknown) grid covering ``points`` (start, waypoints, goal) plus ``margin_m``."""
+    xs, ys = [p[0] for p in points], [p[1] for p in points]
+    x0, y0 = math.floor((min(xs) - margin_m) / CELL_M) * CELL_M, math.floor((min(ys) - margin_m) / CELL_M) * CELL_M
+    nx = int(math.ceil((max(xs) + margin_m - x0) / CELL_M))
+    ny = int(math.ceil((max(ys) + margin_m - y0) / CELL_M))
+    lo = np.zeros((ny, nx))
+    lo.setflags(write=False)
+    return Grid(x0_m=x0, y0_m=y0, nx=nx, ny=ny, logodds=lo)
+
+
+def cell_of(g: Grid, x: float, y: float) -> tuple[int, int]:
+    """(iy, ix) of the cell holding (x, y), clamped into the grid."""
+    ix = min(g.nx - 1, max(0, int(math.floor((x - g.x0_m) / CELL_M))))
+    iy = min(g.ny - 1, max(0, int(math.floor((y - g.y0_m) / CELL_M))))
+    return iy, ix
+
+
+def centre_of(g: Grid, iy: int, ix: int) -> tuple[float, float]:
+    return g.x0_m + (ix + 0.5) * CELL_M, g.y0_m + (iy + 0.5) * CELL_M
+
+
+_TABLE = tuple((x, y, a) for x, y, a in P3DX_SONAR)
+_N_ARC = 15
+_ARC = tuple(CONE_HALF_RAD * k / _N_ARC for k in range(-_N_ARC, _N_ARC + 1))
+_ARC_INC = np.array([L_OCC_CORE if abs(a) <= CORE_HALF_RAD + 1e-12 else L_OCC_WING for a in _ARC])
+_N_FREE = int(MAP_RANGE_M / STEP_M)
+_FREE_K = np.arange(1, _N_FREE + 1) * STEP_M
+
+
+def _ro(a: np.ndarray) -> np.ndarray:
+    a.setflags(write=False)
+    return a
+
+
+# Robot-frame unit vectors of every transducer: the free rays (3 per transducer) and the arc.
+_FREE_U = tuple(_ro(np.array([[trig.cos(a + d) for d in (-FREE_HALF_RAD, 0.0, FREE_HALF_RAD)],
+                              [trig.sin(a + d) for d in (-FREE_HALF_RAD, 0.0, FREE_HALF_RAD)]])) for _, _, a in _TABLE)
+_ARC_U = tuple(_ro(np.array([[trig.cos(a + d) for d in _ARC], [trig.sin(a + d) for d in _ARC]])) for _, _, a in _TABLE)
+_AXIS_U = tuple((trig.cos(a), trig.sin(a)) for _, _, a in _TABLE)
+
+
+def _masked(x: float, y: float, others: tuple[Pose, ...]) -> bool:
+    return any((x - k.x_m) * (x - k.x_m) + (y - k.y_m) * (y - k.y_m) <= MASK_M * MASK_M for k in others)
+
+
+def _samples(
+    own: Pose, scan: SonarScan, min_r: float, max_r: float, others: tuple[Pose, ...]
+) -> tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray], list[np.ndarray], list[np.ndarray]]:
+    """Robot-frame points of the free samples, and of the occupied samples with their increments."""
+    c, s = trig.cos(own.theta_rad), trig.sin(own.theta_rad)
+    fx, fy, ox, oy, oi = [], [], [], [], []
+    r_max = min(max_r, scan.max_range_m)
+    for i, (sx, sy, _a) in enumerate(_TABLE):
+        if i >= len(scan.ranges_m):
+            break
+        r = scan.ranges_m[i]
+        if r < min_r:
+            continue
+        reach = min(r - CELL_M, MAP_RANGE_M) if r < r_max else MAP_RANGE_M
+        n = int(reach / STEP_M)
+        if n > 0:
+            k = _FREE_K[:n]
+            u = _FREE_U[i]
+            for j in range(3):
+                fx.append(sx + k * u[0, j])
+                fy.append(sy + k * u[1, j])
+        if r < r_max and r <= MAP_RANGE_M:
+            ex, ey = sx + r * _AXIS_U[i][0], sy + r * _AXIS_U[i][1]
+            if others and _masked(own.x_m + c * ex - s * ey, own.y_m + s * ex + c * ey, others):
+                continue
+            stride = max(1, int(STEP_M / max(r * CONE_HALF_RAD / _N_ARC, 1e-9)))
+            sel = slice(_N_ARC % stride, None, stride)
+            ox.append(sx + r * _ARC_U[i][0, sel])
+            oy.append(sy + r * _ARC_U[i][1, sel])
+            oi.append(_ARC_INC[sel])
+    return fx, fy, ox, oy, oi
+
+
+def _flat(g: Grid, own: Pose, bx: list[np.ndarray], by: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Flat cell indices of the robot-frame points inside the grid, and the mask of those points."""
+    c, s = trig.cos(own.theta_rad), trig.sin(own.theta_rad)
+    rx, ry = np.concatenate(bx), np.concatenate(by)
+    x, y = own.x_m + c * rx - s * ry, own.y_m + s * rx + c * ry
+    ix = np.floor((x - g.x0_m) / CELL_M)
+    iy = np.floor((y - g.y0_m) / CELL_M)
+    inside = (ix >= 0) & (ix < g.nx) & (iy >= 0) & (iy < g.ny)
+    return (iy[inside] * g.nx + ix[inside]).astype(np.int64), inside
+
+
+def update(g: Grid, own: Pose, scan: SonarScan, min_r: float, max_r: float, others: tuple[Pose, ...] = ()) -> Grid:
+    """The grid after one scan from pose ``own`` (each cell updated at most once per scan)."""
+    fx, fy, ox, oy, oi = _samples(own, scan, min_r, max_r, others)
+    lo = g.logodds.copy().reshape(-1)
+    delta = np.zeros(lo.size)
+    if fx:
+        idx, _ = _flat(g, own, fx, fy)
+        delta[np.unique(idx)] = L_FREE
+    if ox:
+        idx, inside = _flat(g, own, ox, oy)
+        occ = np.zeros(lo.size)
+        np.maximum.at(occ, idx, np.concatenate(oi)[inside])  # order-free: the core increment wins over a wing one
+        delta = np.where(occ > 0.0, occ, delta)
+    lo = np.clip(lo + delta, L_MIN, L_MAX).reshape(g.ny, g.nx)
+    lo.setflags(write=False)
+    return msgspec.structs.replace(g, logodds=lo)
+
+
+def occupied(g: Grid) -> np.ndarray:
+    """Boolean (ny, nx): the cells believed occupied."""
+    return g.logodds > OCCUPIED

@@ -1,0 +1,140 @@
+"""The leader's planner: a grid search (A*) to the goal over its remembered occupancy map (issue 16).
+
+Pure and deterministic (``heapq`` with a tie-breaking counter; scalar float arithmetic only).
+Costs: a step costs its length times (1 + ``SOFT_GAIN`` (1 - d / SOFT_M)) near obstacles, where d
+is the (approximate, ring-wise) distance from the cell to the nearest occupied cell; a cell closer
+than ``LETHAL_M`` (the body radius plus a small margin) costs ``LETHAL_COST`` per metre instead,
+so the search always finds a path but takes any real detour first. Unknown cells are free.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+
+import numpy as np
+
+from agents.mapping import CELL_M, Grid, cell_of, centre_of, occupied
+
+SOFT_M = 0.7
+SOFT_GAIN = 4.0
+LETHAL_COST = 200.0
+MAX_EXPANSIONS = 60000
+
+_RING = int(math.ceil(SOFT_M / CELL_M))
+_OFFSETS = sorted(
+    ((math.hypot(dy, dx) * CELL_M, dy, dx) for dy in range(-_RING, _RING + 1) for dx in range(-_RING, _RING + 1)
+     if math.hypot(dy, dx) * CELL_M <= SOFT_M + 1e-9),
+)
+_STEPS = tuple((dy, dx, math.hypot(dy, dx)) for dy in (-1, 0, 1) for dx in (-1, 0, 1) if dy or dx)
+
+
+def distance_map(occ: np.ndarray) -> np.ndarray:
+    """Distance [m] from each cell centre to the nearest occupied cell centre, capped at SOFT_M + CELL_M."""
+    ny, nx = occ.shape
+    far = SOFT_M + CELL_M
+    dist = np.full((ny, nx), far)
+    if not occ.any():
+        return dist
+    for d, dy, dx in reversed(_OFFSETS):  # farthest first: nearer rings overwrite
+        src = occ[max(0, -dy):ny - max(0, dy), max(0, -dx):nx - max(0, dx)]
+        dst = dist[max(0, dy):ny - max(0, -dy), max(0, dx):nx - max(0, -dx)]
+        dst[src] = d
+    return dist
+
+
+def cost_map(g: Grid, lethal_m: float) -> np.ndarray:
+    """Per-metre cost of entering each cell."""
+    dist = distance_map(occupied(g))
+    soft = 1.0 + SOFT_GAIN * np.maximum(0.0, 1.0 - dist / SOFT_M)
+    return np.where(dist < lethal_m, LETHAL_COST, soft)
+
+
+HEURISTIC_WEIGHT = 1.3
+"""Weighted A*: the heuristic (straight-line distance) times this; paths within 30 % of the cheapest."""
+
+
+def plan(g: Grid, cost: np.ndarray, start: tuple[float, float], goal: tuple[float, float]) -> list[tuple[float, float]]:
+    """Cell-centre waypoints from ``start`` to ``goal`` [m] (weighted A*, 8-connected); [] if none
+    within the expansion budget. The first point is ``start`` itself."""
+    s, t = cell_of(g, *start), cell_of(g, *goal)
+    w = g.nx + 2  # a padded flat grid: the border cells are never entered
+    padded = np.full((g.ny + 2, w), -1.0)
+    padded[1:-1, 1:-1] = cost * CELL_M
+    cl = padded.reshape(-1).tolist()
+    src, dst = (s[0] + 1) * w + s[1] + 1, (t[0] + 1) * w + t[1] + 1
+    ty, tx = divmod(dst, w)
+    steps = tuple((dy * w + dx, d) for dy, dx, d in _STEPS)
+    best = [math.inf] * len(cl)
+    came = [-1] * len(cl)
+    best[src] = 0.0
+    heap = [(0.0, 0, src)]
+    pushed = expanded = 0
+    hw = HEURISTIC_WEIGHT * CELL_M
+    while heap and expanded < MAX_EXPANSIONS:
+        _, _, c = heapq.heappop(heap)
+        if c == dst:
+            return _trace(g, came, c, w, start)
+        gc = best[c]
+        expanded += 1
+        for off, d in steps:
+            n = c + off
+            k = cl[n]
+            if k < 0.0:
+                continue
+            ng = gc + d * k
+            if ng < best[n]:
+                best[n] = ng
+                came[n] = c
+                ny, nx = divmod(n, w)
+                pushed += 1
+                heapq.heappush(heap, (ng + hw * math.hypot(ty - ny, tx - nx), pushed, n))
+    return []
+
+
+def _trace(g: Grid, came: list[int], c: int, w: int, start: tuple[float, float]) -> list[tuple[float, float]]:
+    cells = [c]
+    while came[cells[-1]] >= 0:
+        cells.append(came[cells[-1]])
+    cells.reverse()
+    out = [start]
+    for f in cells[1:]:
+        iy, ix = divmod(f, w)
+        out.append(centre_of(g, iy - 1, ix - 1))
+    return out
+
+
+def carrot(path: list[tuple[float, float]], x: float, y: float, lookahead_m: float) -> tuple[float, float, int]:
+    """The point ``lookahead_m`` along ``path`` beyond its point nearest (x, y); also that point's index."""
+    i0 = min(range(len(path)), key=lambda i: (path[i][0] - x) * (path[i][0] - x) + (path[i][1] - y) * (path[i][1] - y))
+    left = lookahead_m
+    px, py = x, y
+    for j in range(i0, len(path)):
+        qx, qy = path[j]
+        d = math.hypot(qx - px, qy - py)
+        if d >= left:
+            f = left / d
+            return px + f * (qx - px), py + f * (qy - py), i0
+        left -= d
+        px, py = qx, qy
+    return path[-1][0], path[-1][1], i0
+
+
+def blocked(g: Grid, path: list[tuple[float, float]], start: int, horizon_m: float, lethal_m: float) -> bool:
+    """Whether the path from index ``start`` on, within ``horizon_m`` of it, passes closer than
+    ``lethal_m`` to an occupied cell (centre to centre)."""
+    occ = occupied(g)
+    k = int(math.ceil(lethal_m / CELL_M))
+    run = 0.0
+    for j in range(max(1, start), len(path)):
+        run += math.hypot(path[j][0] - path[j - 1][0], path[j][1] - path[j - 1][1])
+        if run > horizon_m:
+            return False
+        iy, ix = cell_of(g, *path[j])
+        win = occ[max(0, iy - k):iy + k + 1, max(0, ix - k):ix + k + 1]
+        if win.any():
+            ys, xs = win.nonzero()
+            dy, dx = ys + max(0, iy - k) - iy, xs + max(0, ix - k) - ix
+            if bool(((dy * dy + dx * dx) * (CELL_M * CELL_M) < lethal_m * lethal_m).any()):
+                return True
+    return False
