@@ -50,6 +50,7 @@ class LeaderState(msgspec.Struct, frozen=True, kw_only=True, eq=False):
         grid: the occupancy map of every scan so far (leader.planner; None before the first).
         path: the planned path to the current target over the map (world points [m]).
         plan_t_s: when that path was planned [s].
+        tabu: points the leader got stuck heading for (planner): the planner treats them as obstacles.
     """
 
     v_prev_mps: float = 0.0
@@ -68,6 +69,7 @@ class LeaderState(msgspec.Struct, frozen=True, kw_only=True, eq=False):
     grid: mapping.Grid | None = None
     path: tuple[tuple[float, float], ...] = ()
     plan_t_s: float = -1e9
+    tabu: tuple[tuple[float, float], ...] = ()
 
 
 Target = tuple[float, float, bool]
@@ -135,16 +137,21 @@ def _planned(
         g = mapping.new_grid(pts)
     g = mapping.update(g, measured, sonar, cfg.sonar.min_range_m, cfg.sonar.max_range_m, others)
     gx, gy, final = target
-    path, plan_t = state.path, state.plan_t_s
+    path, plan_t, tabu = state.path, state.plan_t_s, state.tabu
     lethal = cfg.robot_radius_m + LETHAL_MARGIN_M
-    near = 0
+    fields: dict[str, object] = {}
+    near, stuck = 0, False
     if path:
-        _, _, near = planner.carrot(list(path), own.x_m, own.y_m, LOOKAHEAD_M)
+        cx, cy, near = planner.carrot(list(path), own.x_m, own.y_m, LOOKAHEAD_M)
+        if is_stuck(state.history, cfg.leader) and math.hypot(gx - own.x_m, gy - own.y_m) > LOOKAHEAD_M:
+            tabu, stuck = (*tabu, (cx, cy)), True  # that gap did not let us through: remember it
+            fields["history"] = ((t_s, own.x_m, own.y_m),)
     stale = not path or path[-1] != (gx, gy) and math.hypot(path[-1][0] - gx, path[-1][1] - gy) > mapping.CELL_M
-    if stale or t_s - plan_t >= PLAN_PERIOD_S - 1e-9 or planner.blocked(g, list(path), near, BLOCK_HORIZON_M, lethal):
-        found = planner.plan(g, planner.cost_map(g, lethal), (own.x_m, own.y_m), (gx, gy))
+    if stale or stuck or t_s - plan_t >= PLAN_PERIOD_S - 1e-9 or planner.blocked(
+            g, list(path), near, BLOCK_HORIZON_M, lethal):
+        found = planner.plan(g, planner.cost_map(g, lethal, tabu), (own.x_m, own.y_m), (gx, gy))
         path, plan_t = (tuple(found[:-1]) + ((gx, gy),) if found else ()), t_s
-    fields: dict[str, object] = {"grid": g, "path": path, "plan_t_s": plan_t}
+    fields.update(grid=g, path=path, plan_t_s=plan_t, tabu=tabu)
     if not path or math.hypot(gx - own.x_m, gy - own.y_m) <= LOOKAHEAD_M:
         return fields, target
     cx, cy, _ = planner.carrot(list(path), own.x_m, own.y_m, LOOKAHEAD_M)
@@ -166,6 +173,8 @@ def _apf(
 ) -> tuple[float, float, int, float, bool]:
     """APF command (4.2-4.8). Returns (v, w, vortex latch, latch clear time [s], obstacle active)."""
     lp = cfg.leader
+    if lp.planner:
+        lp = msgspec.structs.replace(lp, rho0_m=lp.planner_rho0_m)
     gx, gy, final = target
     ax, ay = attraction(own.x_m, own.y_m, gx, gy, lp, final)
     rx, ry, latch, active = obstacle_force(
@@ -203,7 +212,8 @@ def _step_modes(
             v, w = _wall_command(own, mx, my, state.wall_side, cfg)
             return v, w, "escape", {"history": hist}
         hist = ((t_s, x, y),)
-    clusters = cluster_nearest(x, y, mx, my, lp.cluster_gap_m, cfg.robot_radius_m + lp.rho0_m)
+    rho0 = lp.planner_rho0_m if lp.planner else lp.rho0_m
+    clusters = cluster_nearest(x, y, mx, my, lp.cluster_gap_m, cfg.robot_radius_m + rho0)
     v, w, latch, clear, active = _apf(state, dt_s, own, clusters, target, cfg)
     fields: dict[str, object] = {"history": hist, "mode": "apf", "vortex_side": latch, "vortex_clear_s": clear}
     if escape and active and dg > 3.0 * lp.goal_tolerance_m and is_stuck(hist, lp):
@@ -279,9 +289,9 @@ def leader_step(
     target, wp = next_target(state, own, cfg)
     if wp != state.waypoint:  # a new target: any wall following was about the old one
         state = msgspec.structs.replace(state, waypoint=wp, mode="apf", history=())
-    plan_fields: dict[str, object] = {}
     if lp.planner:
         plan_fields, target = _planned(state, t_s, own, measured, sonar, others, target, cfg)
+        state = msgspec.structs.replace(state, **plan_fields)
     stall = _stall(state, t_s, measured, sonar, cfg, own.theta_rad)
     if stall is not None and stall[1:] == (0.0, 0.0):  # the manoeuvre just ended: resume now
         state, stall = msgspec.structs.replace(state, stall=stall[0]), None
@@ -295,7 +305,7 @@ def leader_step(
     v, w = governor(v, w, slots, lp.governor_margin, lim.v_max_mps, lim.w_max_radps)
     v, w = command(state.v_prev_mps, state.w_prev_radps, v, w, cfg.dt_s, lim)
     new = msgspec.structs.replace(state, v_prev_mps=v, w_prev_radps=w, memory=mem,
-                                  inflight=push(inflight, n, v, w), **fields, **plan_fields)
+                                  inflight=push(inflight, n, v, w), **fields)
     near = _nearest_distance(measured.x_m, measured.y_m, px, py)
     info = LeaderInfo(behaviour=behaviour, nearest_obstacle_m=near, goal_distance_m=dg)
     return new, v, w, info

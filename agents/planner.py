@@ -43,9 +43,15 @@ def distance_map(occ: np.ndarray) -> np.ndarray:
     return dist
 
 
-def cost_map(g: Grid, lethal_m: float) -> np.ndarray:
-    """Per-metre cost of entering each cell."""
-    dist = distance_map(occupied(g))
+def cost_map(g: Grid, lethal_m: float, tabu: tuple[tuple[float, float], ...] = ()) -> np.ndarray:
+    """Per-metre cost of entering each cell; ``tabu`` points (where the leader got stuck) count as
+    occupied cells."""
+    occ = occupied(g)
+    if tabu:
+        occ = occ.copy()
+        for x, y in tabu:
+            occ[cell_of(g, x, y)] = True
+    dist = distance_map(occ)
     soft = 1.0 + SOFT_GAIN * np.maximum(0.0, 1.0 - dist / SOFT_M)
     return np.where(dist < lethal_m, LETHAL_COST, soft)
 

@@ -117,7 +117,10 @@ class LeaderParams(Base, frozen=True, kw_only=True, forbid_unknown_fields=True):
         "predict over limits.delay_s (agents/predict.py, a Smith predictor); false: the first wave's law")] = True
     planner: Annotated[bool, doc(
         "remember the sonar in an occupancy grid and head along a grid search to the goal over it, the APF "
-        "kept as the reactive layer (agents/mapping.py, agents/planner.py); false: the paper's pure APF")] = False
+        "kept as the reactive layer (agents/mapping.py, agents/planner.py); false: the paper's pure APF")] = True
+    planner_rho0_m: Annotated[PosFloat, doc(
+        "with the planner: the reactive layer's rho0 (the map keeps the path off obstacles; a full rho0 "
+        "would hold the leader in front of every gap the path goes through)")] = 0.3
 
 
 class FollowerParams(Base, frozen=True, kw_only=True, forbid_unknown_fields=True):
