@@ -21,6 +21,7 @@ import math
 import msgspec
 import numpy as np
 
+from agents import breadcrumbs
 from agents.geometry import wrap
 from agents.predict import Inflight, extrapolate, horizon, pending, predict_own, push
 from agents.safety import cbf_filter, nearest_point, shell_shift
@@ -47,6 +48,10 @@ class FollowerState(msgspec.Struct, frozen=True, kw_only=True, eq=False):
         inflight: the commands sent and not yet executed (the actuation delay), oldest first.
         leader_vw: the leader's broadcast (v, w) of the previous cycle (None before the first),
             for the estimate of its acceleration.
+        crumbs: the leader's broadcast positions, one every breadcrumbs.CRUMB_M (follower.breadcrumbs).
+        crumb_i: the follower's progress along them (index of its nearest crumb).
+        trail: following the crumbs instead of heading for the slot; trail_timer_s: its hysteresis [s].
+        filtered: the safety filter acted on the previous cycle.
     """
 
     v_prev_mps: float = 0.0
@@ -58,10 +63,15 @@ class FollowerState(msgspec.Struct, frozen=True, kw_only=True, eq=False):
     memory: np.ndarray = EMPTY_MEMORY
     inflight: Inflight = ()
     leader_vw: tuple[float, float] | None = None
+    crumbs: breadcrumbs.Crumbs = ()
+    crumb_i: int = 0
+    trail: bool = False
+    trail_timer_s: float = 0.0
+    filtered: bool = False
 
 
 class FollowerInfo(msgspec.Struct, frozen=True, kw_only=True):
-    """What the follower did: behaviour in {follow, shell, filter, reverse}, slot error
+    """What the follower did: behaviour in {follow, shell, filter, reverse, trail}, slot error
     |P_V - h| with the nominal slot [m], nearest sonar point from the centre [m] (-1 if none)."""
 
     behaviour: str
@@ -169,6 +179,47 @@ def _shell(
     return sign, shift, rate
 
 
+def _rank(cfg: AgentConfig) -> int:
+    """This follower's place in a column: 1 + its index among the followers in scenario order."""
+    followers = [r for r in cfg.robots if r != cfg.leader_id]
+    return followers.index(cfg.robot_id) + 1 if cfg.robot_id in followers else len(followers)
+
+
+class _Trail(msgspec.Struct, frozen=True):
+    crumbs: breadcrumbs.Crumbs
+    crumb_i: int
+    trail: bool
+    timer_s: float
+
+
+def _trail(
+    state: FollowerState, dt_s: float, h: tuple[float, float], slot_xy: tuple[float, float], leader: Pose,
+    mx: np.ndarray, my: np.ndarray, u: tuple[float, float], cfg: AgentConfig,
+) -> tuple[_Trail, tuple[float, float]]:
+    """Breadcrumb following (agents/breadcrumbs.py): the trail state and the h velocity to use."""
+    fp = cfg.follower
+    crumbs, prog = breadcrumbs.drop(state.crumbs, state.crumb_i, leader.x_m, leader.y_m)
+    err = math.hypot(slot_xy[0] - h[0], slot_xy[1] - h[1])
+    blocked = state.filtered and err > breadcrumbs.ENTER_ERR_M
+    clear = breadcrumbs.way_clear(h[0], h[1], slot_xy[0], slot_xy[1], mx, my)
+    # Leave the trail in the slot, or where the full filter margin will not hold it back at once.
+    done = clear and (err < breadcrumbs.EXIT_ERR_M or breadcrumbs.far_from(h[0], h[1], mx, my, fp.cbf_d_obs_m))
+    trail, timer = breadcrumbs.switch(state.trail, state.trail_timer_s, blocked, done, dt_s)
+    if not trail or len(crumbs) < 2 or clear:  # on the trail with a clear way: straight to the slot
+        return _Trail(crumbs, prog, trail, timer), u
+    prog = breadcrumbs.nearest(crumbs, prog, h[0], h[1])
+    cap = breadcrumbs.column_index(crumbs, _rank(cfg))
+    tx, ty = crumbs[min(prog, cap)]
+    speed = fp.k1_ps * math.hypot(tx - h[0], ty - h[1])
+    if prog < cap:
+        tx, ty, behind = breadcrumbs.pursuit(crumbs, prog, cap)
+        speed = min(0.8 * cfg.limits.v_max_mps, abs(leader.v_mps) + fp.k1_ps * behind)
+    d = math.hypot(tx - h[0], ty - h[1])
+    if d < 1e-6:
+        return _Trail(crumbs, prog, trail, timer), (0.0, 0.0)
+    return _Trail(crumbs, prog, trail, timer), (speed * (tx - h[0]) / d, speed * (ty - h[1]) / d)
+
+
 def follower_step(
     state: FollowerState,
     t_s: float,
@@ -217,6 +268,12 @@ def follower_step(
     o, od = _shifted_slot(ahead, shift, rate)
     ux, uy = tracking_velocity(own, leader, o, od, ell, fp.k1_ps, fp.k2_ps)
     cf, sf = trig.cos(own.theta_rad), trig.sin(own.theta_rad)
+    tr = _Trail(state.crumbs, state.crumb_i, False, 0.0)
+    if fp.breadcrumbs:
+        cl, sl = trig.cos(leader.theta_rad), trig.sin(leader.theta_rad)
+        slot_xy = (leader.x_m + cl * o[0] - sl * o[1], leader.y_m + sl * o[0] + cl * o[1])
+        tr, (ux, uy) = _trail(state, dt_s, (own.x_m + ell * cf, own.y_m + ell * sf), slot_xy, now_leader, mx, my,
+                              (ux, uy), cfg)
     filt = False
     if fp.cbf:
         # Filter an achievable nominal velocity: |u_h| <= v_max, same direction. Far from the
@@ -224,15 +281,18 @@ def follower_step(
         # points then leave a large sign-flipping lateral velocity and the follower spins.
         k = min(1.0, cfg.limits.v_max_mps / max(math.hypot(ux, uy), 1e-12))
         hx, hy = own.x_m + ell * cf, own.y_m + ell * sf
-        ux, uy, filt = cbf_filter(hx, hy, k * ux, k * uy, mx, my, others, fp)
+        ffp = msgspec.structs.replace(fp, cbf_d_obs_m=fp.trail_d_obs_m) if tr.trail else fp
+        ux, uy, filt = cbf_filter(hx, hy, k * ux, k * uy, mx, my, others, ffp)
     v, w = command(state.v_prev_mps, state.w_prev_radps, ux * cf + uy * sf, (uy * cf - ux * sf) / ell, cfg.dt_s,
                    cfg.limits)
     shell_on = sign != 0 or shift != 0.0
-    behaviour = "filter" if filt else "shell" if shell_on else "reverse" if reverse else "follow"
+    behaviour = "trail" if tr.trail else "filter" if filt else "shell" if shell_on else "reverse" if reverse \
+        else "follow"
     new = FollowerState(
         v_prev_mps=v, w_prev_radps=w, reverse=reverse, reverse_timer_s=rtimer,
         shell_sign=sign, shell_shift_rad=shift, memory=mem, inflight=push(inflight, n, v, w),
         leader_vw=(now_leader.v_mps, now_leader.w_radps),
+        crumbs=tr.crumbs, crumb_i=tr.crumb_i, trail=tr.trail, trail_timer_s=tr.timer_s, filtered=filt,
     )  # fmt: skip
     err = slot_error(measured, now_leader, slot[0], slot[1], ell)
     info = FollowerInfo(

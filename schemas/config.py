@@ -153,7 +153,10 @@ class FollowerParams(Base, frozen=True, kw_only=True, forbid_unknown_fields=True
         "delay compensation: extrapolate the leader with its estimated acceleration")] = True
     breadcrumbs: Annotated[bool, doc(
         "when the way to the slot is blocked, follow the leader's own path (a column) until it is free "
-        "(agents/breadcrumbs.py); false: always head for the slot")] = False
+        "(agents/breadcrumbs.py); false: always head for the slot")] = True
+    trail_d_obs_m: Annotated[PosFloat, doc(
+        "on the leader's trail the safety filter keeps h this far from sonar points instead of cbf_d_obs_m "
+        "(the trail is a path the leader's body got through; 2 cbf_d_obs_m would not fit its gaps)")] = 0.32
 
 
 class RobotSpec(Base, frozen=True, kw_only=True, forbid_unknown_fields=True):
