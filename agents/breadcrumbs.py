@@ -30,6 +30,8 @@ CLEAR_M = 0.5
 LOOKAHEAD_M = 0.8
 COLUMN_SPACING_M = 1.0
 SEARCH_BACK, SEARCH_AHEAD = 10, 60
+STOPPED_MPS = 0.02
+"""A leader slower than this has stopped (at the goal): followers may go on along the trail."""
 
 
 def drop(crumbs: Crumbs, progress: int, x: float, y: float) -> tuple[Crumbs, int]:

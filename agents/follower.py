@@ -200,7 +200,9 @@ def _trail(
     fp = cfg.follower
     crumbs, prog = breadcrumbs.drop(state.crumbs, state.crumb_i, leader.x_m, leader.y_m)
     err = math.hypot(slot_xy[0] - h[0], slot_xy[1] - h[1])
-    blocked = state.filtered and err > breadcrumbs.ENTER_ERR_M
+    # Blocked: held back by the filter, far from the slot, with sonar obstacles around h (not only robots).
+    near_obstacles = not breadcrumbs.far_from(h[0], h[1], mx, my, fp.cbf_d_obs_m + breadcrumbs.CLEAR_M)
+    blocked = state.filtered and err > breadcrumbs.ENTER_ERR_M and near_obstacles
     clear = breadcrumbs.way_clear(h[0], h[1], slot_xy[0], slot_xy[1], mx, my)
     # Leave the trail in the slot, or where the full filter margin will not hold it back at once.
     done = clear and (err < breadcrumbs.EXIT_ERR_M or breadcrumbs.far_from(h[0], h[1], mx, my, fp.cbf_d_obs_m))
@@ -208,7 +210,9 @@ def _trail(
     if not trail or len(crumbs) < 2 or clear:  # on the trail with a clear way: straight to the slot
         return _Trail(crumbs, prog, trail, timer), u
     prog = breadcrumbs.nearest(crumbs, prog, h[0], h[1])
-    cap = breadcrumbs.column_index(crumbs, _rank(cfg))
+    # Its place in the column; once the leader has stopped, on to the trail's end (the filter keeps
+    # it off the robots ahead) until the way to its slot is clear.
+    cap = len(crumbs) - 1 if abs(leader.v_mps) < breadcrumbs.STOPPED_MPS else breadcrumbs.column_index(crumbs, _rank(cfg))
     tx, ty = crumbs[min(prog, cap)]
     speed = fp.k1_ps * math.hypot(tx - h[0], ty - h[1])
     if prog < cap:

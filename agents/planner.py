@@ -20,6 +20,8 @@ SOFT_M = 0.7
 SOFT_GAIN = 4.0
 LETHAL_COST = 200.0
 MAX_EXPANSIONS = 60000
+TABU_M = 0.3
+"""A tabu point (where the leader got stuck) blocks the cells within this of it."""
 
 _RING = int(math.ceil(SOFT_M / CELL_M))
 _OFFSETS = sorted(
@@ -44,13 +46,18 @@ def distance_map(occ: np.ndarray) -> np.ndarray:
 
 
 def cost_map(g: Grid, lethal_m: float, tabu: tuple[tuple[float, float], ...] = ()) -> np.ndarray:
-    """Per-metre cost of entering each cell; ``tabu`` points (where the leader got stuck) count as
-    occupied cells."""
+    """Per-metre cost of entering each cell; the cells within TABU_M of a ``tabu`` point (where the
+    leader got stuck) count as occupied."""
     occ = occupied(g)
     if tabu:
         occ = occ.copy()
+        k = int(TABU_M / CELL_M)
         for x, y in tabu:
-            occ[cell_of(g, x, y)] = True
+            iy, ix = cell_of(g, x, y)
+            for dy in range(-k, k + 1):
+                for dx in range(-k, k + 1):
+                    if dy * dy + dx * dx <= k * k and 0 <= iy + dy < g.ny and 0 <= ix + dx < g.nx:
+                        occ[iy + dy, ix + dx] = True
     dist = distance_map(occ)
     soft = 1.0 + SOFT_GAIN * np.maximum(0.0, 1.0 - dist / SOFT_M)
     return np.where(dist < lethal_m, LETHAL_COST, soft)
@@ -111,10 +118,11 @@ def _trace(g: Grid, came: list[int], c: int, w: int, start: tuple[float, float])
 
 
 def carrot(path: list[tuple[float, float]], x: float, y: float, lookahead_m: float) -> tuple[float, float, int]:
-    """The point ``lookahead_m`` along ``path`` beyond its point nearest (x, y); also that point's index."""
+    """The point ``lookahead_m`` from (x, y) along ``path``, from its point nearest (x, y) on; also
+    that point's index."""
     i0 = min(range(len(path)), key=lambda i: (path[i][0] - x) * (path[i][0] - x) + (path[i][1] - y) * (path[i][1] - y))
     left = lookahead_m
-    px, py = x, y
+    px, py = x, y  # measured from the robot: a robot off the path is drawn back onto it
     for j in range(i0, len(path)):
         qx, qy = path[j]
         d = math.hypot(qx - px, qy - py)

@@ -194,7 +194,7 @@ def figures(rows: Sequence[Row], out: Path) -> list[Path]:
                     p = k / len(sel)
                     xs.append(0.5 * (lo + min(hi, 3.0 if key == "passage_m" else 5.0)))
                     ys.append(p)
-                    es.append((p - a, b - p))
+                    es.append((max(0.0, p - a), max(0.0, b - p)))
             if xs:
                 ax.errorbar(xs, ys, yerr=list(zip(*es, strict=True)), marker="o", capsize=3, label=v)
         ax.set_xlabel("passage radius [m]" if key == "passage_m" else "obstacle density [1/m^2]")

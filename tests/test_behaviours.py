@@ -8,6 +8,8 @@ the leader's no-backing-up policy, waypoints, and what each AgentState says the 
 from __future__ import annotations
 
 import math
+
+import msgspec
 from dataclasses import dataclass, field
 
 import pytest
@@ -129,7 +131,7 @@ def test_stall_on_an_unseen_pole_backs_off_turns_and_resumes() -> None:
 def test_repeated_stalls_walk_arias_sequence() -> None:
     """A blind leader (no sonar for its APF) pushed against a wall stalls again and again; each
     stall within 5 s of the last active recovery cycle takes the next of ARIA's 10 manoeuvres."""
-    body = ('[leader]\nsonar_ids = []\nescape = false\n'
+    body = ('[leader]\nsonar_ids = []\nescape = false\nplanner = false\n'
             '[[obstacles.segments]]\nx1_m = 2.0\ny1_m = -3.0\nx2_m = 2.0\ny2_m = 3.0\n')  # fmt: skip
     tr = run_pure(scenario(body, LEADER, goal=(6.0, 0.0), duration=40.0))
     seq = tr.behaviours("r0")
@@ -189,9 +191,11 @@ def test_waypoints_are_visited_in_order_and_the_run_ends_at_the_goal() -> None:
 
 
 def test_agent_states_say_what_each_robot_does_and_why() -> None:
-    """u_trap: the leader seeks the goal, avoids, escapes the trap by boundary following and is
-    done; its follower follows and is filtered; the reports carry errors and nearest obstacles."""
-    tr = run_pure(load_scenario(SCENARIOS / "u_trap.toml"))
+    """u_trap with the paper's leader (no planner): it seeks the goal, avoids, escapes the trap by
+    boundary following and is done; its follower follows and is filtered; the reports carry errors
+    and nearest obstacles. (The planner's leader on u_trap: tests/test_planner.py.)"""
+    scn = load_scenario(SCENARIOS / "u_trap.toml")
+    tr = run_pure(msgspec.structs.replace(scn, leader=msgspec.structs.replace(scn.leader, planner=False)))
     lead, fol = tr.behaviours("r0"), tr.behaviours("r1")
     assert {"goal", "avoid", "escape", "done"} <= set(lead)
     assert lead.index("escape") > lead.index("avoid")
@@ -202,15 +206,19 @@ def test_agent_states_say_what_each_robot_does_and_why() -> None:
         assert fr.role == "follower"
         assert lr.goal_distance_m >= 0.0
         assert fr.formation_error_m >= 0.0
-        assert fr.filter_active == (fr.behaviour == "filter")
+        # the label: trail (breadcrumbs) over filter over shell; the flags are kept as they are
+        assert fr.behaviour == "trail" or fr.filter_active == (fr.behaviour == "filter")
         if lr.behaviour == "avoid":
             assert 0.0 < lr.nearest_obstacle_m < 5.0
     assert tr.run.summary()["success"] is True
 
 
 def test_shell_and_filter_states_on_a_post() -> None:
-    """shell_post: the follower's shell (eq. 13) and its CBF filter both report while it passes."""
-    tr = run_pure(load_scenario(SCENARIOS / "shell_post.toml"))
+    """shell_post without breadcrumbs: the follower's shell (eq. 13) and its CBF filter both report
+    while it passes. (With them, the default, it takes the leader's trail past the post instead: 0.50 m
+    clearance rather than 0.19 m, and the shell never fires.)"""
+    scn = load_scenario(SCENARIOS / "shell_post.toml")
+    tr = run_pure(msgspec.structs.replace(scn, follower=msgspec.structs.replace(scn.follower, breadcrumbs=False)))
     reps = [r["r1"] for r in tr.reports]
     assert any(r.shell_active for r in reps)
     assert any(r.filter_active for r in reps)

@@ -26,7 +26,11 @@ U_TRAP: Segments = [(5.0, -1.5, 5.0, 1.5), (3.0, 1.5, 5.0, 1.5), (3.0, -1.5, 5.0
 
 def make_cfg(goal: tuple[float, float], waypoints: tuple[tuple[float, float], ...] = (),
              **leader: object) -> AgentConfig:  # fmt: skip
-    """Leader config with MobileSim limits, optional waypoints and LeaderParams overrides."""
+    """Leader config with MobileSim limits, optional waypoints and LeaderParams overrides.
+
+    These tests are about the paper's leader, the APF and its escape (``planner = false`` unless
+    given): the planner on top of it is tested in tests/test_planner.py."""
+    leader.setdefault("planner", False)
     return AgentConfig(
         robot_id="l", role="leader", leader_id="l", robots=("l",), dt_s=DT,
         goal=Goal(x_m=goal[0], y_m=goal[1]), robot_radius_m=R, limits=ideal(DriveLimits()),

@@ -1,0 +1,144 @@
+"""The leader's memory and planner (issue 16): occupancy grid, A*, and the planning leader."""
+
+from __future__ import annotations
+
+import math
+
+import msgspec
+import numpy as np
+
+from agents import mapping, planner
+from agents.leader import initial_leader_state, leader_step
+from schemas.config import load_scenario
+from schemas.messages import Pose, SonarScan
+from world.inprocess import run_in_process
+
+SCENARIOS = "scenarios"
+
+
+def _pose(x: float, y: float, th: float) -> Pose:
+    return Pose(tick=0, t_ns=0, robot_id="l", x_m=x, y_m=y, theta_rad=th, v_mps=0.0, w_radps=0.0)
+
+
+def _scan(ranges: dict[int, float]) -> SonarScan:
+    r = [5.0] * 16
+    for i, v in ranges.items():
+        r[i] = v
+    return SonarScan(tick=0, t_ns=0, robot_id="l", ranges_m=tuple(r))
+
+
+def test_grid_covers_start_and_goal_with_margin() -> None:
+    g = mapping.new_grid([(0.0, 0.0), (10.0, 2.0)])
+    assert g.x0_m <= -mapping.MARGIN_M + 1e-9 and g.y0_m <= -mapping.MARGIN_M + 1e-9
+    assert g.x0_m + g.nx * mapping.CELL_M >= 10.0 + mapping.MARGIN_M - 1e-9
+    assert not g.logodds.any()
+    assert not g.logodds.flags.writeable
+
+
+def test_an_echo_marks_its_cone_occupied_and_the_beam_free() -> None:
+    """Front sonar 3 (axis +10 deg) echoes at 1.5 m: the axis cell at the echo becomes occupied after
+    one scan, the cells on the axis before it free; a wing cell of the cone needs repeated echoes."""
+    g0 = mapping.new_grid([(0.0, 0.0), (5.0, 0.0)])
+    own = _pose(0.0, 0.0, 0.0)
+    g1 = mapping.update(g0, own, _scan({3: 1.5}), 0.1, 5.0)
+    sx, sy, a = mapping.P3DX_SONAR[3]
+    ex, ey = sx + 1.5 * math.cos(a), sy + 1.5 * math.sin(a)
+    assert g1.logodds[mapping.cell_of(g1, ex, ey)] > mapping.OCCUPIED
+    mid = mapping.cell_of(g1, sx + 0.7 * math.cos(a), sy + 0.7 * math.sin(a))
+    assert g1.logodds[mid] < 0.0
+    wing = (sx + 1.5 * math.cos(a + math.radians(12.0)), sy + 1.5 * math.sin(a + math.radians(12.0)))
+    assert 0.0 < g1.logodds[mapping.cell_of(g1, *wing)] < mapping.OCCUPIED
+    g2 = mapping.update(mapping.update(g1, own, _scan({3: 1.5}), 0.1, 5.0), own, _scan({3: 1.5}), 0.1, 5.0)
+    assert g2.logodds[mapping.cell_of(g2, *wing)] > mapping.OCCUPIED
+    assert g0.logodds.max() == 0.0  # not modified
+
+
+def test_echo_on_another_robot_adds_no_obstacle() -> None:
+    g0 = mapping.new_grid([(0.0, 0.0), (5.0, 0.0)])
+    sx, sy, a = mapping.P3DX_SONAR[4]
+    other = Pose(tick=0, t_ns=0, robot_id="f", x_m=sx + 1.2 * math.cos(a), y_m=sy + 1.2 * math.sin(a), theta_rad=0.0,
+                 v_mps=0.0, w_radps=0.0)
+    g1 = mapping.update(g0, _pose(0.0, 0.0, 0.0), _scan({4: 1.0}), 0.1, 5.0, (other,))
+    assert not mapping.occupied(g1).any()
+
+
+def _wall_grid() -> mapping.Grid:
+    g = mapping.new_grid([(0.0, 0.0), (8.0, 0.0)])
+    lo = np.zeros((g.ny, g.nx))
+    for y in np.arange(-3.0, 3.0, 0.05):  # a wall x = 4, -3 < y < 3, open above and below
+        lo[mapping.cell_of(g, 4.0, float(y))] = 3.0
+    lo.setflags(write=False)
+    return msgspec.structs.replace(g, logodds=lo)
+
+
+def test_astar_goes_round_a_remembered_wall_with_clearance() -> None:
+    g = _wall_grid()
+    cost = planner.cost_map(g, 0.28)
+    path = planner.plan(g, cost, (0.0, 0.0), (8.0, 0.0))
+    assert path[0] == (0.0, 0.0)
+    assert math.hypot(path[-1][0] - 8.0, path[-1][1]) < mapping.CELL_M
+    assert max(abs(y) for _, y in path) > 3.0  # round an end of the wall
+    occ = np.argwhere(mapping.occupied(g))
+    for x, y in path:
+        d = min(math.hypot(x - (g.x0_m + (j + 0.5) * 0.1), y - (g.y0_m + (i + 0.5) * 0.1)) for i, j in occ)
+        assert d >= 0.28
+    assert planner.plan(g, cost, (0.0, 0.0), (8.0, 0.0)) == path  # deterministic
+    straight = [(0.1 * i, 0.0) for i in range(81)]
+    assert planner.blocked(g, straight, 0, 10.0, 0.28)
+    assert not planner.blocked(g, straight, 0, 3.0, 0.28)  # the wall is beyond the horizon
+    assert not planner.blocked(g, path, 0, 100.0, 0.28)
+
+
+def test_tabu_point_closes_a_gap() -> None:
+    g = _wall_grid()
+    lo = g.logodds.copy()
+    lo[mapping.cell_of(g, 4.0, 0.0)] = 0.0  # a 0.1 m hole: too small, the path still goes round
+    lo[mapping.cell_of(g, 4.0, 0.05)] = 0.0
+    for y in np.arange(-0.5, 0.5, 0.05):  # a 1 m door in the middle
+        lo[mapping.cell_of(g, 4.0, float(y))] = 0.0
+    lo.setflags(write=False)
+    g = msgspec.structs.replace(g, logodds=lo)
+    through = planner.plan(g, planner.cost_map(g, 0.28), (0.0, 0.0), (8.0, 0.0))
+    assert max(abs(y) for _, y in through) < 1.0
+    round_ = planner.plan(g, planner.cost_map(g, 0.28, ((4.0, 0.0),)), (0.0, 0.0), (8.0, 0.0))
+    assert max(abs(y) for _, y in round_) > 3.0
+
+
+def test_carrot_is_lookahead_along_the_path() -> None:
+    path = [(0.0, 0.0), (1.0, 0.0), (1.0, 1.0)]
+    x, y, i = planner.carrot(path, 0.0, 0.3, 0.5)  # 0.3 m to the first point, 0.2 m along the first leg
+    assert (round(x, 9), y, i) == (0.2, 0.0, 0)
+    assert planner.carrot(path, 1.0, 0.0, 0.5) == (1.0, 0.5, 1)
+    assert planner.carrot(path, 1.0, 0.9, 0.5) == (1.0, 1.0, 2)  # the end
+
+
+def test_planner_leader_state_is_pure() -> None:
+    from tests.test_leader import FIG5, make_cfg, scan_of
+
+    cfg = make_cfg((10.0, 0.0), planner=True)
+    st = initial_leader_state()
+    for i in range(12):
+        st, *_ = leader_step(st, i * 0.1, 0.1, _pose(0.03 * i, 0.0, 0.0), scan_of(0.03 * i, 0.0, 0.0, FIG5), (), cfg)
+    assert st.grid is not None and st.path
+    lo = st.grid.logodds.copy()
+    a = leader_step(st, 1.2, 0.1, _pose(0.4, 0.0, 0.0), scan_of(0.4, 0.0, 0.0, FIG5), (), cfg)
+    b = leader_step(st, 1.2, 0.1, _pose(0.4, 0.0, 0.0), scan_of(0.4, 0.0, 0.0, FIG5), (), cfg)
+    assert (st.grid.logodds == lo).all()
+    assert a[1:] == b[1:]
+    assert a[0].path == b[0].path
+    assert (a[0].grid.logodds == b[0].grid.logodds).all()
+
+
+def test_planning_leader_leaves_the_u_trap_without_boundary_following() -> None:
+    """u_trap: the planner's leader never enters the escape mode; the map remembers the U and the
+    path goes round it; it arrives sooner than the paper's leader does."""
+    scn = load_scenario(f"{SCENARIOS}/u_trap.toml")
+    paper = msgspec.structs.replace(scn, leader=msgspec.structs.replace(scn.leader, planner=False))
+    seen: list[str] = []
+    res = run_in_process(scn, on_tick=lambda run, reps: seen.append(reps["r0"].behaviour))
+    ref = run_in_process(paper)
+    assert res.summary["success"] is True
+    assert res.summary["collisions"] == 0
+    assert "escape" not in seen
+    assert ref.summary["success"] is True
+    assert float(res.summary["sim_s"]) < float(ref.summary["sim_s"])
