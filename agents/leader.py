@@ -158,7 +158,7 @@ def _planned(
     return fields, (cx, cy, False)
 
 
-LETHAL_MARGIN_M = 0.03
+LETHAL_MARGIN_M = 0.08
 
 
 def _wall_command(own: Pose, mx: np.ndarray, my: np.ndarray, side: int, cfg: AgentConfig) -> tuple[float, float]:
