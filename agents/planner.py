@@ -87,7 +87,7 @@ def plan(g: Grid, cost: np.ndarray, start: tuple[float, float], goal: tuple[floa
     while heap and expanded < MAX_EXPANSIONS:
         _, _, c = heapq.heappop(heap)
         if c == dst:
-            return _trace(g, came, c, w, start)
+            return _trace(g, came, c, w, start, cl)
         gc = best[c]
         expanded += 1
         for off, d in steps:
@@ -105,15 +105,44 @@ def plan(g: Grid, cost: np.ndarray, start: tuple[float, float], goal: tuple[floa
     return []
 
 
-def _trace(g: Grid, came: list[int], c: int, w: int, start: tuple[float, float]) -> list[tuple[float, float]]:
+def _trace(g: Grid, came: list[int], c: int, w: int, start: tuple[float, float], cl: list[float]) -> list[tuple[float, float]]:
     cells = [c]
     while came[cells[-1]] >= 0:
         cells.append(came[cells[-1]])
     cells.reverse()
-    out = [start]
-    for f in cells[1:]:
-        iy, ix = divmod(f, w)
-        out.append(centre_of(g, iy - 1, ix - 1))
+    return [start] + [centre_of(g, f // w - 1, f % w - 1) for f in _shortcut(cells, w, cl)[1:]]
+
+
+SHORTCUT_CELLS = 40
+"""String pulling looks this many cells ahead along the grid path."""
+
+
+def _line_ok(a: int, b: int, w: int, cl: list[float], limit: float) -> bool:
+    """Every cell the straight line between flat cells a and b crosses costs at most ``limit``."""
+    ay, ax = divmod(a, w)
+    by, bx = divmod(b, w)
+    n = 2 * max(abs(by - ay), abs(bx - ax))
+    for k in range(1, n):
+        y = ay + (by - ay) * k / n
+        x = ax + (bx - ax) * k / n
+        if cl[int(math.floor(y + 0.5)) * w + int(math.floor(x + 0.5))] > limit:
+            return False
+    return True
+
+
+def _shortcut(cells: list[int], w: int, cl: list[float]) -> list[int]:
+    """The grid path with its zigzags pulled straight where the straight line costs no more per
+    cell than the path it replaces (so it never cuts closer to an obstacle)."""
+    out, i = [cells[0]], 0
+    while i < len(cells) - 1:
+        j = min(len(cells) - 1, i + SHORTCUT_CELLS)
+        while j > i + 1:
+            limit = max(cl[c] for c in cells[i:j + 1])
+            if _line_ok(cells[i], cells[j], w, cl, limit):
+                break
+            j -= 1
+        out.append(cells[j])
+        i = j
     return out
 
 
@@ -134,17 +163,28 @@ def carrot(path: list[tuple[float, float]], x: float, y: float, lookahead_m: flo
     return path[-1][0], path[-1][1], i0
 
 
+def _along(path: list[tuple[float, float]], start: int) -> list[tuple[float, float, float]]:
+    """Points every CELL_M along the path's segments from index ``start`` on: (x, y, step [m])."""
+    out = []
+    for j in range(start + 1, len(path)):
+        (ax, ay), (bx, by) = path[j - 1], path[j]
+        d = math.hypot(bx - ax, by - ay)
+        n = max(1, int(math.ceil(d / CELL_M)))
+        out += [(ax + (bx - ax) * k / n, ay + (by - ay) * k / n, d / n) for k in range(1, n + 1)]
+    return out
+
+
 def blocked(g: Grid, path: list[tuple[float, float]], start: int, horizon_m: float, lethal_m: float) -> bool:
     """Whether the path from index ``start`` on, within ``horizon_m`` of it, passes closer than
     ``lethal_m`` to an occupied cell (centre to centre)."""
     occ = occupied(g)
     k = int(math.ceil(lethal_m / CELL_M))
     run = 0.0
-    for j in range(max(1, start), len(path)):
-        run += math.hypot(path[j][0] - path[j - 1][0], path[j][1] - path[j - 1][1])
+    for x, y, step in _along(path, max(0, start)):
+        run += step
         if run > horizon_m:
             return False
-        iy, ix = cell_of(g, *path[j])
+        iy, ix = cell_of(g, x, y)
         win = occ[max(0, iy - k):iy + k + 1, max(0, ix - k):ix + k + 1]
         if win.any():
             ys, xs = win.nonzero()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
 import time
@@ -49,6 +50,7 @@ def _run_in_process(scn: object, kill: str, at_x: float, back_after: int = -1) -
         if outs[-1][1].final:  # type: ignore[attr-defined]
             return run, events
         if dead_since < 0 and run._pose_of(kill)[0] > at_x:
+            NEAREST_AT_LOSS[kill] = _nearest(run, kill)
             run.agent_lost(kill)
             dead_since = run.tick
             cmds.pop(kill, None)
@@ -58,6 +60,17 @@ def _run_in_process(scn: object, kill: str, at_x: float, back_after: int = -1) -
             dead_since, back_after = -1, -1
             at_x = float("inf")
         run.advance(cmds)
+
+
+NEAREST_AT_LOSS: dict[str, str] = {}
+"""The follower nearest each killed agent's robot when it was lost (ties: scenario order)."""
+
+
+def _nearest(run: WorldRun, rid: str) -> str:
+    x0, y0, _ = run._pose_of(rid)
+    others = [r for r in run.robot_ids if r != rid]
+    return min(others, key=lambda r: (math.hypot(run._pose_of(r)[0] - x0, run._pose_of(r)[1] - y0),
+                                      run.robot_ids.index(r)))
 
 
 def _rejoin(fleet: Fleet, scn: object, rid: str) -> Fleet:
@@ -73,10 +86,15 @@ def test_a_killed_leader_has_a_successor_that_finishes_the_mission() -> None:
     run, events = _run_in_process(load_scenario(FAILOVER), "r0", 7.0)
     s = run.summary()
     assert s["success"] and s["end_reason"] == "goal" and s["collisions"] == 0
-    assert s["leader"] == "r1" and s["lost"] == ["r0"]  # r1 was nearest the lost leader (ties: order)
+    # The nearest follower takes over. r1 and r2 hold the diamond's two side slots: which is nearer
+    # at the loss is a matter of millimetres (r2 by 7 mm with the planner and breadcrumbs).
+    heir = NEAREST_AT_LOSS["r0"]
+    assert heir in ("r1", "r2")
+    assert s["leader"] == heir and s["lost"] == ["r0"]
     succ = [e for e in events if e.kind == "leader-succession"]
-    assert len(succ) == 1 and succ[0].robot_id == "r1" and "from waypoint 1" in succ[0].detail
-    assert run.formation.name == "triangle" and {sl.robot_id for sl in run.formation.slots} == {"r2", "r3"}
+    assert len(succ) == 1 and succ[0].robot_id == heir and "from waypoint 1" in succ[0].detail
+    rest = {"r1", "r2", "r3"} - {heir}
+    assert run.formation.name == "triangle" and {sl.robot_id for sl in run.formation.slots} == rest
     assert run.formation.mission_waypoint == 1  # the successor did not go back to the passed waypoint
 
 
@@ -142,12 +160,13 @@ def test_killing_the_leader_of_a_running_fleet_still_reaches_the_goal(tmp_path: 
     _stdout, err = up.communicate(timeout=300)
     assert up.returncode == 0, err
     s = json.loads((out / "summary.json").read_text())
-    assert s["success"] and s["collisions"] == 0 and s["leader"] == "r1" and s["lost"] == ["r0"]
+    # r1 or r2 (the side slots, millimetres apart when the kill lands; its timing varies by a tick)
+    assert s["success"] and s["collisions"] == 0 and s["leader"] in ("r1", "r2") and s["lost"] == ["r0"]
     assert s["faults_by_kind"].get("agent-lost") == 1
     events = [decode_as(m.data, Event) for m in read_log(out / "run.mcap") if m.topic == keys.event_key(NS)]
     lost = next(e for e in events if e.kind == "agent-lost")
     succ = next(e for e in events if e.kind == "leader-succession")
-    assert succ.robot_id == "r1"
+    assert succ.robot_id == s["leader"]
     # Detection: lockstep within 1 tick of the loss being known, realtime within 0.5 s of the kill.
     assert succ.tick - lost.tick <= 1
     assert killed_at is not None

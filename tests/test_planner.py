@@ -79,7 +79,7 @@ def test_astar_goes_round_a_remembered_wall_with_clearance() -> None:
     assert math.hypot(path[-1][0] - 8.0, path[-1][1]) < mapping.CELL_M
     assert max(abs(y) for _, y in path) > 3.0  # round an end of the wall
     occ = np.argwhere(mapping.occupied(g))
-    for x, y in path:
+    for x, y, _ in planner._along(path, 0):
         d = min(math.hypot(x - (g.x0_m + (j + 0.5) * 0.1), y - (g.y0_m + (i + 0.5) * 0.1)) for i, j in occ)
         assert d >= 0.28
     assert planner.plan(g, cost, (0.0, 0.0), (8.0, 0.0)) == path  # deterministic
