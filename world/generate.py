@@ -159,7 +159,7 @@ def _trap(rng: np.random.Generator) -> tuple[Obstacles, float, float, float]:
     else:  # V: apex toward the goal
         segs += [Segment(x1_m=xb - depth, y1_m=yc + width / 2, x2_m=xb, y2_m=yc),
                  Segment(x1_m=xb - depth, y1_m=yc - width / 2, x2_m=xb, y2_m=yc)]
-    return Obstacles(segments=tuple(_r(s) for s in segs)), half_w - width / 2 - abs(yc), 0.0, 0.0
+    return Obstacles(segments=tuple(_r(s) for s in segs)), (half_w - width / 2 - abs(yc)) / 2, 0.0, 0.0
 
 
 def _goalwall(rng: np.random.Generator) -> tuple[Obstacles, float, float, float]:
