@@ -149,4 +149,6 @@ def test_parallel_check_reports_what_one_process_reports() -> None:
         assert bad.returncode == 3
         lines.append(bad.stdout)
     assert lines[0] == lines[1]
-    assert "robot r1, channel cmd" in lines[0]
+    # a follower gain: the first divergence is a follower's command (which follower turns first
+    # depends on the fleet's motion: r3 since the planner leader and breadcrumbs, r1 before)
+    assert any(f"robot {r}, channel cmd" in lines[0] for r in ("r1", "r2", "r3"))
