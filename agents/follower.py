@@ -212,7 +212,8 @@ def _trail(
     prog = breadcrumbs.nearest(crumbs, prog, h[0], h[1])
     # Its place in the column; once the leader has stopped, on to the trail's end (the filter keeps
     # it off the robots ahead) until the way to its slot is clear.
-    cap = len(crumbs) - 1 if abs(leader.v_mps) < breadcrumbs.STOPPED_MPS else breadcrumbs.column_index(crumbs, _rank(cfg))
+    stopped = abs(leader.v_mps) < breadcrumbs.STOPPED_MPS
+    cap = len(crumbs) - 1 if stopped else breadcrumbs.column_index(crumbs, _rank(cfg))
     tx, ty = crumbs[min(prog, cap)]
     speed = fp.k1_ps * math.hypot(tx - h[0], ty - h[1])
     if prog < cap:

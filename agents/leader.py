@@ -16,9 +16,9 @@ import math
 import msgspec
 import numpy as np
 
+from agents import mapping, planner
 from agents.apf import Cluster, attraction, cluster_nearest, force_to_command, governor, obstacle_force
 from agents.escape import History, choose_side, corridor_free, is_stuck, may_leave, update_history, wall_direction
-from agents import mapping, planner
 from agents.geometry import TWO_PI
 from agents.predict import Inflight, horizon, pending, predict_own, push
 from agents.sonar import ALL_SONAR_IDS, EMPTY_MEMORY, beam_points, update_memory
@@ -136,7 +136,7 @@ def _planned(
         pts = [(measured.x_m, measured.y_m), (cfg.goal.x_m, cfg.goal.y_m)] + [(w.x_m, w.y_m) for w in cfg.waypoints]
         g = mapping.new_grid(pts)
     g = mapping.update(g, measured, sonar, cfg.sonar.min_range_m, cfg.sonar.max_range_m, others)
-    gx, gy, final = target
+    gx, gy, _final = target
     path, plan_t, tabu = state.path, state.plan_t_s, state.tabu
     lethal = cfg.robot_radius_m + LETHAL_MARGIN_M
     fields: dict[str, object] = {}
@@ -146,11 +146,11 @@ def _planned(
         if is_stuck(state.history, cfg.leader) and math.hypot(gx - own.x_m, gy - own.y_m) > LOOKAHEAD_M:
             tabu, stuck = (*tabu, (cx, cy)), True  # that gap did not let us through: remember it
             fields["history"] = ((t_s, own.x_m, own.y_m),)
-    stale = not path or path[-1] != (gx, gy) and math.hypot(path[-1][0] - gx, path[-1][1] - gy) > mapping.CELL_M
+    stale = not path or (path[-1] != (gx, gy) and math.hypot(path[-1][0] - gx, path[-1][1] - gy) > mapping.CELL_M)
     if stale or stuck or t_s - plan_t >= PLAN_PERIOD_S - 1e-9 or planner.blocked(
             g, list(path), near, BLOCK_HORIZON_M, lethal):
         found = planner.plan(g, planner.cost_map(g, lethal, tabu), (own.x_m, own.y_m), (gx, gy))
-        path, plan_t = (tuple(found[:-1]) + ((gx, gy),) if found else ()), t_s
+        path, plan_t = ((*tuple(found[:-1]), (gx, gy)) if found else ()), t_s
     fields.update(grid=g, path=path, plan_t_s=plan_t, tabu=tabu)
     if not path or math.hypot(gx - own.x_m, gy - own.y_m) <= LOOKAHEAD_M:
         return fields, target

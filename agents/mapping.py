@@ -56,8 +56,8 @@ def new_grid(points: list[tuple[float, float]], margin_m: float = MARGIN_M) -> G
     """An empty (unknown) grid covering ``points`` (start, waypoints, goal) plus ``margin_m``."""
     xs, ys = [p[0] for p in points], [p[1] for p in points]
     x0, y0 = math.floor((min(xs) - margin_m) / CELL_M) * CELL_M, math.floor((min(ys) - margin_m) / CELL_M) * CELL_M
-    nx = int(math.ceil((max(xs) + margin_m - x0) / CELL_M))
-    ny = int(math.ceil((max(ys) + margin_m - y0) / CELL_M))
+    nx = math.ceil((max(xs) + margin_m - x0) / CELL_M)
+    ny = math.ceil((max(ys) + margin_m - y0) / CELL_M)
     lo = np.zeros((ny, nx))
     lo.setflags(write=False)
     return Grid(x0_m=x0, y0_m=y0, nx=nx, ny=ny, logodds=lo)
@@ -65,8 +65,8 @@ def new_grid(points: list[tuple[float, float]], margin_m: float = MARGIN_M) -> G
 
 def cell_of(g: Grid, x: float, y: float) -> tuple[int, int]:
     """(iy, ix) of the cell holding (x, y), clamped into the grid."""
-    ix = min(g.nx - 1, max(0, int(math.floor((x - g.x0_m) / CELL_M))))
-    iy = min(g.ny - 1, max(0, int(math.floor((y - g.y0_m) / CELL_M))))
+    ix = min(g.nx - 1, max(0, math.floor((x - g.x0_m) / CELL_M)))
+    iy = min(g.ny - 1, max(0, math.floor((y - g.y0_m) / CELL_M)))
     return iy, ix
 
 

@@ -23,7 +23,7 @@ MAX_EXPANSIONS = 60000
 TABU_M = 0.3
 """A tabu point (where the leader got stuck) blocks the cells within this of it."""
 
-_RING = int(math.ceil(SOFT_M / CELL_M))
+_RING = math.ceil(SOFT_M / CELL_M)
 _OFFSETS = sorted(
     ((math.hypot(dy, dx) * CELL_M, dy, dx) for dy in range(-_RING, _RING + 1) for dx in range(-_RING, _RING + 1)
      if math.hypot(dy, dx) * CELL_M <= SOFT_M + 1e-9),
@@ -105,7 +105,9 @@ def plan(g: Grid, cost: np.ndarray, start: tuple[float, float], goal: tuple[floa
     return []
 
 
-def _trace(g: Grid, came: list[int], c: int, w: int, start: tuple[float, float], cl: list[float]) -> list[tuple[float, float]]:
+def _trace(
+    g: Grid, came: list[int], c: int, w: int, start: tuple[float, float], cl: list[float]
+) -> list[tuple[float, float]]:
     cells = [c]
     while came[cells[-1]] >= 0:
         cells.append(came[cells[-1]])
@@ -125,7 +127,7 @@ def _line_ok(a: int, b: int, w: int, cl: list[float], limit: float) -> bool:
     for k in range(1, n):
         y = ay + (by - ay) * k / n
         x = ax + (bx - ax) * k / n
-        if cl[int(math.floor(y + 0.5)) * w + int(math.floor(x + 0.5))] > limit:
+        if cl[math.floor(y + 0.5) * w + math.floor(x + 0.5)] > limit:
             return False
     return True
 
@@ -169,7 +171,7 @@ def _along(path: list[tuple[float, float]], start: int) -> list[tuple[float, flo
     for j in range(start + 1, len(path)):
         (ax, ay), (bx, by) = path[j - 1], path[j]
         d = math.hypot(bx - ax, by - ay)
-        n = max(1, int(math.ceil(d / CELL_M)))
+        n = max(1, math.ceil(d / CELL_M))
         out += [(ax + (bx - ax) * k / n, ay + (by - ay) * k / n, d / n) for k in range(1, n + 1)]
     return out
 
@@ -178,7 +180,7 @@ def blocked(g: Grid, path: list[tuple[float, float]], start: int, horizon_m: flo
     """Whether the path from index ``start`` on, within ``horizon_m`` of it, passes closer than
     ``lethal_m`` to an occupied cell (centre to centre)."""
     occ = occupied(g)
-    k = int(math.ceil(lethal_m / CELL_M))
+    k = math.ceil(lethal_m / CELL_M)
     run = 0.0
     for x, y, step in _along(path, max(0, start)):
         run += step

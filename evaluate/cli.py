@@ -86,7 +86,8 @@ def cmd_eval(a: argparse.Namespace) -> int:
                                                "runs": len(rows)}, indent=1))
     for (suite, variant), rs in sorted(report.groups(rows, "suite", "variant").items()):
         print(f"{suite} / {variant}: {report.rate(rs)}")
-    print(f"fleet eval: {len(rows)} runs in {wall:.0f} s ({60 * len(rows) / max(wall, 1e-9):.0f}/min) -> {out}/report.md")
+    per_min = 60 * len(rows) / max(wall, 1e-9)
+    print(f"fleet eval: {len(rows)} runs in {wall:.0f} s ({per_min:.0f}/min) -> {out}/report.md")
     bad = _gates(rows, a.gate)
     for b in bad:
         print(f"fleet eval: gate missed: {b}", file=sys.stderr)

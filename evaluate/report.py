@@ -119,14 +119,19 @@ def _bin_table(rows: Sequence[Row], key: str, bins: Sequence[tuple[float, float]
 
 
 def _variant_line(v: str, rs: list[Row]) -> str:
+    contacts = sum(int(r["collisions"]) for r in rs)
     contact_runs = sum(int(r["collisions"]) > 0 for r in rs)
     far = sum(bool(r["far_followers"]) for r in rs)
-    return (f"| {v} | {rate(rs)} | {rate(rs, 'leader_arrived')} | {contact_runs} ({sum(int(r['collisions']) for r in rs)}) "
-            f"| {_median([r['time_to_goal_s'] for r in rs]):.1f} | {_median([r['path_ratio'] for r in rs]):.2f} "
-            f"| {_median([r['formation_rms_run_m'] for r in rs]):.3f} / {_median([r['formation_rms_m'] for r in rs]):.3f} "
-            f"| {min(float(r['min_clearance_m']) for r in rs):.3f} | {_mean([r['stall_recoveries'] for r in rs]):.2f} "
-            f"| {_mean([r['escape_episodes'] for r in rs]):.2f} | {100 * _mean([r['turn_saturation'] for r in rs]):.1f} "
-            f"| {far} |")
+    team = [r for r in rs if int(r["robots"]) > 1]  # formation RMS: runs with followers only
+    rms_run, rms_end = _median([r["formation_rms_run_m"] for r in team]), _median([r["formation_rms_m"] for r in team])
+    cells = [
+        v, rate(rs), rate(rs, "leader_arrived"), f"{contact_runs} ({contacts})",
+        f"{_median([r['time_to_goal_s'] for r in rs]):.1f}", f"{_median([r['path_ratio'] for r in rs]):.2f}",
+        f"{rms_run:.3f} / {rms_end:.3f}", f"{min(float(r['min_clearance_m']) for r in rs):.3f}",
+        f"{_mean([r['stall_recoveries'] for r in rs]):.2f}", f"{_mean([r['escape_episodes'] for r in rs]):.2f}",
+        f"{100 * _mean([r['turn_saturation'] for r in rs]):.1f}", str(far),
+    ]
+    return "| " + " | ".join(cells) + " |"
 
 
 HEAD = ("| variant | success (all robots, 0 contacts) [95 % CI] | leader reached goal | runs with contact (contacts) "
@@ -134,41 +139,47 @@ HEAD = ("| variant | success (all robots, 0 contacts) [95 % CI] | leader reached
         "| stall recoveries / run | escapes / run | turn saturated [%] | runs with a follower > 2 m off |")
 
 
+def _suite(suite: str, rs: list[Row], variants: list[str]) -> list[str]:
+    lines = [f"## Suite `{suite}`", "", HEAD, "|---" * 12 + "|"]
+    lines += [_variant_line(v, [r for r in rs if r["variant"] == v]) for v in variants
+              if any(r["variant"] == v for r in rs)]
+    lines += ["", "By robots:", "", "| robots | " + " | ".join(variants) + " |", "|---|" + "---|" * len(variants)]
+    for (n,), nr in sorted(groups(rs, "robots").items()):
+        lines.append(f"| {n} | " + " | ".join(rate([r for r in nr if r["variant"] == v]) for v in variants) + " |")
+    lines += ["", "By passage radius (bottleneck of the world, grid search):", ""]
+    lines += _bin_table(rs, "passage_m", PASSAGE_BINS, "m")
+    if len(variants) > 1:
+        lines += ["", "Paired on the same worlds:", "", "| A vs B | worlds | A only | B only | McNemar p |",
+                  "|---|---|---|---|---|"]
+        for b in variants[1:]:
+            n, wi, lo, p = paired(rs, variants[0], b)
+            sig = "significant" if p < 0.05 else "not significant"
+            lines.append(f"| {variants[0]} vs {b} | {n} | {wi} | {lo} | {p:.2g} ({sig}) |")
+    return lines + _failures(rs) + [""]
+
+
+def _failures(rs: list[Row]) -> list[str]:
+    fails = [r for r in rs if not r["success"]]
+    if not fails:
+        return []
+    lines = ["", "Failures by end reason and variant:", ""]
+    for (v, why), fr in sorted(groups(fails, "variant", "end_reason").items()):
+        contact = sum(int(r["collisions"]) > 0 for r in fr)
+        lines.append(f"- {v}: {why}: {len(fr)} (with contact: {contact}; leader reached the goal: "
+                     f"{sum(bool(r['leader_arrived']) for r in fr)})")
+    far = [r for r in rs if r["far_followers"]]
+    if far:
+        lines += ["", "Followers that ended more than 2 m from their slot (robot:error:last behaviour):", ""]
+        lines += [f"- {r['variant']} {r['name']}: {r['far_followers']}" for r in far[:30]]
+    return lines
+
+
 def report_md(rows: Sequence[Row], title: str, wall_s: float, jobs: int) -> str:
     lines = [f"# {title}", "", f"{len(rows)} runs in {wall_s:.0f} s with {jobs} workers "
              f"({60 * len(rows) / max(wall_s, 1e-9):.0f} runs per minute).", ""]
     variants = sorted({str(r["variant"]) for r in rows}, key=lambda v: (v != "default", v))
     for (suite,), rs in sorted(groups(rows, "suite").items()):
-        lines += [f"## Suite `{suite}`", "", HEAD, "|---" * 12 + "|"]
-        for v in variants:
-            vr = [r for r in rs if r["variant"] == v]
-            if vr:
-                lines.append(_variant_line(v, vr))
-        lines += ["", "By robots:", "", "| robots | " + " | ".join(variants) + " |", "|---|" + "---|" * len(variants)]
-        for (n,), nr in sorted(groups(rs, "robots").items()):
-            lines.append(f"| {n} | " + " | ".join(rate([r for r in nr if r["variant"] == v]) for v in variants) + " |")
-        lines += ["", "By passage radius (bottleneck of the world, grid search):", ""]
-        lines += _bin_table(rs, "passage_m", PASSAGE_BINS, "m")
-        if len(variants) > 1:
-            lines += ["", "Paired on the same worlds:", "", "| A vs B | worlds | A only | B only | McNemar p |",
-                      "|---|---|---|---|---|"]
-            for b in variants:
-                if b != variants[0]:
-                    n, wi, lo, p = paired(rs, variants[0], b)
-                    sig = "significant" if p < 0.05 else "not significant"
-                    lines.append(f"| {variants[0]} vs {b} | {n} | {wi} | {lo} | {p:.2g} ({sig}) |")
-        fails = [r for r in rs if not r["success"]]
-        if fails:
-            lines += ["", "Failures by end reason and variant:", ""]
-            for (v, why), fr in sorted(groups(fails, "variant", "end_reason").items()):
-                contact = sum(int(r["collisions"]) > 0 for r in fr)
-                lines.append(f"- {v}: {why}: {len(fr)} (with contact: {contact}; leader reached the goal: "
-                             f"{sum(bool(r['leader_arrived']) for r in fr)})")
-            far = [r for r in rs if r["far_followers"]]
-            if far:
-                lines += ["", "Followers that ended more than 2 m from their slot (robot:error:last behaviour):", ""]
-                lines += [f"- {r['variant']} {r['name']}: {r['far_followers']}" for r in far[:30]]
-        lines.append("")
+        lines += _suite(suite, rs, variants)
     return "\n".join(lines)
 
 
@@ -224,7 +235,7 @@ def compare(a: Sequence[Row], b: Sequence[Row]) -> str:
         ra = [r for k, r in ka.items() if k[:2] == (suite, variant)]
         rb = [r for k, r in kb.items() if k[:2] == (suite, variant)]
         lines.append(f"{suite} / {variant}: {rate(ra) if ra else '-'}  ->  {rate(rb) if rb else '-'}")
-        common = sorted(set(k for k in ka if k[:2] == (suite, variant)) & set(kb))
+        common = sorted({k for k in ka if k[:2] == (suite, variant)} & set(kb))
         gained = [k[2] for k in common if kb[k]["success"] and not ka[k]["success"]]
         lost = [k[2] for k in common if ka[k]["success"] and not kb[k]["success"]]
         if gained:

@@ -8,10 +8,9 @@ the leader's no-backing-up policy, waypoints, and what each AgentState says the 
 from __future__ import annotations
 
 import math
-
-import msgspec
 from dataclasses import dataclass, field
 
+import msgspec
 import pytest
 
 from agents.core import AgentCoreState, TickInputs, agent_step, initial_state

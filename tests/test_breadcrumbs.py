@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -15,7 +16,7 @@ def test_crumbs_are_dropped_every_crumb_m_and_capped() -> None:
     crumbs, prog = (), 0
     for i in range(50):
         crumbs, prog = bc.drop(crumbs, prog, 0.05 * i, 0.0)
-    gaps = [b[0] - a[0] for a, b in zip(crumbs, crumbs[1:], strict=False)]
+    gaps = [b[0] - a[0] for a, b in itertools.pairwise(crumbs)]
     assert 10 <= len(crumbs) <= 13
     assert all(0.2 <= d <= 0.25 + 1e-9 for d in gaps)
     long = tuple((0.2 * i, 0.0) for i in range(bc.MAX_CRUMBS))

@@ -23,7 +23,7 @@ from agents.formations import slot_offsets
 from schemas.config import FollowerParams, FormationSwitch, Goal, LeaderParams, Obstacles, RobotSpec, Scenario
 from schemas.messages import Circle, Segment
 
-__all__ = ["KINDS", "FORMATION_FOR", "World", "generate", "suite_worlds"]
+__all__ = ["FORMATION_FOR", "KINDS", "World", "generate", "suite_worlds"]
 
 GOAL_X_M = 14.0
 FIELD_X0_M = 2.0
