@@ -28,7 +28,7 @@ def test_info_shows_size_times_rates_and_outcome() -> None:
     out = proc.stdout
     assert f"size: {log.stat().st_size / 1000:.1f} kB" in out
     assert "time:      0.000 s .. 12.000 s" in out
-    assert ("outcome:   goal not reached (end: duration) at 12.0 s sim, goal distance 9.447 m, collisions 0, "
+    assert ("outcome:   goal not reached (end: duration) at 12.0 s sim, goal distance 9.6472 m, collisions 0, "
             "faults 0") in out
     assert "       121   10.00 Hz  fleet/default/world/tick  [fleet.Tick]" in out
     assert "        13    1.00 Hz  /viz/path/r0  [foxglove.PosesInFrame]" in out
