@@ -11,7 +11,7 @@ shell's late-command / agent-lost / agent-back faults) is a :class:`Script`. No 
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from typing import NamedTuple
 
 import msgspec
@@ -19,7 +19,7 @@ import msgspec
 from engine.agent import AgentRunner
 from fleetmath.drive import VelocityCommand
 from schemas.config import Scenario, agent_config
-from schemas.messages import Event, Formation, Pose, SonarScan, Stamped, Tick
+from schemas.messages import AgentState, Event, Formation, Pose, SonarScan, Stamped, Tick
 from world.run import WorldRun
 
 __all__ = ["Fleet", "InProcessResult", "Keyed", "Script", "Step", "lockstep", "run_in_process"]
@@ -119,8 +119,13 @@ class InProcessResult(msgspec.Struct, frozen=True, kw_only=True):
     saturated_window: dict[str, float]
 
 
+TickObserver = Callable[[WorldRun, dict[str, AgentState]], None]
+"""Called once per tick, after the agents answered and before the world steps: the run (ground
+truth, read only) and each agent's AgentState report of this tick (for evaluation metrics)."""
+
+
 def run_in_process(scn: Scenario, seed: int | None = None, ns: str = "fleet/inprocess",
-                   script: Script | None = None) -> InProcessResult:
+                   script: Script | None = None, on_tick: TickObserver | None = None) -> InProcessResult:
     """Run ``scn`` to its end in lockstep, in this process; ``seed`` defaults to the scenario's.
 
     The summary is the one ``fleet up`` writes for the same scenario and seed (tests/test_delay.py
@@ -133,6 +138,8 @@ def run_in_process(scn: Scenario, seed: int | None = None, ns: str = "fleet/inpr
     for step in lockstep(run, fleet, script):
         for rid, cmd in step.commands.items():
             sat[rid].append(abs(cmd.w_radps) >= w_max - SAT_EPS_RADPS)
+        if on_tick is not None:
+            on_tick(run, {m.robot_id: m for _, m in step.messages if isinstance(m, AgentState)})
     window = run.window_ticks
     return InProcessResult(
         summary=run.summary(),

@@ -115,6 +115,12 @@ class LeaderParams(Base, frozen=True, kw_only=True, forbid_unknown_fields=True):
     waypoint_tolerance_m: Annotated[PosFloat, doc("a waypoint counts as passed within this distance")] = 0.3
     compensate_delay: Annotated[bool, doc(
         "predict over limits.delay_s (agents/predict.py, a Smith predictor); false: the first wave's law")] = True
+    planner: Annotated[bool, doc(
+        "remember the sonar in an occupancy grid and head along a grid search to the goal over it, the APF "
+        "kept as the reactive layer (agents/mapping.py, agents/planner.py); false: the paper's pure APF")] = True
+    planner_rho0_m: Annotated[PosFloat, doc(
+        "with the planner: the reactive layer's rho0 (the map keeps the path off obstacles; a full rho0 "
+        "would hold the leader in front of every gap the path goes through)")] = 0.3
 
 
 class FollowerParams(Base, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -145,6 +151,12 @@ class FollowerParams(Base, frozen=True, kw_only=True, forbid_unknown_fields=True
         "predict over limits.delay_s (agents/predict.py, a Smith predictor); false: the first wave's law")] = True
     predict_accel: Annotated[bool, doc(
         "delay compensation: extrapolate the leader with its estimated acceleration")] = True
+    breadcrumbs: Annotated[bool, doc(
+        "when the way to the slot is blocked, follow the leader's own path (a column) until it is free "
+        "(agents/breadcrumbs.py); false: always head for the slot")] = True
+    trail_d_obs_m: Annotated[PosFloat, doc(
+        "on the leader's trail the safety filter keeps h this far from sonar points instead of cbf_d_obs_m "
+        "(the trail is a path the leader's body got through; 2 cbf_d_obs_m would not fit its gaps)")] = 0.32
 
 
 class RobotSpec(Base, frozen=True, kw_only=True, forbid_unknown_fields=True):

@@ -16,8 +16,9 @@ from pathlib import Path
 
 from tests.conftest import ROOT
 
-PACKAGES = ("fleetmath", "schemas", "world", "agents", "engine", "replay", "fleet", "benchmarks")
-RANK = {"fleetmath": 0, "schemas": 1, "world": 2, "agents": 2, "engine": 3, "replay": 4, "fleet": 5, "benchmarks": 6}
+PACKAGES = ("fleetmath", "schemas", "world", "agents", "engine", "replay", "evaluate", "fleet", "benchmarks")
+RANK = {"fleetmath": 0, "schemas": 1, "world": 2, "agents": 2, "engine": 3, "replay": 4, "evaluate": 5, "fleet": 6,
+        "benchmarks": 7}
 BUS = "fleet.bus"
 SHELLS = frozenset({
     "agents.node", "world.node", "world.arcos.cli", "replay.play", "replay.recorder", "replay.cli", "replay.live",

@@ -1,0 +1,196 @@
+"""The leader's planner: a grid search (A*) to the goal over its remembered occupancy map (issue 16).
+
+Pure and deterministic (``heapq`` with a tie-breaking counter; scalar float arithmetic only).
+Costs: a step costs its length times (1 + ``SOFT_GAIN`` (1 - d / SOFT_M)) near obstacles, where d
+is the (approximate, ring-wise) distance from the cell to the nearest occupied cell; a cell closer
+than ``LETHAL_M`` (the body radius plus a small margin) costs ``LETHAL_COST`` per metre instead,
+so the search always finds a path but takes any real detour first. Unknown cells are free.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+
+import numpy as np
+
+from agents.mapping import CELL_M, Grid, cell_of, centre_of, occupied
+
+SOFT_M = 0.7
+SOFT_GAIN = 4.0
+LETHAL_COST = 200.0
+MAX_EXPANSIONS = 60000
+TABU_M = 0.3
+"""A tabu point (where the leader got stuck) blocks the cells within this of it."""
+
+_RING = math.ceil(SOFT_M / CELL_M)
+_OFFSETS = sorted(
+    ((math.hypot(dy, dx) * CELL_M, dy, dx) for dy in range(-_RING, _RING + 1) for dx in range(-_RING, _RING + 1)
+     if math.hypot(dy, dx) * CELL_M <= SOFT_M + 1e-9),
+)
+_STEPS = tuple((dy, dx, math.hypot(dy, dx)) for dy in (-1, 0, 1) for dx in (-1, 0, 1) if dy or dx)
+
+
+def distance_map(occ: np.ndarray) -> np.ndarray:
+    """Distance [m] from each cell centre to the nearest occupied cell centre, capped at SOFT_M + CELL_M."""
+    ny, nx = occ.shape
+    far = SOFT_M + CELL_M
+    dist = np.full((ny, nx), far)
+    if not occ.any():
+        return dist
+    for d, dy, dx in reversed(_OFFSETS):  # farthest first: nearer rings overwrite
+        src = occ[max(0, -dy):ny - max(0, dy), max(0, -dx):nx - max(0, dx)]
+        dst = dist[max(0, dy):ny - max(0, -dy), max(0, dx):nx - max(0, -dx)]
+        dst[src] = d
+    return dist
+
+
+def cost_map(g: Grid, lethal_m: float, tabu: tuple[tuple[float, float], ...] = ()) -> np.ndarray:
+    """Per-metre cost of entering each cell; the cells within TABU_M of a ``tabu`` point (where the
+    leader got stuck) count as occupied."""
+    occ = occupied(g)
+    if tabu:
+        occ = occ.copy()
+        k = int(TABU_M / CELL_M)
+        for x, y in tabu:
+            iy, ix = cell_of(g, x, y)
+            for dy in range(-k, k + 1):
+                for dx in range(-k, k + 1):
+                    if dy * dy + dx * dx <= k * k and 0 <= iy + dy < g.ny and 0 <= ix + dx < g.nx:
+                        occ[iy + dy, ix + dx] = True
+    dist = distance_map(occ)
+    soft = 1.0 + SOFT_GAIN * np.maximum(0.0, 1.0 - dist / SOFT_M)
+    return np.where(dist < lethal_m, LETHAL_COST, soft)
+
+
+HEURISTIC_WEIGHT = 1.3
+"""Weighted A*: the heuristic (straight-line distance) times this; paths within 30 % of the cheapest."""
+
+
+def plan(g: Grid, cost: np.ndarray, start: tuple[float, float], goal: tuple[float, float]) -> list[tuple[float, float]]:
+    """Cell-centre waypoints from ``start`` to ``goal`` [m] (weighted A*, 8-connected); [] if none
+    within the expansion budget. The first point is ``start`` itself."""
+    s, t = cell_of(g, *start), cell_of(g, *goal)
+    w = g.nx + 2  # a padded flat grid: the border cells are never entered
+    padded = np.full((g.ny + 2, w), -1.0)
+    padded[1:-1, 1:-1] = cost * CELL_M
+    cl = padded.reshape(-1).tolist()
+    src, dst = (s[0] + 1) * w + s[1] + 1, (t[0] + 1) * w + t[1] + 1
+    ty, tx = divmod(dst, w)
+    steps = tuple((dy * w + dx, d) for dy, dx, d in _STEPS)
+    best = [math.inf] * len(cl)
+    came = [-1] * len(cl)
+    best[src] = 0.0
+    heap = [(0.0, 0, src)]
+    pushed = expanded = 0
+    hw = HEURISTIC_WEIGHT * CELL_M
+    while heap and expanded < MAX_EXPANSIONS:
+        _, _, c = heapq.heappop(heap)
+        if c == dst:
+            return _trace(g, came, c, w, start, cl)
+        gc = best[c]
+        expanded += 1
+        for off, d in steps:
+            n = c + off
+            k = cl[n]
+            if k < 0.0:
+                continue
+            ng = gc + d * k
+            if ng < best[n]:
+                best[n] = ng
+                came[n] = c
+                ny, nx = divmod(n, w)
+                pushed += 1
+                heapq.heappush(heap, (ng + hw * math.hypot(ty - ny, tx - nx), pushed, n))
+    return []
+
+
+def _trace(
+    g: Grid, came: list[int], c: int, w: int, start: tuple[float, float], cl: list[float]
+) -> list[tuple[float, float]]:
+    cells = [c]
+    while came[cells[-1]] >= 0:
+        cells.append(came[cells[-1]])
+    cells.reverse()
+    return [start] + [centre_of(g, f // w - 1, f % w - 1) for f in _shortcut(cells, w, cl)[1:]]
+
+
+SHORTCUT_CELLS = 40
+"""String pulling looks this many cells ahead along the grid path."""
+
+
+def _line_ok(a: int, b: int, w: int, cl: list[float], limit: float) -> bool:
+    """Every cell the straight line between flat cells a and b crosses costs at most ``limit``."""
+    ay, ax = divmod(a, w)
+    by, bx = divmod(b, w)
+    n = 2 * max(abs(by - ay), abs(bx - ax))
+    for k in range(1, n):
+        y = ay + (by - ay) * k / n
+        x = ax + (bx - ax) * k / n
+        if cl[math.floor(y + 0.5) * w + math.floor(x + 0.5)] > limit:
+            return False
+    return True
+
+
+def _shortcut(cells: list[int], w: int, cl: list[float]) -> list[int]:
+    """The grid path with its zigzags pulled straight where the straight line costs no more per
+    cell than the path it replaces (so it never cuts closer to an obstacle)."""
+    out, i = [cells[0]], 0
+    while i < len(cells) - 1:
+        j = min(len(cells) - 1, i + SHORTCUT_CELLS)
+        while j > i + 1:
+            limit = max(cl[c] for c in cells[i:j + 1])
+            if _line_ok(cells[i], cells[j], w, cl, limit):
+                break
+            j -= 1
+        out.append(cells[j])
+        i = j
+    return out
+
+
+def carrot(path: list[tuple[float, float]], x: float, y: float, lookahead_m: float) -> tuple[float, float, int]:
+    """The point ``lookahead_m`` from (x, y) along ``path``, from its point nearest (x, y) on; also
+    that point's index."""
+    i0 = min(range(len(path)), key=lambda i: (path[i][0] - x) * (path[i][0] - x) + (path[i][1] - y) * (path[i][1] - y))
+    left = lookahead_m
+    px, py = x, y  # measured from the robot: a robot off the path is drawn back onto it
+    for j in range(i0, len(path)):
+        qx, qy = path[j]
+        d = math.hypot(qx - px, qy - py)
+        if d >= left:
+            f = left / d
+            return px + f * (qx - px), py + f * (qy - py), i0
+        left -= d
+        px, py = qx, qy
+    return path[-1][0], path[-1][1], i0
+
+
+def _along(path: list[tuple[float, float]], start: int) -> list[tuple[float, float, float]]:
+    """Points every CELL_M along the path's segments from index ``start`` on: (x, y, step [m])."""
+    out = []
+    for j in range(start + 1, len(path)):
+        (ax, ay), (bx, by) = path[j - 1], path[j]
+        d = math.hypot(bx - ax, by - ay)
+        n = max(1, math.ceil(d / CELL_M))
+        out += [(ax + (bx - ax) * k / n, ay + (by - ay) * k / n, d / n) for k in range(1, n + 1)]
+    return out
+
+
+def blocked(g: Grid, path: list[tuple[float, float]], start: int, horizon_m: float, lethal_m: float) -> bool:
+    """Whether the path from index ``start`` on, within ``horizon_m`` of it, passes closer than
+    ``lethal_m`` to an occupied cell (centre to centre)."""
+    occ = occupied(g)
+    k = math.ceil(lethal_m / CELL_M)
+    run = 0.0
+    for x, y, step in _along(path, max(0, start)):
+        run += step
+        if run > horizon_m:
+            return False
+        iy, ix = cell_of(g, x, y)
+        win = occ[max(0, iy - k):iy + k + 1, max(0, ix - k):ix + k + 1]
+        if win.any():
+            ys, xs = win.nonzero()
+            dy, dx = ys + max(0, iy - k) - iy, xs + max(0, ix - k) - ix
+            if bool(((dy * dy + dx * dx) * (CELL_M * CELL_M) < lethal_m * lethal_m).any()):
+                return True
+    return False
