@@ -19,7 +19,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from fleet.bus import BusOptions, Inbox, StopFlag, open_session, run_info
+from fleet.bus import BusOptions, Inbox, Presence, StopFlag, connected, open_session, run_info
 from replay.canonical import END_GRACE_S, TIME_METADATA, TickBuffer, TickWriter, run_epoch
 from replay.mcapio import LogWriter, Tee, copy_canonical
 from schemas import keys
@@ -78,11 +78,17 @@ def _start(live: _Live, info: dict[str, str], first: Stamped) -> None:
 
 
 def _receive(session, bus: BusOptions, live: _Live, stop: StopFlag) -> int:
-    """Record until the world's end event (plus a short grace) or a stop signal; returns bad messages."""
+    """Record until the world has ended the run (plus a short grace) or a stop signal; returns bad messages.
+
+    The run is over when the world's liveliness token has gone (the world leaves after its end
+    event, or died), not on an end event alone: anyone on the bus could forge one.
+    """
     ns = bus.ns
     inbox = Inbox(session, ns, (keys.all_key(ns),))
+    world = Presence(session, keys.alive_key(ns, "world", "*"))
     token = session.liveliness().declare_token(keys.alive_key(ns, "recorder", "recorder"))
     end_at: float | None = None
+    next_check = 0.0
     try:
         while not stop and (end_at is None or time.monotonic() < end_at):
             item = inbox.recv(0.05)
@@ -93,10 +99,16 @@ def _receive(session, bus: BusOptions, live: _Live, stop: StopFlag) -> int:
                 live.take(key, msg, data)
                 if isinstance(msg, Event) and msg.kind == "end":
                     live.end = time.monotonic()
-                    end_at = live.end + END_GRACE_S
+            if end_at is None and time.monotonic() >= next_check:
+                next_check = time.monotonic() + 0.1
+                world.poll()
+                if world.seen and (not world.alive or not connected(session, bus)):
+                    live.end = live.end or time.monotonic()
+                    end_at = time.monotonic() + END_GRACE_S
             live.write()
     finally:
         token.undeclare()
+        world.close()
         inbox.close()
     return inbox.bad
 

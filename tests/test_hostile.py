@@ -21,7 +21,7 @@ from replay.mcapio import read_log
 from schemas import keys
 from schemas.codec import decode_as, encode
 from schemas.keys import DEFAULT_NS as NS
-from schemas.messages import Command, Formation, Pose, SonarScan, Tick
+from schemas.messages import Command, Event, Formation, Pose, SonarScan, Tick
 from tests.conftest import ROOT, SCENARIOS, popen_fleet, run_fleet, wait_listening
 
 LINE = SCENARIOS / "two_robot_line.toml"
@@ -68,8 +68,9 @@ def _far_goal(tmp_path: Path, duration_s: int) -> Path:
 
 
 def _forge(session: zenoh.Session, tick0: int) -> int:
-    """Every forgery of the issue but the end event; returns how many messages were sent."""
-    n = 0
+    """Every forgery of the issue, a forged end event included; returns how many messages were sent."""
+    session.put(keys.event_key(NS), encode(Event(tick=tick0, t_ns=tick0 * 100_000_000, kind="end", detail="{}")))
+    n = 1
     for k in range(40):
         fake = [
             (keys.cmd_key(NS, "r1"), Command(tick=tick0 + k, t_ns=0, robot_id="r0", v_mps=-0.7, w_radps=0.0)),
@@ -121,7 +122,12 @@ def test_forged_messages_move_no_robot_and_stop_no_process(tmp_path: Path) -> No
     assert _poses(out / "run.mcap") == _poses(tmp_path / "clean" / "run.mcap")
     agent_log = (out / "logs" / "r1.log").read_text()
     assert "out-of-window" in agent_log and "mislabelled" in agent_log
-    assert sent == 200
+    assert sent == 201
+    # The forged end event did not stop the recording: the log runs to the world's own end.
+    ends = [decode_as(m.data, Event) for m in read_log(out / "run.mcap") if m.topic == keys.event_key(NS)]
+    assert [e.tick for e in ends if e.kind == "end"] == [tick0, 400]
+    ticks = {decode_as(m.data, Tick).tick for m in read_log(out / "run.mcap") if m.topic == keys.tick_key(NS)}
+    assert set(range(401)) <= ticks  # every tick of the run (the forged ones are kept as evidence too)
 
 
 def test_realtime_watchdog_cannot_be_fooled_by_a_far_future_command(tmp_path: Path) -> None:
