@@ -178,6 +178,15 @@ def test_one_port_per_robot_one_client_each_and_the_drop_hook(serving) -> None:
         with pytest.raises(ArcosError):  # r1's link is dropped by the test hook after 0.3 s
             drive_both(1.0)
         assert len(got) >= 3 and got[-1].vel_mm_s > 0
+        deadline = time.monotonic() + 10.0  # the server notices the dropped session, then listens again
+        while True:
+            try:
+                socket.create_connection(("127.0.0.1", ports[1]), timeout=2.0).close()
+                break
+            except ConnectionRefusedError:
+                assert time.monotonic() < deadline, "r1's port never listened again"
+                time.sleep(0.05)
+        time.sleep(0.2)  # that probe was a session too: let the server close it
         with _link(ports[1]) as again:  # the port listens again
             again.connect()  # its ENABLE 1 re-enables the motors the disconnect disabled
             first = again.poll(0.5)[0]
