@@ -198,8 +198,12 @@ def test_recover_keeps_every_complete_chunk_of_a_truncated_log(tmp_path: Path) -
 
 
 def test_recover_skips_a_damaged_chunk_and_says_so(tmp_path: Path) -> None:
+    from mcap.reader import make_reader
+
+    with open(golden_path("two_robot_line"), "rb") as f:
+        ci = make_reader(f).get_summary().chunk_indexes[2]  # type: ignore[union-attr]
     data = bytearray(golden_path("two_robot_line").read_bytes())
-    data[len(data) // 3] ^= 0xFF  # one flipped byte inside a compressed chunk
+    data[ci.chunk_start_offset + ci.chunk_length // 2] ^= 0xFF  # one flipped byte inside a compressed chunk
     broken = tmp_path / "flip.mcap"
     broken.write_bytes(bytes(data))
     s = recover(broken, io.BytesIO())
