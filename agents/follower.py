@@ -29,7 +29,7 @@ from agents.sonar import ALL_SONAR_IDS, EMPTY_MEMORY, beam_points, update_memory
 from fleetmath import trig
 from fleetmath.drive import command
 from schemas.config import AgentConfig, FollowerParams
-from schemas.messages import Pose, SonarScan
+from schemas.messages import Behaviour, Pose, SonarScan
 
 FOLLOWER_SONAR_IDS: tuple[int, ...] = ALL_SONAR_IDS
 """Transducers a follower uses for its shell and filter (all 16: the safety net sees all round)."""
@@ -74,7 +74,7 @@ class FollowerInfo(msgspec.Struct, frozen=True, kw_only=True):
     """What the follower did: behaviour in {follow, shell, filter, reverse, trail}, slot error
     |P_V - h| with the nominal slot [m], nearest sonar point from the centre [m] (-1 if none)."""
 
-    behaviour: str
+    behaviour: Behaviour
     formation_error_m: float
     nearest_obstacle_m: float
     shell_active: bool

@@ -28,7 +28,7 @@ from agents.stall import step as stall_step
 from fleetmath import trig
 from fleetmath.drive import command
 from schemas.config import AgentConfig
-from schemas.messages import Pose, SonarScan
+from schemas.messages import Behaviour, Pose, SonarScan
 
 
 class LeaderState(msgspec.Struct, frozen=True, kw_only=True, eq=False):
@@ -80,7 +80,7 @@ class LeaderInfo(msgspec.Struct, frozen=True, kw_only=True):
     """What the leader did: behaviour in {goal, avoid, escape, done, stall-recover}, nearest
     sonar point of this scan from the centre [m] (-1 if none), distance to the final goal [m]."""
 
-    behaviour: str
+    behaviour: Behaviour
     nearest_obstacle_m: float
     goal_distance_m: float
 

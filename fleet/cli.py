@@ -193,9 +193,9 @@ def cmd_world(a: argparse.Namespace) -> int:
     clock = _clock(a, scn)
     info = run_meta(scn, Path(a.scenario).name, Path(a.scenario).read_text(), seed, clock, _ns(a.ns))
     if robots:
-        info.update(backend="arcos", robots=json.dumps(robots))
+        info = msgspec.structs.replace(info, backend="arcos", robots=robots)
     opts = WorldOptions(clock=clock, seed=seed, wait_for=tuple(a.wait_for),
-                        run_info=json.dumps(info, sort_keys=True).encode(), startup_timeout_s=a.startup_timeout,
+                        run_info=info.json(), startup_timeout_s=a.startup_timeout,
                         backend=a.backend, robots=robots, link_timeout_s=a.link_timeout, ready_file=a.ready_file)
     summary = run_world(scn, _bus(a), opts, StopFlag())
     text = json.dumps(summary, indent=2)

@@ -3,13 +3,13 @@ built here only, light to import (every ``fleet`` process builds its --version f
 
 from __future__ import annotations
 
-import json
 import platform
 from importlib import metadata
 
 import msgspec
 
 from schemas.config import Scenario
+from schemas.runinfo import RunInfo
 
 __all__ = ["run_meta", "versions"]
 
@@ -25,12 +25,12 @@ def versions() -> dict[str, str]:
     return out
 
 
-def run_meta(scn: Scenario, file_name: str, toml_text: str, seed: int, clock: str, ns: str) -> dict[str, str]:
+def run_meta(scn: Scenario, file_name: str, toml_text: str, seed: int, clock: str, ns: str) -> RunInfo:
     """The run description every log stores (and the world serves): the one place it is built.
 
     Beyond the TOML, what replay needs: the namespace, a --duration override, and every parameter
     as resolved at record time (defaults included).
     """
-    return {"scenario_name": scn.name, "scenario_file": file_name, "scenario_toml": toml_text, "seed": str(seed),
-            "clock": clock, "versions": json.dumps(versions(), sort_keys=True), "ns": ns,
-            "duration_s": repr(scn.duration_s), "parameters": msgspec.json.encode(scn).decode()}
+    return RunInfo(scenario_name=scn.name, scenario_file=file_name, scenario_toml=toml_text, seed=seed,
+                   clock=clock, versions=versions(), ns=ns, duration_s=scn.duration_s,
+                   parameters=msgspec.json.encode(scn).decode())

@@ -21,6 +21,7 @@ from replay.mcapio import log_ns, read_metadata, read_summary
 from replay.runinfo import run_meta
 from schemas.config import Scenario, decode_scenario, load_scenario
 from schemas.errors import ConfigError, FleetError
+from schemas.runinfo import parse_run_info
 
 
 class RunSpec(msgspec.Struct, frozen=True, kw_only=True):
@@ -40,19 +41,19 @@ def load_spec(log: str | Path, sets: Sequence[str] = (), summary: Summary | None
         FleetError: unreadable log, no run metadata, a bad scenario or a bad ``--set``.
     """
     meta = read_metadata(log).get("run", {})
-    text = meta.get("scenario_toml", "")
-    if not text:
+    if not meta.get("scenario_toml"):
         raise FleetError(f"{log}: no scenario in the log's run metadata: it cannot be replayed")
     try:
-        scn = decode_scenario(text, f"{log} (run.scenario_toml)")
-        if meta.get("duration_s"):
-            scn = msgspec.structs.replace(scn, duration_s=float(meta["duration_s"]))
-        seed = int(meta.get("seed", scn.seed))
-    except (ConfigError, ValueError) as exc:
+        info = parse_run_info(meta, f"{log} (run metadata)")
+        scn = decode_scenario(info.scenario_toml, f"{log} (run.scenario_toml)")
+        if "duration_s" in meta:
+            scn = msgspec.structs.replace(scn, duration_s=info.duration_s)
+        seed = info.seed if "seed" in meta else scn.seed
+    except ConfigError as exc:
         raise FleetError(f"{log}: bad run metadata: {exc}") from None
     scn = apply_sets(scn, sets)
     ns = log_ns(summary or read_summary(log), meta)
-    return RunSpec(scenario=scn, seed=seed, clock=meta.get("clock", scn.clock), ns=ns, meta=meta)
+    return RunSpec(scenario=scn, seed=seed, clock=info.clock if "clock" in meta else scn.clock, ns=ns, meta=meta)
 
 
 def param_paths(node: Any, prefix: str = "") -> list[str]:
@@ -166,7 +167,7 @@ def spec_from_scenario(path: str | Path, seed: int | None = None, ns: str = "fle
     p = Path(path)
     scn = load_scenario(p)
     seed = scn.seed if seed is None else seed
-    meta = run_meta(scn, p.name, p.read_text(), seed, scn.clock, ns)
+    meta = run_meta(scn, p.name, p.read_text(), seed, scn.clock, ns).metadata()
     return RunSpec(scenario=scn, seed=seed, clock=scn.clock, ns=ns, meta=meta)
 
 

@@ -8,7 +8,21 @@ take ``anyOf``): absent values use defaults and documented sentinels.
 
 from __future__ import annotations
 
+from typing import Literal
+
 import msgspec
+
+from schemas.events import EventKind
+
+Role = Literal["leader", "follower"]
+"""A robot's role in its formation."""
+
+Behaviour = Literal[
+    "goal", "avoid", "escape", "stall-recover", "done",  # the leader
+    "follow", "shell", "filter", "reverse", "trail",  # a follower
+    "idle",  # an agent that lacks an input
+]
+"""What an agent did on a tick (AgentState.behaviour)."""
 
 
 class Stamped(msgspec.Struct, frozen=True, kw_only=True):
@@ -80,8 +94,8 @@ class AgentState(Stamped, frozen=True, kw_only=True, tag="state"):
     """
 
     robot_id: str
-    role: str
-    behaviour: str
+    role: Role
+    behaviour: Behaviour
     formation_error_m: float = 0.0
     nearest_obstacle_m: float = -1.0
     goal_distance_m: float = -1.0
@@ -124,11 +138,11 @@ class Formation(Stamped, frozen=True, kw_only=True, tag="formation"):
 class Event(Stamped, frozen=True, kw_only=True, tag="event"):
     """Something that happened: a fault, a run start or end, a role change.
 
-    ``kind`` is e.g. start, end, late-command, stall, agent-lost, bad-message, collision.
+    ``kind`` is one of ``schemas.events.EventKind`` (start, end, formation, late-command, agent-lost, ...).
     ``robot_id`` is empty when the event is not about one robot.
     """
 
-    kind: str
+    kind: EventKind
     robot_id: str = ""
     detail: str = ""
 
