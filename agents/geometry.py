@@ -5,19 +5,12 @@ Conventions (CONTROL.md 1.1): world x right, y up, angles CCW positive [rad]. No
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from fleetmath import trig
+from fleetmath.angles import TWO_PI, wrap
 
-TWO_PI = 2.0 * math.pi
-
-
-def wrap(a_rad: float) -> float:
-    """Wrap an angle [rad] to (-pi, pi]."""
-    r = math.remainder(a_rad, TWO_PI)
-    return math.pi if r == -math.pi else r
+__all__ = ["TWO_PI", "frozen_array", "rotate", "wrap"]
 
 
 def rotate(x: float, y: float, th_rad: float) -> tuple[float, float]:

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from fleetmath.angles import wrap
 from schemas.messages import Box, Circle, Segment
 
 __all__ = [
@@ -29,7 +30,6 @@ __all__ = [
     "wrap_angle",
 ]
 
-_TWO_PI = 2.0 * math.pi
 _CIRCLE, _BOX, _SEGMENT = 0, 1, 2
 
 Shape = tuple[int, float, float, float, float, float, float, float, float]
@@ -37,19 +37,8 @@ Shape = tuple[int, float, float, float, float, float, float, float, float]
 Circle p = (x, y, r, 0); box p = (x_min, y_min, x_max, y_max); segment p = (x1, y1, ex, ey)."""
 
 
-def wrap_angle(a: float) -> float:
-    """Wrap an angle to (-pi, pi].
-
-    Args:
-        a: angle [rad].
-
-    Returns:
-        The equivalent angle in (-pi, pi] [rad].
-    """
-    r = math.fmod(a + math.pi, _TWO_PI)
-    if r <= 0.0:
-        r += _TWO_PI
-    return r - math.pi
+wrap_angle = wrap
+"""Wrap an angle [rad] to (-pi, pi] (``fleetmath.angles.wrap``: one implementation for world and agents)."""
 
 
 def _frozen(rows: list[tuple[float, ...]], width: int) -> np.ndarray:
