@@ -28,6 +28,7 @@ from agents.safety import cbf_filter, nearest_point, shell_shift
 from agents.sonar import ALL_SONAR_IDS, EMPTY_MEMORY, beam_points, update_memory
 from fleetmath import trig
 from fleetmath.drive import command
+from fleetmath.formations import slot_error_m
 from schemas.config import AgentConfig, FollowerParams
 from schemas.messages import Behaviour, Pose, SonarScan
 
@@ -87,17 +88,10 @@ def initial_follower_state() -> FollowerState:
 
 
 def slot_error(own: Pose, leader: Pose, o_fwd: float, o_left: float, offset_m: float) -> float:
-    """World distance [m] between the slot P_V = P_L + R(phi_L) o and the h-point own + L u(phi).
-
-    Args:
-        own, leader: poses (axle centres).
-        o_fwd, o_left: slot offset in the leader frame [m].
-        offset_m: L [m] (negative in reverse mode).
-    """
-    c, s = trig.cos(leader.theta_rad), trig.sin(leader.theta_rad)
-    ex = leader.x_m + c * o_fwd - s * o_left - own.x_m - offset_m * trig.cos(own.theta_rad)
-    ey = leader.y_m + s * o_fwd + c * o_left - own.y_m - offset_m * trig.sin(own.theta_rad)
-    return math.hypot(ex, ey)
+    """World distance [m] between the slot P_V = P_L + R(phi_L) o and the h-point own + L u(phi)
+    (``fleetmath.formations.slot_error_m`` on two poses)."""
+    return slot_error_m((own.x_m, own.y_m, own.theta_rad), (leader.x_m, leader.y_m, leader.theta_rad),
+                        o_fwd, o_left, offset_m)
 
 
 def tracking_velocity(

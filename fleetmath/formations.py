@@ -11,6 +11,8 @@ import math
 from collections.abc import Callable
 from typing import TYPE_CHECKING
 
+from fleetmath import trig
+
 if TYPE_CHECKING:  # fleetmath is the bottom layer: it reads a Formation's fields, never imports one
     from schemas.messages import Formation
 
@@ -140,3 +142,20 @@ def governor_slots(f: Formation) -> tuple[tuple[float, float], ...]:
     if f.ramp_s > 0:
         out |= {(s.from_forward_m, s.from_left_m) for s in f.slots}
     return tuple(sorted(out))
+
+
+def slot_error_m(own: tuple[float, float, float], leader: tuple[float, float, float], fwd_m: float, left_m: float,
+                 offset_m: float) -> float:
+    """World distance [m] between the slot P_V = P_L + R(phi_L) o and the h-point own + L u(phi).
+
+    The one slot error: the follower's control law and the world's metrics both use it.
+
+    Args:
+        own, leader: axle poses (x_m, y_m, theta_rad).
+        fwd_m, left_m: the slot offset o in the leader frame [m].
+        offset_m: L [m] (negative in reverse mode).
+    """
+    c, s = trig.cos(leader[2]), trig.sin(leader[2])
+    ex = leader[0] + c * fwd_m - s * left_m - own[0] - offset_m * trig.cos(own[2])
+    ey = leader[1] + s * fwd_m + c * left_m - own[1] - offset_m * trig.sin(own[2])
+    return math.hypot(ex, ey)

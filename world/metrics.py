@@ -6,7 +6,7 @@ import math
 
 import msgspec
 
-from fleetmath import trig
+from fleetmath import formations, trig
 
 
 def slot_point(xl: float, yl: float, thl: float, fwd_m: float, left_m: float) -> tuple[float, float]:
@@ -18,18 +18,9 @@ def slot_point(xl: float, yl: float, thl: float, fwd_m: float, left_m: float) ->
 def slot_error_m(
     follower: tuple[float, float, float], leader: tuple[float, float, float], slot: tuple[float, float], offset_m: float
 ) -> float:
-    """Distance [m] between a follower's h-point (``offset_m`` ahead of its axle) and its slot.
-
-    Args:
-        follower: follower axle pose (x_m, y_m, theta_rad).
-        leader: leader axle pose (x_m, y_m, theta_rad).
-        slot: leader-frame slot offset (forward_m, left_m).
-        offset_m: the follower's offset point distance L [m].
-    """
-    px, py = slot_point(*leader, *slot)
-    hx = follower[0] + offset_m * trig.cos(follower[2])
-    hy = follower[1] + offset_m * trig.sin(follower[2])
-    return math.hypot(px - hx, py - hy)
+    """Distance [m] between a follower's h-point (``offset_m`` ahead of its axle) and its slot
+    (the follower's own measure, ``fleetmath.formations.slot_error_m``)."""
+    return formations.slot_error_m(follower, leader, slot[0], slot[1], offset_m)
 
 
 class RunMetrics(msgspec.Struct, frozen=True, kw_only=True):
