@@ -23,8 +23,12 @@ viewer: $(VIEWER)
 demo: $(STAMP)
 	$(BIN)/fleet up scenarios/diamond.toml
 
+# Three pytest workers, each test file on one worker (module fixtures are not set up twice): most
+# of the suite's time is real processes waiting on each other and on the 10 Hz realtime clock, so
+# three workers overlap well on two cores. JOBS=1 runs it in one process.
+JOBS ?= 3
 test: $(STAMP) $(VIEWER)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q $(if $(filter 1,$(JOBS)),,-n $(JOBS) --dist loadfile)
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/lockstep.py
