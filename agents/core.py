@@ -16,7 +16,7 @@ from agents.leader import LeaderState, initial_leader_state, leader_step
 from fleetmath import trig
 from fleetmath.formations import governor_slots, slot_motion
 from schemas.config import AgentConfig
-from schemas.messages import AgentState, Command, Formation, Pose, SonarScan, Tick
+from schemas.messages import AgentInputs, AgentState, Command, Formation, Pose, SonarScan, Tick
 
 
 class TickInputs(msgspec.Struct, frozen=True, kw_only=True):
@@ -133,8 +133,9 @@ grow an agent's memory."""
 class TickAssembler:
     """Gathers one agent's inputs per tick from messages arriving in any order.
 
-    A tick is complete when its Tick marker, a pose of every robot it lists, this agent's
-    sonar scan and the Formation it names have all arrived. Pure bookkeeping, no I/O: the
+    A tick is complete when this agent's input frame (AgentInputs) and the Formation it names
+    have arrived; or, from the per-robot channels (logs recorded before frames), its Tick
+    marker, a pose of every robot it lists, this agent's sonar scan and the Formation. Pure bookkeeping, no I/O: the
     agent process and replay both use it. It holds bounded state (``WINDOW_TICKS``) and never
     raises on what it is given: messages out of the window or of robots the run does not have
     are dropped and counted in ``dropped``.
@@ -147,6 +148,7 @@ class TickAssembler:
         self.poses: dict[int, dict[str, Pose]] = {}
         self.sonars: dict[int, SonarScan] = {}
         self.formations: dict[int, Formation] = {}
+        self.frames: dict[int, AgentInputs] = {}
         self.done = -1
         self.dropped = 0
 
@@ -168,9 +170,21 @@ class TickAssembler:
         else:
             self.dropped += 1
 
+    def _keep_frame(self, msg: AgentInputs) -> None:
+        """Keep this agent's frame; one about another robot, or holding a pose of a robot the run
+        lacks or of another tick, is dropped and counted."""
+        ok = msg.robot_id == self.robot_id and msg.sonar.robot_id == self.robot_id and msg.sonar.tick == msg.tick \
+            and all(p.robot_id in self.robots and p.tick == msg.tick for p in msg.poses)
+        if not ok:
+            self.dropped += 1
+        elif self._admit(msg.tick, self.frames):
+            self.frames[msg.tick] = msg
+
     def add(self, msg: object) -> list[tuple[TickInputs, bool]]:
         """Take one message; returns the ticks it completed, in order, as (inputs, final)."""
-        if isinstance(msg, Pose):
+        if isinstance(msg, AgentInputs):
+            self._keep_frame(msg)
+        elif isinstance(msg, Pose):
             if msg.robot_id in self.robots and self._admit(msg.tick, self.poses):
                 self.poses.setdefault(msg.tick, {})[msg.robot_id] = msg
         elif isinstance(msg, SonarScan):
@@ -181,11 +195,17 @@ class TickAssembler:
         elif isinstance(msg, Tick) and self._admit(msg.tick, self.ticks):
             self.ticks[msg.tick] = msg
         out = []
-        while (got := self._complete(self.done + 1 if self.done >= 0 else min(self.ticks, default=-1))) is not None:
+        while (got := self._complete(self.done + 1 if self.done >= 0 else self._first())) is not None:
             out.append(got)
         return out
 
+    def _first(self) -> int:
+        """Before the first answered tick: the earliest tick held (-1: none)."""
+        return min((*self.ticks, *self.frames), default=-1)
+
     def _complete(self, tick: int) -> tuple[TickInputs, bool] | None:
+        if tick in self.frames:
+            return self._complete_frame(self.frames[tick])
         t = self.ticks.get(tick)
         poses = self.poses.get(tick, {})
         if t is None or tick not in self.sonars or any(r not in poses for r in t.robots):
@@ -203,8 +223,19 @@ class TickAssembler:
         self._forget_before(tick)
         return inp, t.final
 
+    def _complete_frame(self, f: AgentInputs) -> tuple[TickInputs, bool] | None:
+        formation = self.formations.get(f.formation_tick)
+        if f.formation_tick >= 0 and formation is None:
+            return None
+        inp = TickInputs(tick=f.tick, t_ns=f.t_ns, poses=f.poses, sonar=f.sonar, formation=formation)
+        for old in [k for k in self.formations if k < f.formation_tick]:
+            del self.formations[old]
+        self.done = f.tick
+        self._forget_before(f.tick)
+        return inp, f.final
+
     def _forget_before(self, tick: int) -> None:
         """Drop what is kept for ticks already answered (stragglers, forgeries)."""
-        for table in (self.ticks, self.poses, self.sonars):
+        for table in (self.ticks, self.poses, self.sonars, self.frames):
             for old in [k for k in table if k <= tick]:
                 del table[old]

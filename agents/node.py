@@ -12,7 +12,7 @@ from schemas import keys
 from schemas.codec import decode_as
 from schemas.config import AgentConfig
 from schemas.errors import FleetError, SchemaMismatch
-from schemas.messages import Pose, SonarScan
+from schemas.messages import AgentInputs, Pose, SonarScan
 
 log = logging.getLogger("fleet.agent")
 WORLD_CHECK_S = 0.2
@@ -50,8 +50,9 @@ def run_agent(robot_id: str, bus: BusOptions, stop: StopFlag, config_timeout_s: 
     ns = bus.ns
     with open_session(bus) as session:
         cfg = get_config(session, ns, robot_id, config_timeout_s, stop)
-        inbox = Inbox(session, ns, (keys.all_of(ns, "pose"), keys.sonar_key(ns, robot_id),
-                                     keys.formation_key(ns), keys.tick_key(ns)))
+        # One input frame per tick (its sonar, the poses it needs, the tick) and the formation:
+        # the agent's callbacks per tick do not grow with the fleet.
+        inbox = Inbox(session, ns, (keys.inputs_key(ns, robot_id), keys.formation_key(ns)))
         world = Presence(session, keys.alive_key(ns, "world", "*"))
         pubs = Publishers(session)
         token = session.liveliness().declare_token(keys.alive_key(ns, "agent", robot_id))
@@ -72,7 +73,7 @@ def run_agent(robot_id: str, bus: BusOptions, stop: StopFlag, config_timeout_s: 
                 if item is None:
                     continue
                 key, msg, _ = item
-                if isinstance(msg, Pose | SonarScan) and keys.robot_of(key) != msg.robot_id:
+                if isinstance(msg, AgentInputs | Pose | SonarScan) and keys.robot_of(key) != msg.robot_id:
                     foreign += 1  # identity comes from the key: a body about another robot is forged
                     log.warning("dropped #%d: %s on %s says robot %r", foreign, type(msg).__name__, key, msg.robot_id)
                     continue

@@ -19,13 +19,13 @@ import msgspec
 from engine.agent import AgentRunner
 from fleetmath.drive import VelocityCommand
 from schemas.config import Scenario, agent_config
-from schemas.messages import AgentState, Event, Formation, Pose, SonarScan, Stamped, Tick
+from schemas.messages import AgentInputs, AgentState, Event, Formation, Stamped
 from world.run import WorldRun
 
 __all__ = ["Fleet", "InProcessResult", "Keyed", "Script", "Step", "lockstep", "run_in_process"]
 
 Keyed = tuple[str, Stamped]
-AGENT_INPUTS = (Pose, SonarScan, Formation, Tick)
+AGENT_INPUTS = (AgentInputs, Formation)
 
 
 class Fleet:
@@ -45,12 +45,15 @@ class Fleet:
 
         ``answering``: the agents alive this tick (None: all of them); the others are not fed.
         """
-        feed = [m for _, m in messages if isinstance(m, AGENT_INPUTS)]
+        formations = [m for _, m in messages if isinstance(m, Formation)]
+        frames = {m.robot_id: m for _, m in messages if isinstance(m, AgentInputs)}
         answers: list[Keyed] = []
         cmds: dict[str, VelocityCommand] = {}
         for rid, agent in self.agents.items():
             if answering is not None and rid not in answering:
                 continue
+            # What the agent process subscribes to: the formation and its own input frame.
+            feed = [*formations, frames[rid]] if rid in frames else formations
             for ans in agent.feed_all(feed):
                 answers += agent.keyed(ans)
                 cmds[rid] = VelocityCommand(ans.cmd.v_mps, ans.cmd.w_radps)

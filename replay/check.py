@@ -1,8 +1,9 @@
 """``replay check``: recompute every agent's outputs from a log's recorded inputs and compare bytes.
 
 Each agent core is rebuilt from the log's scenario (``replay.spec``, with ``--set`` overrides)
-and fed, tick by tick, the recorded poses, its own sonar, the ticks and the formation, through
-the same TickAssembler the agent process uses. Its Command and AgentState, encoded with
+and fed, tick by tick, its recorded input frames and the formation (a log recorded before frames:
+the recorded poses, its own sonar and the ticks), through the same TickAssembler the agent
+process uses. Its Command and AgentState, encoded with
 schemas.codec.encode, must equal the recorded bytes. The report names the first divergence.
 """
 
@@ -26,10 +27,10 @@ from schemas import keys
 from schemas.codec import encode
 from schemas.config import AgentConfig, agent_config
 from schemas.errors import FleetError
-from schemas.messages import AgentState, Command, Event, Formation, Pose, SonarScan, Stamped, Tick
+from schemas.messages import AgentInputs, AgentState, Command, Event, Formation, Pose, SonarScan, Stamped, Tick
 
 _HEAD = msgspec.json.Decoder(Stamped)  # reads tick and t_ns, skips the rest
-_DECODERS: dict[type, Any] = {t: msgspec.json.Decoder(t) for t in (Pose, SonarScan, Tick, Formation)}
+_DECODERS: dict[type, Any] = {t: msgspec.json.Decoder(t) for t in (Pose, SonarScan, Tick, Formation, AgentInputs)}
 Key = tuple[int, str, str]  # (tick, robot id, channel)
 PARALLEL_MIN_TICKS = 3000  # below this, starting workers costs more than it saves
 
@@ -121,6 +122,7 @@ class Checker:
         self.ticks = 0
         self.last_t_ns = 0
         self._routes: dict[str, tuple[int, str, Any, list[_Agent]]] = {}
+        self.frames = True  # the log has agents' input frames (else: fed from the per-robot channels)
 
     def _route(self, topic: str) -> tuple[int, str, Any, list[_Agent]]:
         """How a topic's messages are handled: skipped, fed to some agents, or compared."""
@@ -132,16 +134,25 @@ class Checker:
                 return route
             channel = "cmd" if typ is Command else "state"
             route = (OUTPUT, rid, channel, []) if rid in self.agents else (SKIP, "", None, [])
-        elif typ is SonarScan:  # each agent hears only its own sonar
-            route = (INPUT, rid, _DECODERS[typ], [self.agents[rid]]) if rid in self.agents else (SKIP, "", None, [])
         elif typ in _DECODERS:
-            route = (INPUT, rid, _DECODERS[typ], list(self.agents.values()))
+            route = self._input_route(typ, rid)
         elif typ is Event:
             route = (EVENT, "", _EVENT, [])
         else:
             route = (SKIP, "", None, [])
         self._routes[topic] = route
         return route
+
+    def _input_route(self, typ: type, rid: str) -> tuple[int, str, Any, list[_Agent]]:
+        """Who hears an input: each agent its own frame and the formation (a log recorded before
+        frames: its own sonar, every pose, the ticks); ticks are decoded in any case (counted)."""
+        per_robot = (AgentInputs,) if self.frames else (SonarScan,)
+        shared = (Formation,) if self.frames else (Formation, Pose, Tick)
+        if typ in per_robot:
+            return (INPUT, rid, _DECODERS[typ], [self.agents[rid]]) if rid in self.agents else (SKIP, "", None, [])
+        if typ in shared:
+            return INPUT, rid, _DECODERS[typ], list(self.agents.values())
+        return (INPUT, rid, _DECODERS[typ], []) if typ is Tick else (SKIP, "", None, [])
 
     def take(self, topic: str, data: bytes) -> Divergence | None:
         """One recorded message; returns a divergence as soon as one is certain.
@@ -211,8 +222,11 @@ class Checker:
     def run(self, log: str | Path, summary: Summary, progress: Callable[[int], None] | None = None) -> CheckResult:
         """Check the whole log."""
         div = None
+        topics = raw_topics(summary, self.ns)
+        self.frames = any(keys.type_for_key(self.ns, t) is AgentInputs for t in topics)
+        self._routes = {}
         try:
-            for m in read_log(log, raw_topics(summary, self.ns), summary):
+            for m in read_log(log, topics, summary):
                 if (div := self.take(m.topic, m.data)) is not None:
                     break
                 if progress and keys.is_tick_key(m.topic):

@@ -6,6 +6,7 @@ import functools
 import re
 
 from schemas.messages import (
+    AgentInputs,
     AgentState,
     Command,
     Event,
@@ -61,6 +62,11 @@ def pose_key(ns: str, robot_id: str) -> str:
 def sonar_key(ns: str, robot_id: str) -> str:
     """Key of one robot's sonar scan."""
     return f"{ns}/robot/{robot_id}/sonar"
+
+
+def inputs_key(ns: str, robot_id: str) -> str:
+    """Key of one robot's per-tick input frame (its sonar, the poses it needs, the tick)."""
+    return f"{ns}/robot/{robot_id}/inputs"
 
 
 def cmd_key(ns: str, robot_id: str) -> str:
@@ -119,7 +125,7 @@ def all_key(ns: str) -> str:
 
 
 def all_of(ns: str, kind: str) -> str:
-    """Every robot's key of one kind (``pose``, ``sonar``, ``cmd``, ``state``)."""
+    """Every robot's key of one kind (``pose``, ``sonar``, ``inputs``, ``cmd``, ``state``)."""
     return f"{ns}/robot/*/{kind}"
 
 
@@ -129,6 +135,7 @@ KEY_TYPES: dict[str, type[Stamped]] = {
     "world/map": WorldMap,
     "robot/*/pose": Pose,
     "robot/*/sonar": SonarScan,
+    "robot/*/inputs": AgentInputs,
     "robot/*/cmd": Command,
     "robot/*/state": AgentState,
     "formation": Formation,

@@ -188,6 +188,24 @@ class FormationRequest(Stamped, frozen=True, kw_only=True, tag="formation_reques
     name: str
 
 
+class AgentInputs(Stamped, frozen=True, kw_only=True, tag="inputs"):
+    """One robot's inputs for a tick, in one message: the tick's fields, its own sonar scan and the
+    poses of the robots it needs (``world.frames.needed_robots``: its own, its leader's and every
+    robot near enough to matter), in scenario order.
+
+    The world publishes one per robot per tick (beside every robot's Pose, SonarScan and the Tick,
+    which viewers, metrics and ``replay check`` read), so an agent takes one message per tick
+    whatever the fleet's size. ``formation_tick`` and ``final`` are the Tick's.
+    """
+
+    robot_id: str
+    dt_s: float
+    poses: tuple[Pose, ...]
+    sonar: SonarScan
+    formation_tick: int = -1
+    final: bool = False
+
+
 MESSAGE_TYPES: tuple[type[Stamped], ...] = (
     Tick,
     Pose,
@@ -198,4 +216,5 @@ MESSAGE_TYPES: tuple[type[Stamped], ...] = (
     Event,
     WorldMap,
     FormationRequest,
+    AgentInputs,
 )

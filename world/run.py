@@ -18,6 +18,7 @@ from schemas.events import is_fault
 from schemas.messages import Event, Formation, Point, Pose, SonarScan, Stamped, Tick, WorldMap
 from world import metrics
 from world.formation import initial_formation, reform, switch
+from world.frames import build_frames
 from world.sim import ObstacleSet, WorldState, initial_state, sense, world_step
 
 NS_PER_S = 1_000_000_000
@@ -224,15 +225,17 @@ class WorldRun:
             out.append((keys.formation_key(self.ns), self.formation))
             self._formation_dirty = False
         ranges = sense(self.state, self.scn, self.obstacles, self.seed)
-        for r, rng in zip(self.state.robots, ranges, strict=True):
-            out.append((keys.pose_key(self.ns, r.id), Pose(
-                tick=tick, t_ns=t_ns, robot_id=r.id, x_m=r.x_m, y_m=r.y_m, theta_rad=r.theta_rad,
-                v_mps=r.v_mps, w_radps=r.w_radps, stalled=r.stalled,
-            )))
-            out.append((keys.sonar_key(self.ns, r.id), SonarScan(
-                tick=tick, t_ns=t_ns, robot_id=r.id, ranges_m=tuple(rng), max_range_m=self.scn.sonar.max_range_m,
-            )))
+        poses = [Pose(tick=tick, t_ns=t_ns, robot_id=r.id, x_m=r.x_m, y_m=r.y_m, theta_rad=r.theta_rad,
+                      v_mps=r.v_mps, w_radps=r.w_radps, stalled=r.stalled) for r in self.state.robots]
+        scans = [SonarScan(tick=tick, t_ns=t_ns, robot_id=r.id, ranges_m=tuple(rng),
+                           max_range_m=self.scn.sonar.max_range_m) for r, rng in zip(self.state.robots, ranges,
+                                                                                     strict=True)]
         final = self._close_tick()
+        # Each agent's frame first (what it waits for), then every robot's pose and scan (recorded, viewers).
+        out += [(keys.inputs_key(self.ns, f.robot_id), f) for f in build_frames(
+            poses, scans, self.formation, self.scn.dt_s, final, self.scn.sonar.max_range_m)]
+        for p, scan in zip(poses, scans, strict=True):
+            out += [(keys.pose_key(self.ns, p.robot_id), p), (keys.sonar_key(self.ns, p.robot_id), scan)]
         out.append((keys.tick_key(self.ns), Tick(tick=tick, t_ns=t_ns, dt_s=self.scn.dt_s, robots=self.robot_ids,
                                                  formation_tick=self.formation.tick, final=final)))
         return out

@@ -20,7 +20,7 @@ from typing import Protocol
 import msgspec
 
 from schemas.config import Scenario
-from schemas.messages import SonarScan, Stamped
+from schemas.messages import AgentInputs, SonarScan, Stamped
 from world.arcos.track import LinkReport, Track, fold, hull_clearance, initial_track
 from world.run import WorldRun
 from world.sim import RobotState, WorldState
@@ -78,7 +78,15 @@ class ArcosRun(WorldRun):
         """This tick's messages: link events, then WorldRun's messages with the robots' own sonar."""
         events = self._fold(self.source.take())
         out = super().outputs()  # poses from self.state; its map-based sonar is replaced below
-        return events + [(key, self._sonar(msg) if isinstance(msg, SonarScan) else msg) for key, msg in out]
+        return events + [(key, self._own_sonar(msg)) for key, msg in out]
+
+    def _own_sonar(self, msg: Stamped) -> Stamped:
+        """A scan, or an agent's input frame, with the robot's own sonar."""
+        if isinstance(msg, SonarScan):
+            return self._sonar(msg)
+        if isinstance(msg, AgentInputs):
+            return msgspec.structs.replace(msg, sonar=self._sonar(msg.sonar))
+        return msg
 
     def _sonar(self, msg: SonarScan) -> SonarScan:
         return msgspec.structs.replace(msg, ranges_m=self.tracks[msg.robot_id].sonar_m,
