@@ -54,6 +54,9 @@ class WorldShell:
         self._announced: set[str] = set()
         self.watchdog = Watchdog.for_dt(run.scn.dt_s)  # realtime: the latest command of each robot
         self.foreign = 0  # commands whose body names another robot than their key, or a tick far off
+        self.late_commands = 0  # realtime: robot-ticks whose command for the tick had not come by its end
+        self.missed_ticks = 0  # realtime: ticks the world itself started past their due time
+        self.max_overrun_s = 0.0
 
     def answer(self, key: str) -> bytes | str | None:
         """A query's reply: bytes, or the text of an error reply (an unknown robot id)."""
@@ -148,14 +151,26 @@ class WorldShell:
 
     def collect_realtime(self, tick: int) -> dict[str, VelocityCommand]:
         """Latest command per robot, aged on the world's own clock (``world.barrier.Watchdog``)."""
+        fresh = set()
         for item in self.cmds.drain():
             rid = self._command_of(item, tick, self.watchdog.stale_after)
             if rid and rid not in self.agents.lost:
                 self.watchdog.offer(rid, tick, VelocityCommand(item[1].v_mps, item[1].w_radps))
+                if item[1].tick == tick:
+                    fresh.add(rid)
+        self.late_commands += sum(1 for r in self.run.robot_ids if r not in fresh and r not in self.agents.lost)
         out, stopped = self.watchdog.commands(tick, self.run.robot_ids)
         for rid in stopped:
             self.publish([self.run.event("stale-command", rid, f"no fresh command for {STALE_S:g} s: stopped")])
         return out
+
+    def _keep_time(self, slack_s: float) -> None:
+        """Realtime: sleep to the tick's end; a tick whose work overran its period is missed."""
+        if slack_s >= 0.0:
+            time.sleep(slack_s)
+            return
+        self.missed_ticks += 1
+        self.max_overrun_s = max(self.max_overrun_s, -slack_s)
 
     def loop(self) -> None:
         """Run ticks until the run ends or a stop signal arrives."""
@@ -173,7 +188,7 @@ class WorldShell:
                 cmds = self.collect_lockstep(run.tick)
             else:
                 next_t += run.scn.dt_s
-                time.sleep(max(0.0, next_t - time.monotonic()))
+                self._keep_time(next_t - time.monotonic())
                 cmds = self.collect_realtime(run.tick)
             if group.final:
                 break
@@ -234,6 +249,9 @@ def _run_world(run: WorldRun, bus: BusOptions, opts: WorldOptions, stop: StopFla
     out = run.summary()
     out["bad_messages"] = shell.cmds.bad + shell.requests.bad + shell.foreign
     out["clock"] = opts.clock
+    if opts.clock == "realtime":
+        out["realtime"] = {"late_commands": shell.late_commands, "missed_ticks": shell.missed_ticks,
+                           "max_overrun_s": round(shell.max_overrun_s, 4)}
     out["loop_wall_s"] = round(loop_s, 4)
     out["ticks_per_s"] = round(run.tick / loop_s, 1) if loop_s > 0 else 0.0
     out["interrupted"] = bool(stop)
