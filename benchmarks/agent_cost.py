@@ -3,8 +3,9 @@
 In one process, no zenoh: the world core runs the generated N-robot field (scale_realtime's
 ``fleet_scenario``) in lockstep; each tick's messages are encoded once, and every agent is handed
 what its process subscribes to, decoded as its Inbox decodes it (schemas.codec.decode), through
-its AgentRunner. Per agent per tick it reports: callbacks (messages delivered to the agent),
-bytes received, CPU of receiving (decode + assemble) and of stepping the core [ms, process time].
+its AgentRunner. Per agent per tick (mean over all agents, over the followers, and the leader,
+whose planner costs more) it reports: callbacks (messages delivered to the agent), bytes
+received, CPU of receiving (decode + assemble) and of stepping the core [ms, process time].
 
 It runs against either message shape: with per-agent input frames (``schemas.keys.inputs_key``)
 an agent subscribes to its frame and the formation; without (the tree before frames) to every
@@ -51,38 +52,47 @@ def measure(n: int, ticks: int, warmup: int) -> dict[str, object]:
     scn = decode_scenario(fleet_scenario(n, (ticks + warmup) * 0.1 + 1.0))
     run = WorldRun(scn, scn.seed, NS)
     agents = {rid: AgentRunner(agent_config(scn, rid), NS) for rid in run.robot_ids}
-    calls = size = 0
-    recv_s = step_s = 0.0
+    zero = {"calls": 0, "bytes": 0, "recv_s": 0.0, "step_s": 0.0}
+    acc = {rid: dict(zero) for rid in agents}
     for i in range(ticks + warmup):
         if i == warmup:
-            calls = size = 0
-            recv_s = step_s = 0.0
+            acc = {rid: dict(zero) for rid in agents}
         group = run.tick_group()
         wire = [(k, encode(m)) for k, m in group.messages]
         cmds: dict[str, VelocityCommand] = {}
         for rid, agent in agents.items():
+            a = acc[rid]
             for key, data in wire:
                 if not subscribed(key, rid):
                     continue
-                calls += 1
-                size += len(data)
+                a["calls"] += 1
+                a["bytes"] += len(data)
                 t0 = time.process_time()
                 inps = agent.inputs(decode(NS, key, data))
                 t1 = time.process_time()
-                recv_s += t1 - t0
+                a["recv_s"] += t1 - t0
                 for inp in inps:
                     ans = agent.step(inp)
                     cmds[rid] = VelocityCommand(ans.cmd.v_mps, ans.cmd.w_radps)
-                step_s += time.process_time() - t1
+                a["step_s"] += time.process_time() - t1
         if group.final:
             break
         run.advance(cmds)
-    per = n * ticks
-    return {"n": n, "ticks": ticks, "shape": "frames" if FRAMES else "per-robot",
-            "callbacks_per_agent_tick": round(calls / per, 2), "bytes_per_agent_tick": round(size / per),
-            "receive_ms_per_agent_tick": round(1000 * recv_s / per, 4),
-            "step_ms_per_agent_tick": round(1000 * step_s / per, 4),
-            "cpu_ms_per_agent_tick": round(1000 * (recv_s + step_s) / per, 4)}
+    out: dict[str, object] = {"n": n, "ticks": ticks, "shape": "frames" if FRAMES else "per-robot"}
+    for role, rids in (("all", list(agents)), ("followers", [r for r in agents if r != scn.leader_id]),
+                       ("leader", [scn.leader_id])):
+        if rids:
+            out[role] = _per_agent_tick([acc[r] for r in rids], ticks)
+    return out
+
+
+def _per_agent_tick(accs: list[dict[str, float]], ticks: int) -> dict[str, float]:
+    per = len(accs) * ticks
+    recv, step = sum(a["recv_s"] for a in accs), sum(a["step_s"] for a in accs)
+    return {"callbacks": round(sum(a["calls"] for a in accs) / per, 2),
+            "bytes": round(sum(a["bytes"] for a in accs) / per),
+            "receive_ms": round(1000 * recv / per, 4), "step_ms": round(1000 * step / per, 4),
+            "cpu_ms": round(1000 * (recv + step) / per, 4)}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -21,7 +21,7 @@ from replay.mcapio import read_log
 from schemas import keys
 from schemas.codec import decode_as, encode
 from schemas.keys import DEFAULT_NS as NS
-from schemas.messages import Command, Event, Formation, Pose, SonarScan, Tick
+from schemas.messages import AgentInputs, Command, Event, Formation, Pose, SonarScan, Tick
 from tests.conftest import ROOT, SCENARIOS, popen_fleet, run_fleet, wait_listening
 
 LINE = SCENARIOS / "two_robot_line.toml"
@@ -38,6 +38,11 @@ def _sonar(rid: str, tick: int) -> SonarScan:
 
 def _tick(tick: int, final: bool = False) -> Tick:
     return Tick(tick=tick, t_ns=tick * 100_000_000, dt_s=0.1, robots=("r0", "r1"), formation_tick=-1, final=final)
+
+
+def _frame(rid: str, tick: int, x: float = 0.0) -> AgentInputs:
+    return AgentInputs(tick=tick, t_ns=tick * 100_000_000, robot_id=rid, dt_s=0.1, poses=(_pose("r0", tick, x),),
+                       sonar=_sonar(rid, tick))
 
 
 def test_a_forged_tick_stream_cannot_grow_an_agent_or_raise() -> None:
@@ -78,6 +83,8 @@ def _forge(session: zenoh.Session, tick0: int) -> int:
             (keys.tick_key(NS), _tick(9, final=True)),
             (keys.pose_key(NS, "r1"), _pose("r0", tick0 + k, x=50.0)),
             (keys.pose_key(NS, "r0"), _pose("r0", 10**12 + k, x=99.0)),
+            (keys.inputs_key(NS, "r1"), _frame("r0", tick0 + k, x=50.0)),  # another robot's frame on r1's key
+            (keys.inputs_key(NS, "r1"), _frame("r1", 10**12 + k, x=99.0)),  # far off
         ]
         for key, msg in fake:
             session.put(key, encode(msg))
@@ -122,7 +129,7 @@ def test_forged_messages_move_no_robot_and_stop_no_process(tmp_path: Path) -> No
     assert _poses(out / "run.mcap") == _poses(tmp_path / "clean" / "run.mcap")
     agent_log = (out / "logs" / "r1.log").read_text()
     assert "out-of-window" in agent_log and "mislabelled" in agent_log
-    assert sent == 201
+    assert sent == 281
     # The forged end event did not stop the recording: the log runs to the world's own end.
     ends = [decode_as(m.data, Event) for m in read_log(out / "run.mcap") if m.topic == keys.event_key(NS)]
     assert [e.tick for e in ends if e.kind == "end"] == [tick0, 400]

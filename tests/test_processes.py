@@ -96,6 +96,7 @@ def test_malformed_messages_are_counted_and_dropped(tmp_path: Path) -> None:
         for _ in range(5):
             session.put(keys.cmd_key(NS, "r1"), b"{not json")
             session.put(keys.pose_key(NS, "r0"), b'{"type":"pose","tick":"x"}')
+            session.put(keys.inputs_key(NS, "r1"), b'{"type":"inputs","tick":"x"}')  # what r1 subscribes to
             time.sleep(0.05)
     proc.communicate(timeout=120)
     s = json.loads((tmp_path / "summary.json").read_text())
