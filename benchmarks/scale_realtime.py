@@ -8,7 +8,7 @@ tick publishes), CPU seconds and PSS [MiB] of every process (from /proc/PID/stat
 /proc/PID/smaps_rollup, sampled until it exits). A run holds when it has 0 late commands, 0 missed
 ticks and 0 drops.
 
-Usage: python benchmarks/scale_realtime.py [--n 60] [--duration 60] [--sweep 4,8,16,32,48,60]
+Usage: python benchmarks/scale_realtime.py [--n 60] [--duration 60] [--sweep 4,8,16,32,48,60] [--no-planner]
 ``--sweep`` runs each N in turn (smallest first) and reports the largest N that holds.
 
 The fleet is generated in squads of ``SQUAD`` robots (``squads(n)``). Until the scenario schema has
@@ -50,11 +50,16 @@ def abreast_slots(n: int, d: float) -> list[tuple[float, float]]:
     return out
 
 
-def fleet_scenario(n: int, duration_s: float, name: str = "") -> str:
-    """TOML text of an open field: N robots abreast (leader r0 in the middle) driving to a goal 1 km ahead."""
+def fleet_scenario(n: int, duration_s: float, name: str = "", planner: bool = True) -> str:
+    """TOML text of an open field: N robots abreast (leader r0 in the middle) driving to a goal 1 km ahead.
+
+    ``planner=False``: the leader runs the paper's pure APF (no occupancy grid and grid search, which
+    cost it some 25 ms a tick), to see the fleet's own scaling apart from the leader's planner.
+    """
     lines = [f'name = "{name or f"scale{n}"}"', f'description = "{n} robots abreast (squads of {SQUAD})"',
              f"duration_s = {duration_s}", "seed = 1", f'formation = "{"abreast" if n > 1 else "line"}"',
-             f"spacing_m = {SPACING_M}", "", "[goal]", "x_m = 1000.0", "y_m = 0.0", ""]
+             f"spacing_m = {SPACING_M}", "", "[goal]", "x_m = 1000.0", "y_m = 0.0", "",
+             "[leader]", f"planner = {'true' if planner else 'false'}", ""]
     for i, (fwd, left) in enumerate(abreast_slots(n, SPACING_M)):
         x = 0.0 if i == 0 else fwd - HPOINT_M
         lines += ["[[robots]]", f'id = "r{i}"', f'role = "{"leader" if i == 0 else "follower"}"',
@@ -100,22 +105,24 @@ def _sample(pid: int) -> tuple[float, float] | None:
     return cpu, (int(m.group(1)) / 1024 if m else 0.0)
 
 
-def _run_sampled(cmd: list[str], period_s: float = 1.0) -> tuple[int, dict[str, dict[str, float]]]:
-    """Run ``fleet up`` and sample every process of the run until each exits."""
-    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    procs: dict[str, dict[str, float]] = {}
-    while proc.poll() is None:
-        for pid in _children(proc.pid):
-            name = _name(pid)
-            got = _sample(pid) if name else None
-            if got is not None:
-                p = procs.setdefault(name, {"cpu_s": 0.0, "pss_mib": 0.0, "pss_max_mib": 0.0})
-                p["cpu_s"], p["pss_mib"] = round(got[0], 3), round(got[1], 1)
-                p["pss_max_mib"] = max(p["pss_max_mib"], p["pss_mib"])
-        time.sleep(period_s)
-    if proc.returncode != 0:
-        raise RuntimeError(f"fleet up exited with {proc.returncode}: {proc.stderr.read().decode()[-2000:]}")
-    return proc.returncode, procs
+def _run_sampled(cmd: list[str], period_s: float = 0.5) -> dict[str, dict[str, float]]:
+    """Run ``fleet up`` and sample every process of the run until each exits (CPU: the last sample)."""
+    with tempfile.TemporaryFile() as err:
+        proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=err)
+        procs: dict[str, dict[str, float]] = {}
+        while proc.poll() is None:
+            for pid in _children(proc.pid):
+                name = _name(pid)
+                got = _sample(pid) if name else None
+                if got is not None:
+                    p = procs.setdefault(name, {"cpu_s": 0.0, "pss_mib": 0.0, "pss_max_mib": 0.0})
+                    p["cpu_s"], p["pss_mib"] = round(got[0], 3), round(got[1], 1)
+                    p["pss_max_mib"] = max(p["pss_max_mib"], p["pss_mib"])
+            time.sleep(period_s)
+        if proc.returncode not in (0, 3):  # 3: the run failed (the goal, 1 km away, is out of reach by design)
+            err.seek(0)
+            raise RuntimeError(f"fleet up exited with {proc.returncode}: {err.read().decode()[-2000:]}")
+    return procs
 
 
 def _recording_gaps(log: Path, ns: str, robots: int, ticks: int) -> dict[str, int]:
@@ -146,20 +153,21 @@ def _agent_drops(logs: Path) -> int:
     return n
 
 
-def run_once(n: int, duration_s: float) -> dict[str, object]:
+def run_once(n: int, duration_s: float, planner: bool = True) -> dict[str, object]:
     """One realtime run of N robots; its figures."""
     with tempfile.TemporaryDirectory() as tmp:
         scn = Path(tmp) / f"scale{n}.toml"
-        scn.write_text(fleet_scenario(n, duration_s))
+        scn.write_text(fleet_scenario(n, duration_s, planner=planner))
         out = Path(tmp) / "run"
         cmd = [sys.executable, "-m", "fleet", "up", str(scn), "--clock", "realtime", "--out", str(out),
                "--no-plot", "--force", "--duration", str(duration_s)]
-        _rc, procs = _run_sampled(cmd)
+        procs = _run_sampled(cmd)
         s = json.loads((out / "summary.json").read_text())
         rt = s.get("realtime", {})
         ticks = int(s["ticks"])
         gaps = _recording_gaps(out / "run.mcap", "fleet/default", n, ticks)
         agents = [v for k, v in procs.items() if k.startswith("agent:")]
+        # world_bad: malformed or mislabelled commands, and (realtime) commands more than 0.5 s late
         dropped = {"world_bad": int(s.get("bad_messages", 0)), "agents": _agent_drops(out / "logs"),
                    "recorder_bad": 0, "missing_from_recording": gaps}
         rec_log = (out / "logs" / "recorder.log")
@@ -168,8 +176,10 @@ def run_once(n: int, duration_s: float) -> dict[str, object]:
         total_drops = dropped["world_bad"] + dropped["agents"] + dropped["recorder_bad"] + sum(gaps.values())
         late, missed = rt.get("late_commands", -1), rt.get("missed_ticks", -1)
         return {
-            "n": n, "duration_s": duration_s, "ticks": ticks, "end_reason": s.get("end_reason"),
-            "late_commands": late, "missed_ticks": missed, "max_overrun_s": rt.get("max_overrun_s"),
+            "n": n, "duration_s": duration_s, "leader_planner": planner, "ticks": ticks,
+            "end_reason": s.get("end_reason"),
+            "late_commands": late, "late_by_robot": rt.get("late_by_robot"), "missed_ticks": missed,
+            "max_overrun_s": rt.get("max_overrun_s"),
             "dropped": dropped, "dropped_total": total_drops,
             "holds": late == 0 and missed == 0 and total_drops == 0,
             "cpu_s": {"world": procs.get("world", {}).get("cpu_s"), "recorder": procs.get("recorder", {}).get("cpu_s"),
@@ -191,12 +201,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--duration", type=float, default=60.0, help="sim = wall seconds per run (default 60)")
     ap.add_argument("--sweep", default="", help="comma-separated N to try, smallest first; stops at the first "
                     "that does not hold and reports the largest that did")
+    ap.add_argument("--no-planner", action="store_true", help="the leader without its occupancy-grid planner")
     ap.add_argument("--per-process", action="store_true", help="print every process's CPU and PSS")
     a = ap.parse_args(argv)
     ns = sorted(int(x) for x in a.sweep.split(",")) if a.sweep else [a.n]
     runs, largest = [], 0
     for n in ns:
-        r = run_once(n, a.duration)
+        r = run_once(n, a.duration, planner=not a.no_planner)
         if not a.per_process:
             r.pop("per_process")
         runs.append(r)

@@ -55,6 +55,7 @@ class WorldShell:
         self.watchdog = Watchdog.for_dt(run.scn.dt_s)  # realtime: the latest command of each robot
         self.foreign = 0  # commands whose body names another robot than their key, or a tick far off
         self.late_commands = 0  # realtime: robot-ticks whose command for the tick had not come by its end
+        self.late_by: dict[str, int] = {}
         self.missed_ticks = 0  # realtime: ticks the world itself started past their due time
         self.max_overrun_s = 0.0
 
@@ -158,7 +159,10 @@ class WorldShell:
                 self.watchdog.offer(rid, tick, VelocityCommand(item[1].v_mps, item[1].w_radps))
                 if item[1].tick == tick:
                     fresh.add(rid)
-        self.late_commands += sum(1 for r in self.run.robot_ids if r not in fresh and r not in self.agents.lost)
+        for r in self.run.robot_ids:
+            if r not in fresh and r not in self.agents.lost:
+                self.late_commands += 1
+                self.late_by[r] = self.late_by.get(r, 0) + 1
         out, stopped = self.watchdog.commands(tick, self.run.robot_ids)
         for rid in stopped:
             self.publish([self.run.event("stale-command", rid, f"no fresh command for {STALE_S:g} s: stopped")])
@@ -251,7 +255,7 @@ def _run_world(run: WorldRun, bus: BusOptions, opts: WorldOptions, stop: StopFla
     out["clock"] = opts.clock
     if opts.clock == "realtime":
         out["realtime"] = {"late_commands": shell.late_commands, "missed_ticks": shell.missed_ticks,
-                           "max_overrun_s": round(shell.max_overrun_s, 4)}
+                           "max_overrun_s": round(shell.max_overrun_s, 4), "late_by_robot": shell.late_by}
     out["loop_wall_s"] = round(loop_s, 4)
     out["ticks_per_s"] = round(run.tick / loop_s, 1) if loop_s > 0 else 0.0
     out["interrupted"] = bool(stop)
