@@ -9,7 +9,9 @@ tick publishes), CPU seconds and PSS [MiB] of every process (from /proc/PID/stat
 ticks and 0 drops.
 
 Usage: python benchmarks/scale_realtime.py [--n 60] [--duration 60] [--sweep 4,8,16,32,48,60] [--no-planner]
-``--sweep`` runs each N in turn (smallest first) and reports the largest N that holds.
+``--sweep`` runs each N in turn (smallest first) and reports the largest N that holds (and every
+smaller N of the sweep with it). Other load on the machine counts: say how loaded it was
+(``load_1min`` in the output).
 
 The fleet is generated in squads of ``SQUAD`` robots (``squads(n)``). Until the scenario schema has
 squads, the whole fleet is one formation abreast, the squads side by side (``fleet_scenario``);
@@ -199,8 +201,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--n", type=int, default=60, help="robots (default 60)")
     ap.add_argument("--duration", type=float, default=60.0, help="sim = wall seconds per run (default 60)")
-    ap.add_argument("--sweep", default="", help="comma-separated N to try, smallest first; stops at the first "
-                    "that does not hold and reports the largest that did")
+    ap.add_argument("--sweep", default="", help="comma-separated N to run, smallest first; reports the largest N "
+                    "that holds with every smaller one")
     ap.add_argument("--no-planner", action="store_true", help="the leader without its occupancy-grid planner")
     ap.add_argument("--per-process", action="store_true", help="print every process's CPU and PSS")
     a = ap.parse_args(argv)
@@ -212,9 +214,8 @@ def main(argv: list[str] | None = None) -> int:
             r.pop("per_process")
         runs.append(r)
         print(json.dumps(r), file=sys.stderr, flush=True)
-        if not r["holds"]:
-            break
-        largest = n
+        if r["holds"] and all(x["holds"] for x in runs):
+            largest = n
     print(json.dumps({"load_1min": os.getloadavg()[0], "cpus": os.cpu_count(), "largest_n_holding": largest,
                       "runs": runs}, indent=1))
     return 0
