@@ -209,7 +209,10 @@ def main(argv: list[str] | None = None) -> int:
     ns = sorted(int(x) for x in a.sweep.split(",")) if a.sweep else [a.n]
     runs, largest = [], 0
     for n in ns:
-        r = run_once(n, a.duration, planner=not a.no_planner)
+        try:
+            r = run_once(n, a.duration, planner=not a.no_planner)
+        except RuntimeError as exc:  # a run that did not start or end (e.g. a process that could not connect)
+            r = {"n": n, "holds": False, "error": str(exc)[-600:], "per_process": {}}
         if not a.per_process:
             r.pop("per_process")
         runs.append(r)
