@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 
 from schemas.config import SonarParams, load_scenario
 from schemas.errors import FleetError
-from schemas.messages import Event, Pose, SonarScan, Tick
+from schemas.messages import AgentInputs, Event, Pose, SonarScan, Tick
 from tests.conftest import SCENARIOS
 from world.arcos.address import parse_robot_specs, parse_robot_url
 from world.arcos.bridge import ArcosRun
@@ -136,10 +136,13 @@ def test_arcos_run_publishes_what_world_run_publishes(scn) -> None:
     a, b = sim.outputs(), run.outputs()
     assert [k for k, _ in a] == [k for k, _ in b]  # same keys, same order (no link event yet)
     same = [(msgspec.json.encode(x), msgspec.json.encode(y)) for (_, x), (_, y) in zip(a, b, strict=True)
-            if not isinstance(x, SonarScan)]
+            if not isinstance(x, SonarScan | AgentInputs)]
     assert all(x == y for x, y in same)  # map, formation, start poses, tick marker: byte for byte
     scans = [m for _, m in b if isinstance(m, SonarScan)]
     assert [s.ranges_m for s in scans] == [(5.0,) * 16] * 2  # no SIP yet: every transducer at max range
+    frames = [m for _, m in b if isinstance(m, AgentInputs)]  # each agent's frame: the robot's own sonar
+    assert [f.sonar for f in frames] == scans
+    assert [f.poses for f in frames] == [x.poses for _, x in a if isinstance(x, AgentInputs)]
     assert isinstance(b[-1][1], Tick) and b[-1][1].robots == IDS
 
 
@@ -157,6 +160,7 @@ def test_arcos_run_poses_sonar_events_commands(scn) -> None:
     assert isinstance(pose, Pose) and pose.tick == 1 and pose.x_m == pytest.approx(0.2, abs=1e-3) and pose.stalled
     sonar = out["SonarScanr0"]
     assert isinstance(sonar, SonarScan) and sonar.ranges_m[2] == 1.5 and sonar.ranges_m[0] == 5.0
+    assert out["AgentInputsr0"].sonar == sonar  # r0's agent gets the robot's own sonar in its frame
     assert isinstance(out["Eventr1link-lost"], Event) and "Eventr0link-up" in out
     assert run.faults == 1  # link-lost counts, link-up does not
     run.advance({})
