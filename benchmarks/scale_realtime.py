@@ -197,6 +197,19 @@ def run_once(n: int, duration_s: float, planner: bool = True) -> dict[str, objec
         }
 
 
+def _run_tries(n: int, duration_s: float, planner: bool, tries: int) -> dict[str, object]:
+    """``run_once``, again (up to ``tries`` times) when the run did not start or end (e.g. a process that
+    could not connect within its timeout on a loaded machine)."""
+    errors = []
+    for _ in range(max(1, tries)):
+        try:
+            r = run_once(n, duration_s, planner=planner)
+            return {**r, "failed_starts": errors} if errors else r
+        except RuntimeError as exc:
+            errors.append(str(exc)[-600:])
+    return {"n": n, "holds": False, "error": errors[-1], "failed_starts": errors, "per_process": {}}
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--n", type=int, default=60, help="robots (default 60)")
@@ -204,15 +217,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--sweep", default="", help="comma-separated N to run, smallest first; reports the largest N "
                     "that holds with every smaller one")
     ap.add_argument("--no-planner", action="store_true", help="the leader without its occupancy-grid planner")
+    ap.add_argument("--tries", type=int, default=2, help="runs of one N when a run fails to start (default 2)")
     ap.add_argument("--per-process", action="store_true", help="print every process's CPU and PSS")
     a = ap.parse_args(argv)
     ns = sorted(int(x) for x in a.sweep.split(",")) if a.sweep else [a.n]
     runs, largest = [], 0
     for n in ns:
-        try:
-            r = run_once(n, a.duration, planner=not a.no_planner)
-        except RuntimeError as exc:  # a run that did not start or end (e.g. a process that could not connect)
-            r = {"n": n, "holds": False, "error": str(exc)[-600:], "per_process": {}}
+        r = _run_tries(n, a.duration, not a.no_planner, a.tries)
         if not a.per_process:
             r.pop("per_process")
         runs.append(r)
