@@ -35,6 +35,7 @@ SQUAD = 4
 SPACING_M = 1.0
 HPOINT_M = 0.2  # the follower's h-point offset (FollowerParams.offset_m default): slots are of h-points
 PAGE_S = 1.0 / os.sysconf("SC_CLK_TCK")
+CONNECT_TIMEOUT_S = 30.0
 
 
 def squads(n: int) -> list[list[str]]:
@@ -161,8 +162,11 @@ def run_once(n: int, duration_s: float, planner: bool = True) -> dict[str, objec
         scn = Path(tmp) / f"scale{n}.toml"
         scn.write_text(fleet_scenario(n, duration_s, planner=planner))
         out = Path(tmp) / "run"
+        # N processes importing at once on 2 cores: give clients longer than the bus's 2 s to connect.
+        zconf = Path(tmp) / "zenoh.json5"
+        zconf.write_text(json.dumps({"connect": {"timeout_ms": round(CONNECT_TIMEOUT_S * 1000)}}))
         cmd = [sys.executable, "-m", "fleet", "up", str(scn), "--clock", "realtime", "--out", str(out),
-               "--no-plot", "--force", "--duration", str(duration_s)]
+               "--no-plot", "--force", "--duration", str(duration_s), "--zenoh-config", str(zconf)]
         procs = _run_sampled(cmd)
         s = json.loads((out / "summary.json").read_text())
         rt = s.get("realtime", {})
