@@ -8,7 +8,8 @@ from __future__ import annotations
 
 import json
 import math
-from typing import NamedTuple
+from collections.abc import Sequence
+from typing import NamedTuple, Protocol
 
 from fleetmath import trig
 from fleetmath.formations import current_offsets
@@ -31,14 +32,34 @@ class TickGroup(NamedTuple):
     final: bool
 
 
-class WorldRun:
-    """One run of a scenario, tick by tick."""
+class SensorSource(Protocol):
+    """Where a run's sonar readings come from (simulated sensing, ARCOS SIPs, the robots' bridges)."""
 
-    def __init__(self, scn: Scenario, seed: int, ns: str) -> None:
+    def ranges(self, state: WorldState) -> Sequence[Sequence[float] | None]:
+        """One 16-range row per robot of ``state`` (scenario order); None: the world publishes
+        neither that robot's pose nor its sonar this tick (its bridge does)."""
+        ...
+
+
+class SimSensing:
+    """Simulated sonar: the map and the other robots ray-cast at the state's poses (``world.sim.sense``)."""
+
+    def __init__(self, scn: Scenario, obstacles: ObstacleSet, seed: int) -> None:
+        self.scn, self.obstacles, self.seed = scn, obstacles, seed
+
+    def ranges(self, state: WorldState) -> Sequence[Sequence[float] | None]:
+        return sense(state, self.scn, self.obstacles, self.seed)
+
+
+class WorldRun:
+    """One run of a scenario, tick by tick; readings from ``sensors`` (default: simulated sensing)."""
+
+    def __init__(self, scn: Scenario, seed: int, ns: str, sensors: SensorSource | None = None) -> None:
         self.scn = scn
         self.seed = seed
         self.ns = ns
         self.obstacles = ObstacleSet.from_map(scn.obstacles.circles, scn.obstacles.boxes, scn.obstacles.segments)
+        self.sensors: SensorSource = sensors if sensors is not None else SimSensing(scn, self.obstacles, seed)
         self.state: WorldState = initial_state(scn)
         self.formation: Formation = initial_formation(scn)
         self.metrics = metrics.RunMetrics()
@@ -223,8 +244,10 @@ class WorldRun:
         if self._formation_dirty:
             out.append((keys.formation_key(self.ns), self.formation))
             self._formation_dirty = False
-        ranges = sense(self.state, self.scn, self.obstacles, self.seed)
+        ranges = self.sensors.ranges(self.state)
         for r, rng in zip(self.state.robots, ranges, strict=True):
+            if rng is None:  # published by the robot's own bridge
+                continue
             out.append((keys.pose_key(self.ns, r.id), Pose(
                 tick=tick, t_ns=t_ns, robot_id=r.id, x_m=r.x_m, y_m=r.y_m, theta_rad=r.theta_rad,
                 v_mps=r.v_mps, w_radps=r.w_radps, stalled=r.stalled,

@@ -15,12 +15,13 @@ in the world process, a fake in tests); WorldShell drives this on the realtime c
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import Protocol
 
 import msgspec
 
 from schemas.config import Scenario
-from schemas.messages import SonarScan, Stamped
+from schemas.messages import Stamped
 from world.arcos.track import LinkReport, Track, fold, hull_clearance, initial_track
 from world.run import WorldRun
 from world.sim import RobotState, WorldState
@@ -36,17 +37,33 @@ class LinkSource(Protocol):
     def close(self) -> None: ...  # E-STOP and CLOSE every link
 
 
+class TrackSonar:
+    """The run's sensor source on ARCOS robots: each robot's own sonar, as its track holds it
+    (no ray casting). ``tracks`` is the run's dict, read at every tick."""
+
+    def __init__(self, tracks: dict[str, Track]) -> None:
+        self.tracks = tracks
+
+    def ranges(self, state: WorldState) -> Sequence[Sequence[float] | None]:
+        return [self.tracks[r.id].sonar_m for r in state.robots]
+
+
 class ArcosRun(WorldRun):
     """One run of a scenario on ARCOS robots (real P3-DX, MobileSim or ``fleet pioneer-sim``)."""
 
     backend = "arcos"
 
     def __init__(self, scn: Scenario, seed: int, ns: str, source: LinkSource) -> None:
-        super().__init__(scn, seed, ns)
+        tracks: dict[str, Track] = {}
+        super().__init__(scn, seed, ns, sensors=self.sensing(tracks))
         self.source = source
-        self.tracks: dict[str, Track] = {
-            r.id: initial_track(r.x_m, r.y_m, r.theta_rad, scn.sonar.max_range_m) for r in self.state.robots
-        }
+        self.tracks = tracks  # filled in place: the sensor source reads the same dict
+        tracks.update({r.id: initial_track(r.x_m, r.y_m, r.theta_rad, scn.sonar.max_range_m)
+                       for r in self.state.robots})
+
+    def sensing(self, tracks: dict[str, Track]) -> TrackSonar:
+        """The sensor source over the run's tracks."""
+        return TrackSonar(tracks)
 
     def _fold(self, reports: dict[str, LinkReport]) -> list[tuple[str, Stamped]]:
         """Fold the links' reports into the tracks and the world state; returns the link events."""
@@ -75,14 +92,10 @@ class ArcosRun(WorldRun):
                           in_contact=tuple(t.stalled for t in tracks))
 
     def outputs(self) -> list[tuple[str, Stamped]]:
-        """This tick's messages: link events, then WorldRun's messages with the robots' own sonar."""
+        """This tick's messages: link events, then WorldRun's messages (poses from the tracks,
+        sonar from the robots themselves through ``TrackSonar``)."""
         events = self._fold(self.source.take())
-        out = super().outputs()  # poses from self.state; its map-based sonar is replaced below
-        return events + [(key, self._sonar(msg) if isinstance(msg, SonarScan) else msg) for key, msg in out]
-
-    def _sonar(self, msg: SonarScan) -> SonarScan:
-        return msgspec.structs.replace(msg, ranges_m=self.tracks[msg.robot_id].sonar_m,
-                                       max_range_m=self.scn.sonar.max_range_m)
+        return events + super().outputs()
 
     def advance(self, commands: dict[str, tuple[float, float]]) -> None:
         """Send each robot its command (a missing or non-finite one holds it stopped); next tick."""
