@@ -85,8 +85,9 @@ def _seed(text: str) -> int:
 
 
 def _backend_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--backend", choices=("sim", "arcos"), default="sim",
-                   help="sim: simulated Pioneers; arcos: P3-DX robots or MobileSim over ARCOS (default: %(default)s)")
+    p.add_argument("--backend", choices=("sim", "arcos", "bridges"), default="sim",
+                   help="sim: simulated Pioneers; arcos: P3-DX robots or MobileSim over ARCOS; bridges: one "
+                        "`fleet bridge` per robot, each on its robot's host (default: %(default)s)")
     p.add_argument("--robot", action="append", default=[], metavar="ID=URL",
                    help="arcos: where robot ID is, once per robot: tcp://HOST:PORT or serial:///dev/DEVICE[?baud=N]")
     p.add_argument("--link-timeout", type=_positive, default=20.0, metavar="S",
@@ -111,10 +112,11 @@ def _robot_specs(a: argparse.Namespace, scn: object) -> tuple[str, ...]:
 
 
 def _clock(a: argparse.Namespace, scn: object) -> str:
-    """The clock to run: the arcos backend is realtime by nature."""
-    if a.backend == "arcos":
+    """The clock to run: the arcos and bridges backends are realtime by nature."""
+    if a.backend in ("arcos", "bridges"):
         if a.clock == "lockstep":
-            raise FleetError("the arcos backend runs on the realtime clock (robots do not wait): drop --clock lockstep")
+            raise FleetError(f"the {a.backend} backend runs on the realtime clock (robots do not wait): "
+                             "drop --clock lockstep")
         return "realtime"
     return a.clock or scn.clock  # type: ignore[attr-defined]
 
@@ -366,9 +368,11 @@ def build_parser() -> argparse.ArgumentParser:
     from evaluate.cli import add_parser as add_eval_parser
     from fleet.secure_cli import add_secure_parser
     from replay.cli import add_replay_parser
+    from fleet.bridge import add_bridge_parser
     from world.arcos.cli import add_pioneer_sim_parser
 
     add_pioneer_sim_parser(sub, EPILOG)
+    add_bridge_parser(sub, EPILOG, _bus_args, _positive)
     add_secure_parser(sub, EPILOG)
     add_replay_parser(sub)
     add_eval_parser(sub)

@@ -32,7 +32,8 @@ class WorldOptions:
     startup_timeout_s: float = 60.0
     wait_for: tuple[str, ...] = ()  # extra liveliness roles to wait for, e.g. ("recorder",)
     run_info: bytes = b"{}"  # served on the run key: scenario text, seed, clock, versions
-    backend: str = "sim"  # "sim": simulated Pioneers; "arcos": robots over ARCOS links (realtime only)
+    backend: str = "sim"  # "sim": simulated Pioneers; "arcos": robots over ARCOS links; "bridges": a
+    # `fleet bridge` per robot (arcos and bridges: realtime only)
     robots: tuple[str, ...] = ()  # arcos: one "ID=URL" per robot (tcp://HOST:PORT, serial:///dev/X?baud=N)
     link_timeout_s: float = 20.0  # arcos: how long to wait for every robot's first session
     ready_file: str = ""  # written once the session listens, so a launcher starts agents only then
@@ -75,6 +76,8 @@ class WorldShell:
             if isinstance(msg, FormationRequest):
                 self.run.request_formation(msg.name)
         came, went = self.presence.poll()
+        if (on_presence := getattr(self.run, "on_presence", None)) is not None:  # bridges: their tokens
+            self.publish(on_presence(came, went))
         lost, back = self.agents.update(came, went)
         for rid in lost:
             self.watchdog.forget(rid)  # held stopped from this tick on, as the event says
@@ -98,6 +101,7 @@ class WorldShell:
         """
         want = {keys.alive_key(self.ns, "agent", r) for r in self.run.robot_ids}
         want |= {keys.alive_key(self.ns, role, role) for role in self.opts.wait_for}
+        want |= {keys.alive_key(self.ns, role, name) for role, name in getattr(self.run, "wait_alive", ())}
         log.info("waiting for %s", ", ".join(sorted(k.rsplit("/", 1)[-1] for k in want)))
         deadline = time.monotonic() + self.opts.startup_timeout_s
         while not self.stop:
@@ -201,7 +205,15 @@ def make_run(scn: Scenario, opts: WorldOptions, ns: str, stop: StopFlag | None =
         from world.arcos.links import start_arcos_run  # threads and sockets only when asked for
 
         return start_arcos_run(scn, opts.seed, ns, opts.robots, opts.link_timeout_s, stop=stop)
-    raise FleetError(f"unknown world backend {opts.backend!r}; expected sim or arcos")
+    if opts.backend == "bridges":  # one `fleet bridge` per robot, each on its robot's host
+        if opts.clock != "realtime":
+            raise FleetError("the bridges backend runs on the realtime clock (robots do not wait): drop --clock lockstep")
+        from fleet.bridge import BusReadings
+        from world.arcos.remote import BridgesRun
+
+        ids = tuple(r.id for r in scn.robots)
+        return BridgesRun(scn, opts.seed, ns, BusReadings(ns, ids))
+    raise FleetError(f"unknown world backend {opts.backend!r}; expected sim, arcos or bridges")
 
 
 def run_world(scn: Scenario, bus: BusOptions, opts: WorldOptions, stop: StopFlag) -> dict[str, object]:
@@ -221,6 +233,8 @@ def _run_world(run: WorldRun, bus: BusOptions, opts: WorldOptions, stop: StopFla
         where = ", ".join(bus.listen) if bus.listen else "connected to " + ", ".join(bus.connect)
         log.info("world %s (%s, %s clock) on %s, namespace %s", run.scn.name, opts.backend, opts.clock, where, bus.ns)
         shell = WorldShell(session, run, opts, stop)
+        if (attach := getattr(run, "attach", None)) is not None:  # bridges: subscribe to their readings
+            attach(session)
         if opts.ready_file:
             Path(opts.ready_file).write_text(json.dumps({"endpoint": where, "ns": bus.ns}) + "\n")
         try:
