@@ -33,7 +33,7 @@ from world.arcos.remote import BridgeCore, Reading
 log = logging.getLogger("fleet.bridge")
 HOLD_S = 0.5  # no command, or no tick, for this long: the robot is held stopped
 WORLD_CHECK_S = 0.25
-JOIN_LOOK_S = 0.3  # a run under way shows a tick within this: then the bridge anchors before it serves
+JOIN_LOOK_S = 0.5  # a run under way shows a tick within this: then the bridge anchors before it serves
 
 
 class BusReadings:
@@ -106,15 +106,14 @@ class BridgeShell:
         self.world = BusPresence(session, keys.alive_key(ns, "world", "*"))
         self.pubs = Publishers(session)
         self.token = None
-        self.opened_at = time.monotonic()
+        self.joining = False  # a run was under way when the bridge started
         self.tick, self.tick_at, self.held = -1, time.monotonic(), True
         self.counters = {"ticks": 0, "published": 0, "commands": 0, "dropped": 0, "tick_holds": 0, "links_lost": 0}
 
     def live(self, up: bool) -> None:
         """Hold the token while the link is up. Joining a run under way (ticks flow), only once the
         world's held pose of the robot anchored the track; before any run, after a short look."""
-        waited = self.tick < 0 and time.monotonic() - self.opened_at > JOIN_LOOK_S
-        if up and self.token is None and (waited or self.core.adopted):
+        if up and self.token is None and (not self.joining or self.core.adopted):
             self.token = self.session.liveliness().declare_token(self.token_key)
             log.info("bridge %s: link up, serving (token %s)", self.rid, self.token_key)
         elif not up and self.token is not None:
@@ -148,11 +147,12 @@ class BridgeShell:
 
     def step(self, timeout_s: float) -> None:
         item = self.inbox.recv(timeout_s)
-        self.core.fold(self.link.take())
-        self.live(self.core.track.up)
+        if self.link is not None:
+            self.core.fold(self.link.take())
+            self.live(self.core.track.up)
         if item is not None:
             self.handle(item[1])
-        if not self.held and time.monotonic() - self.tick_at > self.hold_s:
+        if self.link is not None and not self.held and time.monotonic() - self.tick_at > self.hold_s:
             self.link.hold()  # no tick: the world is gone or cut off
             self.held = True
             self.counters["tick_holds"] += 1
@@ -173,9 +173,12 @@ def run_bridge(scn: Scenario, spec: str, bus: BusOptions, stop: StopFlag, hold_s
                link_timeout_s: float = 20.0) -> dict[str, object]:
     """Serve one robot until the world it served leaves, or a stop signal; returns counters.
 
+    The bridge first looks whether a run is under way (ticks flow): then it is a bridge coming
+    back, and a MobileSim robot is not placed at its start pose again.
+
     Raises:
-        FleetError: a bad spec, or the robot not reached within ``link_timeout_s`` (a missing
-            serial device is named).
+        FleetError: a bad spec, a missing serial device, or the robot not reached within
+            ``link_timeout_s``.
     """
     from world.arcos.links import RobotLink
 
@@ -183,33 +186,46 @@ def run_bridge(scn: Scenario, spec: str, bus: BusOptions, stop: StopFlag, hold_s
     if addr.scheme == "serial" and not Path(addr.path).exists():
         raise FleetError(f"bridge {rid}: no serial device {addr.path} (--robot {spec})")
     start = next((r.x_m, r.y_m, math.radians(r.theta_deg)) for r in scn.robots if r.id == rid)
-    link = RobotLink(rid, addr, start_pose=start, hold_after_s=hold_s)
-    link.start()
-    try:
-        deadline = time.monotonic() + link_timeout_s
-        while not link.up_once.wait(0.05):
-            if stop or time.monotonic() > deadline:
-                why = "interrupted" if stop else f"after {link_timeout_s:g} s"
-                raise FleetError(f"bridge {rid}: cannot reach robot at {addr.url} ({why}): "
-                                 f"{link.last_error or 'no answer'}")
-        with open_session(bus) as session:
-            shell = BridgeShell(session, scn, rid, link, bus, hold_s)
-            log.info("bridge %s: %s on %s, namespace %s", rid, addr.url,
-                     ", ".join(bus.connect or bus.listen), bus.ns)
-            try:
-                next_check = 0.0
-                while not stop:
-                    shell.step(0.02)
-                    if time.monotonic() >= next_check:
-                        next_check = time.monotonic() + WORLD_CHECK_S
-                        if shell.world_gone():
-                            log.info("bridge %s: the world is gone, stopping after %d ticks", rid, shell.tick + 1)
-                            break
-            finally:
-                shell.close()
-        return {"robot": rid, **shell.counters, "link": link.stats()}
-    finally:
-        link.stop()  # E-STOP then CLOSE
+    with open_session(bus) as session:
+        shell = BridgeShell(session, scn, rid, None, bus, hold_s)
+        log.info("bridge %s: %s on %s, namespace %s", rid, addr.url, ", ".join(bus.connect or bus.listen), bus.ns)
+        link = None
+        try:
+            look_until = time.monotonic() + JOIN_LOOK_S
+            while time.monotonic() < look_until and not stop:
+                shell.step(0.02)
+            shell.joining = shell.tick >= 0
+            link = RobotLink(rid, addr, start_pose=None if shell.joining else start, hold_after_s=hold_s)
+            shell.link = link
+            link.start()
+            _wait_link(shell, link, link_timeout_s, stop)
+            _serve(shell, stop)
+        finally:
+            shell.close()
+            if link is not None:
+                link.stop()  # E-STOP then CLOSE
+    return {"robot": rid, **shell.counters, "link": link.stats() if link is not None else {}}
+
+
+def _wait_link(shell: BridgeShell, link, timeout_s: float, stop: StopFlag) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not link.up_once.is_set():
+        if stop or time.monotonic() > deadline:
+            why = "interrupted" if stop else f"after {timeout_s:g} s"
+            raise FleetError(f"bridge {shell.rid}: cannot reach robot at {link.address.url} ({why}): "
+                             f"{link.last_error or 'no answer'}")
+        shell.step(0.05)
+
+
+def _serve(shell: BridgeShell, stop: StopFlag) -> None:
+    next_check = 0.0
+    while not stop:
+        shell.step(0.02)
+        if time.monotonic() >= next_check:
+            next_check = time.monotonic() + WORLD_CHECK_S
+            if shell.world_gone():
+                log.info("bridge %s: the world is gone, stopping after %d ticks", shell.rid, shell.tick + 1)
+                return
 
 
 def add_bridge_parser(sub: argparse._SubParsersAction, epilog: str, bus_args, positive) -> None:

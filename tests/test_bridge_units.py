@@ -1,0 +1,151 @@
+"""One bridge per robot, the pure parts: the sensor-source seam, BridgesRun's bridge presence, BridgeCore."""
+
+from __future__ import annotations
+
+import pytest
+
+import world.run
+from schemas.config import load_scenario
+from schemas.events import is_fault
+from schemas.messages import Event, Pose, SonarScan, Tick
+from tests.conftest import SCENARIOS
+from world.arcos.bridge import ArcosRun
+from world.arcos.remote import BridgeCore, BridgesRun
+from world.arcos.sip import DIST_CONV_MM, Sip
+from world.arcos.track import LinkReport, Sample
+from world.run import WorldRun
+
+NS = "fleet/t"
+SCN = load_scenario(SCENARIOS / "two_robot_line.toml")
+ALIVE = {rid: f"{NS}/alive/bridge/{rid}" for rid in ("r0", "r1")}
+
+
+class NoLinks:
+    def take(self) -> dict:
+        return {}
+
+    def command(self, *_: object) -> None: ...
+    def hold(self, *_: object) -> None: ...
+
+    def stats(self) -> dict:
+        return {}
+
+    def close(self) -> None: ...
+
+
+class Readings:
+    """A fake ReadingSource: the test hands it each tick's bridge readings."""
+
+    def __init__(self) -> None:
+        self.next: dict = {}
+        self.asked: list[int] = []
+
+    def take(self, tick: int) -> dict:
+        self.asked.append(tick)
+        out, self.next = self.next, {}
+        return out
+
+    def stats(self) -> dict:
+        return {"r0": {"readings": 1}}
+
+    def close(self) -> None: ...
+
+
+def _reading(rid: str, tick: int, x: float, v: float = 0.3) -> tuple[Pose, SonarScan]:
+    return (Pose(tick=tick, t_ns=tick * 100_000_000, robot_id=rid, x_m=x, y_m=0.0, theta_rad=0.0, v_mps=v,
+                 w_radps=0.0),
+            SonarScan(tick=tick, t_ns=tick * 100_000_000, robot_id=rid, ranges_m=(1.5,) * 16, max_range_m=5.0))
+
+
+def test_the_sim_run_ray_casts_through_its_sensor_source_and_the_arcos_run_never_does(monkeypatch) -> None:
+    calls = []
+    real = world.run.sense
+    monkeypatch.setattr(world.run, "sense", lambda *a: calls.append(a[0].tick) or real(*a))
+    WorldRun(SCN, 0, NS).outputs()
+    assert calls == [0]  # the default source: simulated sensing, once per tick
+    calls.clear()
+    run = ArcosRun(SCN, 0, NS, NoLinks())
+    msgs = run.outputs() + (run.advance({}) or []) + run.outputs()
+    assert calls == []  # issue 10 item 6: no wasted map ray casting
+    scans = [m for _, m in msgs if isinstance(m, SonarScan)]
+    assert len(scans) == 4 and all(s.ranges_m == (SCN.sonar.max_range_m,) * 16 for s in scans)  # never-seen: max
+
+
+def _bridges_run() -> tuple[BridgesRun, Readings]:
+    src = Readings()
+    run = BridgesRun(SCN, 0, NS, src)
+    assert run.wait_alive == (("bridge", "r0"), ("bridge", "r1"))
+    assert run.on_presence(set(ALIVE.values()), set()) == []  # first appearance: no event
+    return run, src
+
+
+def test_the_world_publishes_no_pose_or_sonar_of_a_robot_whose_bridge_is_up(monkeypatch) -> None:
+    monkeypatch.setattr(world.run, "sense", lambda *a: pytest.fail("ray cast in bridge mode"))
+    run, src = _bridges_run()
+    src.next = {"r0": _reading("r0", 0, 0.25), "r1": _reading("r1", 0, -1.0)}
+    msgs = run.outputs()
+    assert [type(m).__name__ for _, m in msgs] == ["WorldMap", "Formation", "Tick"]
+    assert run.state.robots[0].x_m == 0.25 and run.state.robots[1].x_m == -1.0  # metrics from the bridges
+    assert src.asked == [0]
+
+
+def test_a_lost_bridge_is_a_fault_its_robot_held_and_out_of_the_formation_until_it_is_back() -> None:
+    run, src = _bridges_run()
+    src.next = {"r0": _reading("r0", 0, 0.5), "r1": _reading("r1", 0, -0.7)}
+    run.outputs()
+    run.advance({})
+    [(_, ev)] = run.on_presence(set(), {ALIVE["r1"]})
+    assert isinstance(ev, Event) and ev.kind == "link-lost" and ev.robot_id == "r1" and is_fault(ev.kind)
+    src.next = {"r0": _reading("r0", 1, 0.6), "r1": _reading("r1", 1, 9.0)}  # a straggler: ignored
+    msgs = run.outputs()
+    poses = [m for _, m in msgs if isinstance(m, Pose)]
+    assert [(p.robot_id, p.x_m, p.v_mps) for p in poses] == [("r1", -0.7, 0.0)]  # held where it was, stopped
+    assert [m.robot_id for _, m in msgs if isinstance(m, SonarScan)] == ["r1"]
+    assert "r1" in run.lost and run.faults == 1
+    assert isinstance(msgs[-1][1], Tick)
+    run.advance({})
+    [(_, back)] = run.on_presence({ALIVE["r1"]}, set())
+    assert back.kind == "link-up" and not is_fault(back.kind)
+    src.next = {"r0": _reading("r0", 2, 0.7), "r1": _reading("r1", 2, -0.69)}
+    msgs = run.outputs()
+    assert not [m for _, m in msgs if isinstance(m, Pose)] and "r1" not in run.lost
+    s = run.summary()
+    assert s["backend"] == "bridges" and s["links"]["r1"]["bridge_losses"] == 1 and s["faults"] == 1
+
+
+def test_an_agent_back_while_its_bridge_is_down_stays_out() -> None:
+    run, _ = _bridges_run()
+    run.outputs()
+    run.on_presence(set(), {ALIVE["r1"]})
+    run.agent_lost("r1")
+    run.agent_back("r1")
+    run.outputs()
+    assert "r1" in run.lost
+    run.on_presence({ALIVE["r1"]}, set())
+    run.outputs()
+    assert "r1" not in run.lost
+
+
+def _sample(session: int, x_mm: float) -> Sample:
+    sip = Sip(x_raw=round(x_mm / DIST_CONV_MM) & 0x7FFF, y_raw=0, th_raw=0, left_mm_s=100, right_mm_s=100,
+              sonar=((3, 800),))
+    return Sample(session, (x_mm / 1000.0, 0.0, 0.0), sip)
+
+
+def test_bridge_core_readings_and_a_restart_anchored_at_the_worlds_held_pose() -> None:
+    core = BridgeCore(SCN, "r1")
+    start = next(r for r in SCN.robots if r.id == "r1")
+    pose, scan = core.readings(0, 0)
+    assert (pose.robot_id, pose.x_m, pose.y_m) == ("r1", start.x_m, start.y_m)
+    core.fold(LinkReport(up=True, samples=(_sample(1, 0.0), _sample(1, 200.0))))
+    pose, scan = core.readings(7, 700_000_000)
+    assert pose.tick == 7 and pose.x_m == pytest.approx(start.x_m + 0.2) and pose.v_mps == pytest.approx(0.1)
+    assert scan.ranges_m[3] == pytest.approx(0.8) and scan.ranges_m[0] == SCN.sonar.max_range_m
+    held = Pose(tick=50, t_ns=0, robot_id="r1", x_m=3.0, y_m=1.0, theta_rad=0.0, v_mps=0.0, w_radps=0.0)
+    fresh = BridgeCore(SCN, "r1")  # a restarted bridge: odometry from power-up, anywhere
+    fresh.adopt(held)
+    fresh.fold(LinkReport(up=True, samples=(_sample(1, 5000.0), _sample(1, 5100.0))))
+    pose, _ = fresh.readings(51, 0)
+    assert fresh.adopted and pose.x_m == pytest.approx(3.1) and pose.y_m == pytest.approx(1.0)
+    with pytest.raises(ValueError, match="no robot 'r9'"):
+        BridgeCore(SCN, "r9")
