@@ -16,6 +16,7 @@ world/arcos/remote.py's BridgesRun.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import math
 import time
@@ -42,7 +43,7 @@ class BusReadings:
     def __init__(self, ns: str, robot_ids: tuple[str, ...]) -> None:
         self.ns, self.robot_ids = ns, robot_ids
         self.inbox: Inbox | None = None
-        self.counts = {rid: 0 for rid in robot_ids}
+        self.counts = dict.fromkeys(robot_ids, 0)
         self.foreign = 0  # readings whose body names another robot than their key, or a tick ahead
 
     def attach(self, session: object) -> None:
@@ -70,10 +71,8 @@ class BusReadings:
 
     def close(self) -> None:
         if self.inbox is not None:
-            try:
+            with contextlib.suppress(Exception):  # the session may be closed already
                 self.inbox.close()
-            except Exception:  # noqa: BLE001 - the session may be closed already
-                pass
             self.inbox = None
 
 
@@ -228,8 +227,8 @@ def _serve(shell: BridgeShell, stop: StopFlag) -> None:
                 return
 
 
-def add_bridge_parser(sub: argparse._SubParsersAction, epilog: str, bus_args, positive) -> None:
-    """Add ``fleet bridge SCENARIO --robot ID=URL``."""
+def add_bridge_parser(sub: argparse._SubParsersAction, epilog: str, bus_args, positive, func) -> None:
+    """Add ``fleet bridge SCENARIO --robot ID=URL`` (``func``: fleet.cli's cmd_bridge)."""
     br = sub.add_parser("bridge", epilog=epilog,
                         help="serve one robot's ARCOS link on its own host (the world runs with --backend bridges)")
     br.add_argument("scenario", help="scenario TOML file (the robot's start pose and sonar limits)")
@@ -240,16 +239,4 @@ def add_bridge_parser(sub: argparse._SubParsersAction, epilog: str, bus_args, po
     br.add_argument("--link-timeout", type=positive, default=20.0, metavar="S",
                     help="wait this long for the robot's first ARCOS session (default: %(default)s)")
     bus_args(br, "client", listen=False)
-    br.set_defaults(func=cmd_bridge)
-
-
-def cmd_bridge(a: argparse.Namespace) -> int:
-    import json
-
-    from fleet.cli import _bus
-    from schemas.config import load_scenario
-
-    scn = load_scenario(a.scenario)
-    out = run_bridge(scn, a.robot, _bus(a), StopFlag(), a.hold, a.link_timeout)
-    print(json.dumps(out), flush=True)
-    return 0
+    br.set_defaults(func=func)

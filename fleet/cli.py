@@ -208,6 +208,15 @@ def cmd_world(a: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bridge(a: argparse.Namespace) -> int:
+    from fleet.bridge import run_bridge
+    from schemas.config import load_scenario
+
+    scn = load_scenario(a.scenario)
+    print(json.dumps(run_bridge(scn, a.robot, _bus(a), StopFlag(), a.hold, a.link_timeout)), flush=True)
+    return 0
+
+
 def cmd_agent(a: argparse.Namespace) -> int:
     from agents.node import run_agent
 
@@ -366,13 +375,13 @@ def build_parser() -> argparse.ArgumentParser:
     rt.set_defaults(func=cmd_router)
 
     from evaluate.cli import add_parser as add_eval_parser
+    from fleet.bridge import add_bridge_parser
     from fleet.secure_cli import add_secure_parser
     from replay.cli import add_replay_parser
-    from fleet.bridge import add_bridge_parser
     from world.arcos.cli import add_pioneer_sim_parser
 
     add_pioneer_sim_parser(sub, EPILOG)
-    add_bridge_parser(sub, EPILOG, _bus_args, _positive)
+    add_bridge_parser(sub, EPILOG, _bus_args, _positive, cmd_bridge)
     add_secure_parser(sub, EPILOG)
     add_replay_parser(sub)
     add_eval_parser(sub)

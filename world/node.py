@@ -207,7 +207,8 @@ def make_run(scn: Scenario, opts: WorldOptions, ns: str, stop: StopFlag | None =
         return start_arcos_run(scn, opts.seed, ns, opts.robots, opts.link_timeout_s, stop=stop)
     if opts.backend == "bridges":  # one `fleet bridge` per robot, each on its robot's host
         if opts.clock != "realtime":
-            raise FleetError("the bridges backend runs on the realtime clock (robots do not wait): drop --clock lockstep")
+            raise FleetError("the bridges backend runs on the realtime clock (robots do not wait): "
+                             "drop --clock lockstep")
         from fleet.bridge import BusReadings
         from world.arcos.remote import BridgesRun
 

@@ -99,7 +99,7 @@ class BridgesRun(ArcosRun):
         self.readings: ReadingSource = source
         self.seen: set[str] = set()  # bridges that were alive once
         self.agents_down: set[str] = set()
-        self.losses = {rid: 0 for rid in self.robot_ids}
+        self.losses = dict.fromkeys(self.robot_ids, 0)
 
     def sensing(self, tracks: dict[str, Track]) -> TrackSonar:
         return BridgeSonar(tracks, self.down)
