@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 from fleet.bus import free_port
@@ -22,9 +23,16 @@ from tests.test_bridge import LINE, NS, _pioneer_sim, procs  # noqa: F401 - proc
 PROBE = ROOT / "tests" / "zprobe.py"
 
 
-def _start(procs: dict, logs: Path, name: str, *args: str) -> None:
+def wait_for_text(path: Path, text: str, timeout_s: float) -> None:
+    deadline = time.monotonic() + timeout_s
+    while text not in path.read_text():
+        assert time.monotonic() < deadline, path.read_text()[-2000:]
+        time.sleep(0.1)
+
+
+def _start(started: dict, logs: Path, name: str, *args: str) -> None:
     with (logs / f"{name}.log").open("w") as f:
-        procs[name] = subprocess.Popen([sys.executable, "-m", "fleet", *args], cwd=ROOT, stdout=f,
+        started[name] = subprocess.Popen([sys.executable, "-m", "fleet", *args], cwd=ROOT, stdout=f,
                                        stderr=subprocess.STDOUT, text=True)
 
 
@@ -39,11 +47,6 @@ def test_a_bridge_cannot_publish_another_robots_readings(tmp_path: Path, procs: 
     _start(procs, tmp_path, "world", "world", LINE, "--backend", "bridges", "--listen", ep, "--zenoh-config",
            cfg["router"], "--wait-for", "recorder", "--summary", str(tmp_path / "world.json"))
     wait_listening(f"tcp/127.0.0.1:{port}")
-    intruder = subprocess.Popen([sys.executable, str(PROBE), ep, "--config", cfg["bridge-r0"], "--forge", "r1",
-                                 "--seconds", "120"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                text=True)
-    procs["intruder"] = intruder  # type: ignore[assignment]
-    assert json.loads(intruder.stdout.readline())["connected"]  # type: ignore[union-attr]
     _start(procs, tmp_path, "recorder", "record", "--out", str(tmp_path / "run.mcap"), "--connect", ep,
            "--zenoh-config", cfg["recorder"])
     for rid, url in urls.items():
@@ -51,8 +54,15 @@ def test_a_bridge_cannot_publish_another_robots_readings(tmp_path: Path, procs: 
                "--zenoh-config", cfg[f"bridge-{rid}"])
         _start(procs, tmp_path, f"agent-{rid}", "agent", "--id", rid, "--connect", ep, "--zenoh-config",
                cfg[f"agent-{rid}"])
+    wait_for_text(tmp_path / "world.log", "up: running", 120)  # ticks flow: the intruder tries for 15 s
+    # (bridge-r0 may not watch the events, so it would not see the end: it stops after 15 s)
+    intruder = subprocess.Popen([sys.executable, str(PROBE), ep, "--config", cfg["bridge-r0"], "--forge", "r1",
+                                 "--seconds", "15"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                text=True)
+    procs["intruder"] = intruder  # type: ignore[assignment]
+    assert json.loads(intruder.stdout.readline())["connected"]  # type: ignore[union-attr]
     assert procs["world"].wait(timeout=150) == 0, (tmp_path / "world.log").read_text()[-3000:]
-    out, err = intruder.communicate(timeout=60)
+    out, _ = intruder.communicate(timeout=60)
     seen = json.loads(out.strip().splitlines()[-1])
     for name, p in procs.items():
         if name not in ("pioneer-sim", "intruder"):
@@ -60,7 +70,7 @@ def test_a_bridge_cannot_publish_another_robots_readings(tmp_path: Path, procs: 
     s = json.loads((tmp_path / "world.json").read_text())
     print("\nbridges secured:", json.dumps({"intruder": seen, "world_bad_messages": s["bad_messages"],
                                             "links": s["links"]}))
-    assert seen["ticks_seen"] > 100 and seen["forged"] == 4 * seen["ticks_seen"]  # it was in, and it tried
+    assert seen["ticks_seen"] > 50 and seen["forged"] == 4 * seen["ticks_seen"]  # it was in, and it tried
     assert s["success"] and s["collisions"] == 0 and s["faults"] == 0, s
     assert all(link["dropped"] == 0 and link["readings"] >= s["ticks"] - 1 for link in s["links"].values()), s
     for rid in urls:  # each bridge did its whole job under its role
