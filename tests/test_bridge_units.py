@@ -149,3 +149,35 @@ def test_bridge_core_readings_and_a_restart_anchored_at_the_worlds_held_pose() -
     assert fresh.adopted and pose.x_m == pytest.approx(3.1) and pose.y_m == pytest.approx(1.0)
     with pytest.raises(ValueError, match="no robot 'r9'"):
         BridgeCore(SCN, "r9")
+
+
+def test_a_silent_bridge_is_filled_in_then_held_and_heard_again() -> None:
+    """A bridge whose host is cut off keeps its token (the Zenoh lease) but sends nothing: the world
+    fills in its robot's last pose for the others' ticks, holds it after 5 silent ticks (a fault), and
+    lets it rejoin when its readings come back. The world's own poses heard back are not readings."""
+    run, src = _bridges_run()
+    src.next = {"r0": _reading("r0", 0, 0.5), "r1": _reading("r1", 0, -0.7)}
+    run.outputs()
+    echoes: list = []
+    for tick in range(1, 8):
+        run.advance({})
+        src.next = {"r0": _reading("r0", tick - 1, 0.5 + tick / 10)}
+        src.next |= {"r1": (echoes[-1], None)} if echoes else {}  # the world hears its own fill
+        msgs = run.outputs()
+        fills = [m for _, m in msgs if isinstance(m, Pose) and m.tick == tick - 1]
+        if 2 <= tick <= 6:
+            assert [(p.robot_id, p.x_m) for p in fills] == [("r1", -0.7)]  # r1's last known pose, for r0's agent
+            echoes = fills
+        else:
+            assert fills == []  # tick 1: r1's reading of tick 0 came; tick 7: held, published at its own tick
+        lost = [m for _, m in msgs if isinstance(m, Event) and m.kind == "link-lost"]
+        assert bool(lost) == (tick == 6), tick  # 5 ticks (0.5 s) without a reading of its own
+    assert "r1" in run.lost and run.faults == 1
+    held = [m for _, m in msgs if isinstance(m, Pose) and m.tick == 7]
+    assert [(p.robot_id, p.v_mps) for p in held] == [("r1", 0.0)]  # the world publishes it now, stopped
+    run.advance({})
+    src.next = {"r0": _reading("r0", 7, 1.3), "r1": _reading("r1", 7, -0.6)}
+    msgs = run.outputs()
+    assert [m.kind for _, m in msgs if isinstance(m, Event)] == ["link-up", "formation"]
+    assert "r1" not in run.lost and run.state.robots[1].x_m == -0.6
+    assert run.summary()["links"]["r1"]["bridge_losses"] == 1

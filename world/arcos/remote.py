@@ -78,31 +78,43 @@ class ReadingSource(Protocol):
 
 class BridgeSonar(TrackSonar):
     """The world's sensor source in bridge mode: nothing for a robot whose bridge publishes its own
-    readings; the last sonar for one whose bridge is down."""
+    readings; the last sonar for one the world holds (its bridge down or silent)."""
 
-    def __init__(self, tracks: dict[str, Track], down: set[str]) -> None:
+    def __init__(self, tracks: dict[str, Track], held: set[str]) -> None:
         super().__init__(tracks)
-        self.down = down
+        self.held = held
 
     def ranges(self, state: WorldState) -> Sequence[Sequence[float] | None]:
-        return [self.tracks[r.id].sonar_m if r.id in self.down else None for r in state.robots]
+        return [self.tracks[r.id].sonar_m if r.id in self.held else None for r in state.robots]
 
 
 class BridgesRun(ArcosRun):
-    """One run whose robots are each served by their own ``fleet bridge`` process."""
+    """One run whose robots are each served by their own ``fleet bridge`` process.
+
+    A robot is held by the world (its pose published by the world, v = w = 0, out of the formation)
+    while its bridge's token is gone (``down``) or its bridge has sent no reading for
+    ``STALE_TICKS`` ticks (``silent``: a host cut off within the Zenoh lease). A reading missing
+    for the previous tick is filled with the last known pose, so the other agents' ticks complete.
+    """
 
     backend = "bridges"
+    STALE_TICKS = 5  # 0.5 s at 10 Hz, as the world's stale-command rule
 
     def __init__(self, scn: Scenario, seed: int, ns: str, source: ReadingSource) -> None:
         self.down: set[str] = {r.id for r in scn.robots}  # bridges not alive now (all, until they come)
+        self.silent: set[str] = set()
+        self.held: set[str] = set(self.down)  # down | silent, the set BridgeSonar reads
         super().__init__(scn, seed, ns, source)  # type: ignore[arg-type]
         self.readings: ReadingSource = source
         self.seen: set[str] = set()  # bridges that were alive once
         self.agents_down: set[str] = set()
         self.losses = dict.fromkeys(self.robot_ids, 0)
+        self.last_tick = dict.fromkeys(self.robot_ids, -1)  # tick of each robot's newest reading
+        self.fills = dict.fromkeys(self.robot_ids, 0)
+        self._own: dict[tuple[str, int], Pose] = {}  # poses the world published itself: their echoes are not readings
 
     def sensing(self, tracks: dict[str, Track]) -> TrackSonar:
-        return BridgeSonar(tracks, self.down)
+        return BridgeSonar(tracks, self.held)
 
     @property
     def wait_alive(self) -> tuple[tuple[str, str], ...]:
@@ -122,13 +134,16 @@ class BridgesRun(ArcosRun):
             key = keys.alive_key(self.ns, "bridge", rid)
             if key in went and rid not in self.down:
                 self.down.add(rid)
-                self.losses[rid] += 1
-                log.warning("bridge %s lost (liveliness token gone): robot held stopped", rid)
-                out.append(self.event("link-lost", rid, "bridge gone (liveliness token): robot held stopped, "
-                                                        "out of the formation until its bridge is back"))
+                if rid not in self.silent:
+                    self.losses[rid] += 1
+                    log.warning("bridge %s lost (liveliness token gone): robot held stopped", rid)
+                    out.append(self.event("link-lost", rid, "bridge gone (liveliness token): robot held stopped, "
+                                                            "out of the formation until its bridge is back"))
+                self.silent.discard(rid)
                 self._membership(rid)
             elif key in came and rid in self.down:
                 self.down.discard(rid)
+                self.last_tick[rid] = max(self.last_tick[rid], self.tick - 1)  # its first reading is on its way
                 if rid in self.seen:
                     log.info("bridge %s is back: it rejoins", rid)
                     out.append(self.event("link-up", rid, "bridge back (liveliness token): rejoins the formation"))
@@ -145,17 +160,31 @@ class BridgesRun(ArcosRun):
         self._membership(robot_id)
 
     def _membership(self, rid: str) -> None:
-        """Out of the formation while its agent or its (once seen) bridge is gone; back when both are."""
-        if rid in self.agents_down or (rid in self.down and rid in self.seen):
+        """Out of the formation while its agent is gone or the world holds it (once its bridge was seen)."""
+        self.held.clear()
+        self.held |= self.down | self.silent
+        if rid in self.agents_down or rid in self.silent or (rid in self.down and rid in self.seen):
             WorldRun.agent_lost(self, rid)
         else:
             WorldRun.agent_back(self, rid)
 
     def _fold(self, reports: object) -> list[tuple[str, Stamped]]:
-        """Fold the bridges' newest readings into the tracks; a robot whose bridge is down is held."""
+        """Fold the bridges' newest readings into the tracks; a held robot stands still. Returns the
+        events of silent bridges heard again."""
+        out: list[tuple[str, Stamped]] = []
         for rid, (pose, scan) in self.readings.take(self.tick).items():
             if rid in self.down:
                 continue
+            if pose is not None and self._own.get((rid, pose.tick)) == pose:
+                pose = None  # the world's own fill or held pose, heard back
+            if pose is not None:
+                self.last_tick[rid] = max(self.last_tick[rid], pose.tick)
+            if rid in self.silent:
+                if pose is None or pose.tick < self.tick - 1:
+                    continue  # old readings that were queued on the way: it stays held
+                self.silent.discard(rid)
+                out.append(self.event("link-up", rid, "readings from its bridge again: rejoins the formation"))
+                self._membership(rid)
             t = self.tracks[rid]
             if pose is not None:
                 t = msgspec.structs.replace(t, x_m=pose.x_m, y_m=pose.y_m, theta_rad=pose.theta_rad, v_mps=pose.v_mps,
@@ -163,15 +192,42 @@ class BridgesRun(ArcosRun):
             if scan is not None and len(scan.ranges_m) == N_SONAR:
                 t = msgspec.structs.replace(t, sonar_m=tuple(scan.ranges_m))
             self.tracks[rid] = t
-        for rid in self.down:
+        for rid in self.held:
             self.tracks[rid] = msgspec.structs.replace(self.tracks[rid], v_mps=0.0, w_radps=0.0, stalled=False,
                                                        up=False)
         self.state = self._world_state()
-        return []
+        return out
+
+    def _fill(self) -> list[tuple[str, Stamped]]:
+        """The previous tick's pose of every robot whose bridge did not deliver it (last known pose);
+        a bridge silent for STALE_TICKS: a fault, and the world holds its robot."""
+        out: list[tuple[str, Stamped]] = []
+        prev = self.tick - 1
+        if prev < 0:
+            return out
+        for r in self.state.robots:
+            rid = r.id
+            if rid in self.held or self.last_tick[rid] >= prev:
+                continue
+            self.fills[rid] += 1
+            out.append((keys.pose_key(self.ns, rid), Pose(
+                tick=prev, t_ns=prev * self.dt_ns, robot_id=rid, x_m=r.x_m, y_m=r.y_m, theta_rad=r.theta_rad,
+                v_mps=r.v_mps, w_radps=r.w_radps, stalled=r.stalled)))
+            if prev - self.last_tick[rid] >= self.STALE_TICKS:
+                self.silent.add(rid)
+                self.losses[rid] += 1
+                log.warning("bridge %s silent for %d ticks: robot held", rid, prev - self.last_tick[rid])
+                out.append(self.event("link-lost", rid, f"no reading from its bridge for {self.STALE_TICKS} ticks: "
+                                                        "robot held, out of the formation until it is heard again"))
+                self._membership(rid)
+        return out
 
     def outputs(self) -> list[tuple[str, Stamped]]:
-        self._fold(None)
-        return WorldRun.outputs(self)
+        events = self._fold(None)
+        out = events + self._fill() + WorldRun.outputs(self)
+        self._own = {k: v for k, v in self._own.items() if k[1] >= self.tick - 2 * self.STALE_TICKS}
+        self._own.update({(m.robot_id, m.tick): m for _, m in out if isinstance(m, Pose)})
+        return out
 
     def advance(self, commands: dict[str, tuple[float, float]]) -> None:
         """Next tick: the bridges take their robots' commands from the agents themselves."""
@@ -181,8 +237,8 @@ class BridgesRun(ArcosRun):
         out = WorldRun.summary(self)
         out["backend"] = self.backend
         stats = self.readings.stats()
-        out["links"] = {rid: {**stats.get(rid, {}), "bridge_losses": self.losses[rid], "up": rid not in self.down}
-                        for rid in self.robot_ids}
+        out["links"] = {rid: {**stats.get(rid, {}), "bridge_losses": self.losses[rid], "filled": self.fills[rid],
+                              "up": rid not in self.held} for rid in self.robot_ids}
         return out
 
     def close(self) -> None:
