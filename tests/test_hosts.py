@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import re
 import signal
 import subprocess
 import sys
@@ -238,3 +239,57 @@ def test_dead_and_vanished_agents_and_worlds_are_noticed(net: Net, tmp_path: Pat
     finally:
         net2.close()
     print("\nhosts liveness:", json.dumps(figures))
+
+
+def _only_robot(text: str, rid: str) -> str:
+    """The scenario with robot ``rid`` alone (as its leader): what that robot's own pioneer-sim simulates."""
+    head, *blocks = text.split("[[robots]]")
+    mine = next(b for b in blocks if f'id = "{rid}"' in b)
+    return head + "[[robots]]" + re.sub(r'role = "\w+"', 'role = "leader"', mine)
+
+
+def test_a_bridge_per_robot_host_rides_out_a_pulled_cable(net: Net, tmp_path: Path) -> None:
+    """Each robot host runs its robot (``fleet pioneer-sim`` on that host's own loopback), its
+    ``fleet bridge`` and its agent; the world (``--backend bridges``) is on ``sim``. r1's cable is
+    pulled for 3 s: its bridge hears no tick and holds r1; the world hears no reading from it, fills
+    in r1's last pose for the others and holds r1 (link-lost) within 0.5 s; r0 carries on; r1 rejoins."""
+    scn = SCENARIOS / "two_robot_line.toml"
+    f = Fleet(net, scn, tmp_path)
+    for rid in f.robots:
+        (tmp_path / f"{rid}.toml").write_text(_only_robot(scn.read_text(), rid))
+        net.popen(rid, [sys.executable, "-m", "fleet", "pioneer-sim", str(tmp_path / f"{rid}.toml"), "--port", "8101",
+                        "--duration", "150"], log=tmp_path / f"pioneer-sim-{rid}.log", cwd=ROOT)
+    f.start("--backend", "bridges")
+    for rid in f.robots:
+        f.fleet(rid, f"bridge-{rid}", "bridge", str(scn), "--robot", f"{rid}=tcp://127.0.0.1:8101",
+                "--connect", f.ep(rid))
+    f.wait_tick(60)
+    t_cut = time.monotonic()
+    net.set_link("r1", up=False)
+    time.sleep(3.0)
+    net.set_link("r1", up=True)
+    t_up = time.monotonic()
+    s = f.finish()
+    for name, p in f.procs.items():
+        assert p.wait(timeout=30) == 0, (name, (tmp_path / f"{name}.log").read_text()[-2000:])
+    assert s["backend"] == "bridges" and s["success"] and s["collisions"] == 0, s
+    lost = [e for e in f.of("event", "r1", after=t_cut) if e["event"] == "link-lost"]
+    back = [e for e in f.of("event", "r1", after=t_cut) if e["event"] == "link-up"]
+    assert lost and lost[0]["t"] < t_up and back and back[0]["t"] >= t_up, f.of("event", "r1")
+    tick_cut = f.world_tick_at(t_cut)
+    assert lost[0]["tick"] - tick_cut <= 7  # 5 silent ticks (0.5 s), then held
+    held = [p for p in f.of("pose", "r1", after=lost[0]["t"]) if p["t"] < t_up]
+    assert held and all(p["v"] == 0.0 for p in held)  # the world holds it (its bridge cannot be heard)
+    bridge = json.loads((tmp_path / "bridge-r1.log").read_text().splitlines()[-1])
+    assert bridge["tick_holds"] >= 1 and bridge["link"]["sessions"] == 1  # r1's bridge stopped r1 itself
+    during = [c for c in f.of("cmd", "r0", after=t_cut) if c["t"] <= t_up]
+    assert len(during) >= 25 and max(b["t"] - a["t"] for a, b in itertools.pairwise(during)) < 0.5  # r0 went on
+    moving = [p for p in f.of("pose", "r1", after=back[0]["t"]) if p["v"] > 0.01]
+    assert moving  # it rejoined
+    figures = {"cut_s": round(t_up - t_cut, 3), "held_after_cut_s": round(lost[0]["t"] - t_cut, 3),
+               "held_after_cut_ticks": lost[0]["tick"] - tick_cut, "rejoined_after_reconnect_s":
+               round(back[0]["t"] - t_up, 3), "moving_after_reconnect_s": round(moving[0]["t"] - t_up, 3),
+               "bridge_r1": {k: bridge[k] for k in ("ticks", "published", "commands", "tick_holds")},
+               "summary": {k: s.get(k) for k in ("sim_s", "formation_rms_m", "final_slot_errors_m", "faults",
+                                                 "faults_by_kind", "links")}}
+    print("\nhosts bridges:", json.dumps(figures))
