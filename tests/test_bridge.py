@@ -208,3 +208,5 @@ def test_a_bridge_names_a_missing_serial_device_and_a_robot_the_scenario_lacks(t
     assert p.returncode == 1 and "no robot 'r7' in scenario" in p.stderr, p.stderr
     p = run_fleet("world", LINE, "--backend", "bridges", "--clock", "lockstep", timeout=60)
     assert p.returncode == 1 and "realtime clock" in p.stderr, p.stderr
+    p = run_fleet("up", LINE, "--backend", "bridges", "--out", str(tmp_path / "run"), timeout=60)
+    assert p.returncode == 1 and "fleet up does not start bridges" in p.stderr, p.stderr

@@ -172,6 +172,8 @@ def test_a_silent_bridge_is_filled_in_then_held_and_heard_again() -> None:
             assert fills == []  # tick 1: r1's reading of tick 0 came; tick 7: held, published at its own tick
         lost = [m for _, m in msgs if isinstance(m, Event) and m.kind == "link-lost"]
         assert bool(lost) == (tick == 6), tick  # 5 ticks (0.5 s) without a reading of its own
+        if lost:  # held from this very tick: the world publishes its pose, stopped
+            assert [(m.robot_id, m.v_mps) for _, m in msgs if isinstance(m, Pose) and m.tick == 6] == [("r1", 0.0)]
     assert "r1" in run.lost and run.faults == 1
     held = [m for _, m in msgs if isinstance(m, Pose) and m.tick == 7]
     assert [(p.robot_id, p.v_mps) for p in held] == [("r1", 0.0)]  # the world publishes it now, stopped

@@ -278,8 +278,8 @@ def test_a_bridge_per_robot_host_rides_out_a_pulled_cable(net: Net, tmp_path: Pa
     assert lost and lost[0]["t"] < t_up and back and back[0]["t"] >= t_up, f.of("event", "r1")
     tick_cut = f.world_tick_at(t_cut)
     assert lost[0]["tick"] - tick_cut <= 7  # 5 silent ticks (0.5 s), then held
-    held = [p for p in f.of("pose", "r1", after=lost[0]["t"]) if p["t"] < t_up]
-    assert held and all(p["v"] == 0.0 for p in held)  # the world holds it (its bridge cannot be heard)
+    held = [p for p in f.of("pose", "r1", after=lost[0]["t"]) if p["tick"] >= lost[0]["tick"] and p["t"] < t_up]
+    assert held and all(p["v"] == 0.0 for p in held), [(p["tick"], p["v"]) for p in held]  # the world holds it
     bridge = json.loads((tmp_path / "bridge-r1.log").read_text().splitlines()[-1])
     assert bridge["tick_holds"] >= 1 and bridge["link"]["sessions"] == 1  # r1's bridge stopped r1 itself
     during = [c for c in f.of("cmd", "r0", after=t_cut) if c["t"] <= t_up]

@@ -220,6 +220,9 @@ class BridgesRun(ArcosRun):
                 out.append(self.event("link-lost", rid, f"no reading from its bridge for {self.STALE_TICKS} ticks: "
                                                         "robot held, out of the formation until it is heard again"))
                 self._membership(rid)
+                self.tracks[rid] = msgspec.structs.replace(self.tracks[rid], v_mps=0.0, w_radps=0.0, stalled=False,
+                                                           up=False)
+                self.state = self._world_state()  # this tick's pose already shows it held
         return out
 
     def outputs(self) -> list[tuple[str, Stamped]]:
