@@ -50,11 +50,16 @@ def test_unreachable_robot_fails_fast_without_traceback() -> None:
     assert "fleet: error: cannot reach robot r0 at tcp://127.0.0.1:" in proc.stderr
 
 
-@pytest.mark.parametrize("cmd", [["pioneer-sim"], ["world"], ["up"]])
+@pytest.mark.parametrize("cmd", [["pioneer-sim"], ["world"], ["up"], ["bridge"]])
 def test_help_lists_the_backend_options(cmd: list[str], capsys: pytest.CaptureFixture[str]) -> None:
     with pytest.raises(SystemExit) as exc:
         main([*cmd, "--help"])
     assert exc.value.code == 0
     out = capsys.readouterr().out
-    assert "--port" in out if cmd == ["pioneer-sim"] else "--backend {sim,arcos}" in out and "--robot ID=URL" in out
+    if cmd == ["pioneer-sim"]:
+        assert "--port" in out
+    elif cmd == ["bridge"]:
+        assert "--robot ID=URL" in out and "--hold S" in out
+    else:
+        assert "--backend {sim,arcos,bridges}" in out and "--robot ID=URL" in out
     assert "--drop-link" not in out  # the test hook stays hidden
