@@ -200,6 +200,8 @@ def cmd_world(a: argparse.Namespace) -> int:
     info = run_meta(scn, Path(a.scenario).name, Path(a.scenario).read_text(), seed, clock, _ns(a.ns))
     if robots:
         info.update(backend="arcos", robots=json.dumps(robots))
+    elif a.backend == "bridges":
+        info.update(backend="bridges")
     opts = WorldOptions(clock=clock, seed=seed, wait_for=tuple(a.wait_for),
                         run_info=json.dumps(info, sort_keys=True).encode(), startup_timeout_s=a.startup_timeout,
                         backend=a.backend, robots=robots, link_timeout_s=a.link_timeout, ready_file=a.ready_file)
