@@ -46,10 +46,10 @@ def procs() -> Iterator[dict[str, subprocess.Popen[str]]]:
         p.wait(timeout=30)
 
 
-def _pioneer_sim(procs: dict, tmp: Path, duration_s: int) -> dict[str, str]:
+def _pioneer_sim(procs: dict, tmp: Path, duration_s: int, *extra: str) -> dict[str, str]:
     """``fleet pioneer-sim`` on free ports: robot id -> its tcp:// URL."""
     log = tmp / "pioneer-sim.log"
-    procs["pioneer-sim"] = _popen(log, "pioneer-sim", LINE, "--port", "0", "--duration", str(duration_s))
+    procs["pioneer-sim"] = _popen(log, "pioneer-sim", LINE, "--port", "0", "--duration", str(duration_s), *extra)
     deadline = time.monotonic() + 60
     while "drive them" not in (text := log.read_text() if log.exists() else ""):
         assert procs["pioneer-sim"].poll() is None and time.monotonic() < deadline, text
@@ -198,6 +198,26 @@ def test_a_killed_bridge_holds_its_robot_the_others_go_on_and_it_rejoins(
                "held_ticks": back.tick - lost.tick, "restart_to_rejoin_ticks": back.tick - tick_restart,
                "rejoin_offset_m": round(abs(rejoined.x_m - held[0].x_m), 4)}
     print("\nbridge loss:", json.dumps(figures))
+
+
+def test_a_bridge_whose_robot_link_drops_withdraws_its_token_and_comes_back(
+        tmp_path: Path, procs: dict[str, subprocess.Popen[str]]) -> None:
+    """pioneer-sim cuts r1's ARCOS connection 6 s into its session (a pulled serial cable): r1's bridge
+    reports the lost link by withdrawing its token (the world: link-lost, r1 held), reconnects, and r1
+    rejoins (link-up) and the run still reaches its goal."""
+    urls = _pioneer_sim(procs, tmp_path, 120, "--drop-link", "r1=6")
+    _fleet(procs, tmp_path, urls)
+    s = _ended(procs, tmp_path)
+    bridge = json.loads((tmp_path / "bridge-r1.log").read_text().splitlines()[-1])
+    assert bridge["links_lost"] == 1 and bridge["link"]["sessions"] == 2 and bridge["link"]["reconnects"] == 1
+    assert s["success"] and s["collisions"] == 0 and s["faults_by_kind"].get("link-lost") == 1, s
+    assert s["links"]["r1"]["bridge_losses"] == 1 and s["links"]["r0"]["bridge_losses"] == 0, s
+    events = [(e.kind, e.robot_id, e.tick) for e in _log(tmp_path)[f"{NS}/event"]]
+    lost = [t for k, r, t in events if (k, r) == ("link-lost", "r1")]
+    back = [t for k, r, t in events if (k, r) == ("link-up", "r1")]
+    assert len(lost) == 1 and len(back) == 1 and lost[0] < back[0], events
+    print("\nbridge link drop:", json.dumps({"held_ticks": back[0] - lost[0], "sim_s": s["sim_s"],
+                                             "formation_rms_m": s["formation_rms_m"]}))
 
 
 def test_a_bridge_names_a_missing_serial_device_and_a_robot_the_scenario_lacks(tmp_path: Path) -> None:
