@@ -67,7 +67,7 @@ class BusReadings:
 
     def stats(self) -> dict[str, dict[str, object]]:
         bad = self.inbox.bad if self.inbox is not None else 0
-        return {rid: {"readings": n, "dropped": self.foreign, "bad": bad} for rid, n in self.counts.items()}
+        return {rid: {"received": n, "dropped": self.foreign, "bad": bad} for rid, n in self.counts.items()}
 
     def close(self) -> None:
         if self.inbox is not None:

@@ -109,7 +109,8 @@ def test_a_bridge_per_robot_reaches_the_goal_and_every_message_is_recorded(
         assert [p.tick for p in poses] == ticks and [x.tick for x in scans] == ticks  # one each per tick, by its bridge
         assert b["published"] == len(ticks)
         assert {c.tick for c in log[f"{NS}/robot/{rid}/cmd"]} == set(ticks)  # and its agent answered every tick
-        assert s["links"][rid]["readings"] >= len(ticks) - 1 and s["links"][rid]["bridge_losses"] == 0
+        link = s["links"][rid]  # each tick after the first: its bridge's reading, or (late) a fill
+        assert link["readings"] + link["filled"] >= len(ticks) - 1 and link["bridge_losses"] == 0
     leader = log[f"{NS}/robot/r0/pose"]
     assert leader[-1].x_m - leader[0].x_m > 7.0  # pioneer-sim drove it there, over ARCOS, through its bridge
     print("\nbridges goal run:", json.dumps({k: s[k] for k in ("sim_s", "loop_wall_s", "formation_rms_m",

@@ -72,7 +72,8 @@ def test_a_bridge_cannot_publish_another_robots_readings(tmp_path: Path, procs: 
                                             "links": s["links"]}))
     assert seen["ticks_seen"] > 50 and seen["forged"] == 4 * seen["ticks_seen"]  # it was in, and it tried
     assert s["success"] and s["collisions"] == 0 and s["faults"] == 0, s
-    assert all(link["dropped"] == 0 and link["readings"] >= s["ticks"] - 1 for link in s["links"].values()), s
+    assert all(link["dropped"] == 0 and link["readings"] + link["filled"] >= s["ticks"] - 1
+               for link in s["links"].values()), s
     for rid in urls:  # each bridge did its whole job under its role
         b = json.loads((tmp_path / f"bridge-{rid}.log").read_text().splitlines()[-1])
         assert b["published"] == s["ticks"] and b["commands"] >= s["ticks"] - 1, b

@@ -111,6 +111,7 @@ class BridgesRun(ArcosRun):
         self.losses = dict.fromkeys(self.robot_ids, 0)
         self.last_tick = dict.fromkeys(self.robot_ids, -1)  # tick of each robot's newest reading
         self.fills = dict.fromkeys(self.robot_ids, 0)
+        self.heard = dict.fromkeys(self.robot_ids, 0)  # bridge poses folded (newest per tick)
         self._own: dict[tuple[str, int], Pose] = {}  # poses the world published itself: their echoes are not readings
 
     def sensing(self, tracks: dict[str, Track]) -> TrackSonar:
@@ -179,6 +180,7 @@ class BridgesRun(ArcosRun):
                 pose = None  # the world's own fill or held pose, heard back
             if pose is not None:
                 self.last_tick[rid] = max(self.last_tick[rid], pose.tick)
+                self.heard[rid] += 1
             if rid in self.silent:
                 if pose is None or pose.tick < self.tick - 1:
                     continue  # old readings that were queued on the way: it stays held
@@ -240,8 +242,8 @@ class BridgesRun(ArcosRun):
         out = WorldRun.summary(self)
         out["backend"] = self.backend
         stats = self.readings.stats()
-        out["links"] = {rid: {**stats.get(rid, {}), "bridge_losses": self.losses[rid], "filled": self.fills[rid],
-                              "up": rid not in self.held} for rid in self.robot_ids}
+        out["links"] = {rid: {**stats.get(rid, {}), "readings": self.heard[rid], "bridge_losses": self.losses[rid],
+                              "filled": self.fills[rid], "up": rid not in self.held} for rid in self.robot_ids}
         return out
 
     def close(self) -> None:
