@@ -108,11 +108,12 @@ def test_a_bridge_per_robot_reaches_the_goal_and_every_message_is_recorded(
     for rid, b in bridges.items():
         assert b["link"]["sessions"] == 1 and b["link"]["sips"] > 200 and b["dropped"] == 0
         poses, scans = log[f"{NS}/robot/{rid}/pose"], log[f"{NS}/robot/{rid}/sonar"]
-        assert [p.tick for p in poses] == ticks and [x.tick for x in scans] == ticks  # one each per tick, by its bridge
-        assert b["published"] == len(ticks)
-        assert {c.tick for c in log[f"{NS}/robot/{rid}/cmd"]} == set(ticks)  # and its agent answered every tick
         link = s["links"][rid]  # each tick after the first: its bridge's reading, or (late) a fill
         assert link["readings"] + link["filled"] >= len(ticks) - 1 and link["bridge_losses"] == 0
+        # a pose and a scan per tick from its bridge; a pose the bridge was late with is also the world's fill
+        assert sorted({p.tick for p in poses}) == ticks and len(poses) == len(ticks) + link["filled"]
+        assert [x.tick for x in scans] == ticks and b["published"] == len(ticks)
+        assert {c.tick for c in log[f"{NS}/robot/{rid}/cmd"]} == set(ticks)  # and its agent answered every tick
     leader = log[f"{NS}/robot/r0/pose"]
     assert leader[-1].x_m - leader[0].x_m > 7.0  # pioneer-sim drove it there, over ARCOS, through its bridge
     print("\nbridges goal run:", json.dumps({k: s[k] for k in ("sim_s", "loop_wall_s", "formation_rms_m",
