@@ -85,8 +85,9 @@ def _seed(text: str) -> int:
 
 
 def _backend_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--backend", choices=("sim", "arcos"), default="sim",
-                   help="sim: simulated Pioneers; arcos: P3-DX robots or MobileSim over ARCOS (default: %(default)s)")
+    p.add_argument("--backend", choices=("sim", "arcos", "bridges"), default="sim",
+                   help="sim: simulated Pioneers; arcos: P3-DX robots or MobileSim over ARCOS; bridges: one "
+                        "`fleet bridge` per robot, each on its robot's host (default: %(default)s)")
     p.add_argument("--robot", action="append", default=[], metavar="ID=URL",
                    help="arcos: where robot ID is, once per robot: tcp://HOST:PORT or serial:///dev/DEVICE[?baud=N]")
     p.add_argument("--link-timeout", type=_positive, default=20.0, metavar="S",
@@ -111,10 +112,11 @@ def _robot_specs(a: argparse.Namespace, scn: object) -> tuple[str, ...]:
 
 
 def _clock(a: argparse.Namespace, scn: object) -> str:
-    """The clock to run: the arcos backend is realtime by nature."""
-    if a.backend == "arcos":
+    """The clock to run: the arcos and bridges backends are realtime by nature."""
+    if a.backend in ("arcos", "bridges"):
         if a.clock == "lockstep":
-            raise FleetError("the arcos backend runs on the realtime clock (robots do not wait): drop --clock lockstep")
+            raise FleetError(f"the {a.backend} backend runs on the realtime clock (robots do not wait): "
+                             "drop --clock lockstep")
         return "realtime"
     return a.clock or scn.clock  # type: ignore[attr-defined]
 
@@ -141,6 +143,10 @@ def cmd_up(a: argparse.Namespace) -> int:
     from schemas.config import load_scenario
 
     scn = load_scenario(a.scenario)
+    if a.backend == "bridges":
+        raise FleetError("fleet up does not start bridges: run fleet world SCENARIO --backend bridges, and on each "
+                         "robot's host fleet bridge SCENARIO --robot ID=URL and fleet agent --id ID (README, "
+                         "Deploying on real robots)")
     robots = _robot_specs(a, scn)
     clock, ns = _clock(a, scn), _ns(a.ns)
     out = Path(a.out) if a.out else default_out(scn.name)
@@ -194,6 +200,8 @@ def cmd_world(a: argparse.Namespace) -> int:
     info = run_meta(scn, Path(a.scenario).name, Path(a.scenario).read_text(), seed, clock, _ns(a.ns))
     if robots:
         info = msgspec.structs.replace(info, backend="arcos", robots=robots)
+    elif a.backend == "bridges":
+        info = msgspec.structs.replace(info, backend="bridges")
     opts = WorldOptions(clock=clock, seed=seed, wait_for=tuple(a.wait_for),
                         run_info=info.json(), startup_timeout_s=a.startup_timeout,
                         backend=a.backend, robots=robots, link_timeout_s=a.link_timeout, ready_file=a.ready_file)
@@ -203,6 +211,15 @@ def cmd_world(a: argparse.Namespace) -> int:
         Path(a.summary).write_text(text + "\n")
     else:
         print(text)
+    return 0
+
+
+def cmd_bridge(a: argparse.Namespace) -> int:
+    from fleet.bridge import run_bridge
+    from schemas.config import load_scenario
+
+    scn = load_scenario(a.scenario)
+    print(json.dumps(run_bridge(scn, a.robot, _bus(a), StopFlag(), a.hold, a.link_timeout)), flush=True)
     return 0
 
 
@@ -364,11 +381,13 @@ def build_parser() -> argparse.ArgumentParser:
     rt.set_defaults(func=cmd_router)
 
     from evaluate.cli import add_parser as add_eval_parser
+    from fleet.bridge import add_bridge_parser
     from fleet.secure_cli import add_secure_parser
     from replay.cli import add_replay_parser
     from world.arcos.cli import add_pioneer_sim_parser
 
     add_pioneer_sim_parser(sub, EPILOG)
+    add_bridge_parser(sub, EPILOG, _bus_args, _positive, cmd_bridge)
     add_secure_parser(sub, EPILOG)
     add_replay_parser(sub)
     add_eval_parser(sub)

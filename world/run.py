@@ -8,7 +8,8 @@ from __future__ import annotations
 
 import json
 import math
-from typing import NamedTuple
+from collections.abc import Sequence
+from typing import NamedTuple, Protocol
 
 from fleetmath import trig
 from fleetmath.formations import current_offsets
@@ -32,14 +33,33 @@ class TickGroup(NamedTuple):
     final: bool
 
 
-class WorldRun:
-    """One run of a scenario, tick by tick."""
+class SensorSource(Protocol):
+    """Where a run's sonar readings come from (simulated sensing, ARCOS SIPs, the robots' bridges)."""
 
-    def __init__(self, scn: Scenario, seed: int, ns: str) -> None:
+    def ranges(self, state: WorldState) -> Sequence[Sequence[float]]:
+        """One 16-range row per robot of ``state`` (scenario order)."""
+        ...
+
+
+class SimSensing:
+    """Simulated sonar: the map and the other robots ray-cast at the state's poses (``world.sim.sense``)."""
+
+    def __init__(self, scn: Scenario, obstacles: ObstacleSet, seed: int) -> None:
+        self.scn, self.obstacles, self.seed = scn, obstacles, seed
+
+    def ranges(self, state: WorldState) -> Sequence[Sequence[float]]:
+        return sense(state, self.scn, self.obstacles, self.seed)
+
+
+class WorldRun:
+    """One run of a scenario, tick by tick; readings from ``sensors`` (default: simulated sensing)."""
+
+    def __init__(self, scn: Scenario, seed: int, ns: str, sensors: SensorSource | None = None) -> None:
         self.scn = scn
         self.seed = seed
         self.ns = ns
         self.obstacles = ObstacleSet.from_map(scn.obstacles.circles, scn.obstacles.boxes, scn.obstacles.segments)
+        self.sensors: SensorSource = sensors if sensors is not None else SimSensing(scn, self.obstacles, seed)
         self.state: WorldState = initial_state(scn)
         self.formation: Formation = initial_formation(scn)
         self.metrics = metrics.RunMetrics()
@@ -209,6 +229,11 @@ class WorldRun:
         final = next(m.final for _, m in reversed(msgs) if isinstance(m, Tick))
         return TickGroup(self.tick, msgs, final)
 
+    def publishes_readings(self, robot_id: str) -> bool:
+        """Whether the world publishes this robot's pose and sonar (not when its own bridge does);
+        every agent's input frame is built by the world either way."""
+        return True
+
     def outputs(self) -> list[tuple[str, Stamped]]:
         """Messages of the current tick, in publishing order (the Tick marker last).
 
@@ -224,7 +249,7 @@ class WorldRun:
         if self._formation_dirty:
             out.append((keys.formation_key(self.ns), self.formation))
             self._formation_dirty = False
-        ranges = sense(self.state, self.scn, self.obstacles, self.seed)
+        ranges = self.sensors.ranges(self.state)
         poses = [Pose(tick=tick, t_ns=t_ns, robot_id=r.id, x_m=r.x_m, y_m=r.y_m, theta_rad=r.theta_rad,
                       v_mps=r.v_mps, w_radps=r.w_radps, stalled=r.stalled) for r in self.state.robots]
         scans = [SonarScan(tick=tick, t_ns=t_ns, robot_id=r.id, ranges_m=tuple(rng),
@@ -235,7 +260,8 @@ class WorldRun:
         out += [(keys.inputs_key(self.ns, f.robot_id), f) for f in build_frames(
             poses, scans, self.formation, self.scn.dt_s, final, self.scn.sonar.max_range_m)]
         for p, scan in zip(poses, scans, strict=True):
-            out += [(keys.pose_key(self.ns, p.robot_id), p), (keys.sonar_key(self.ns, p.robot_id), scan)]
+            if self.publishes_readings(p.robot_id):
+                out += [(keys.pose_key(self.ns, p.robot_id), p), (keys.sonar_key(self.ns, p.robot_id), scan)]
         out.append((keys.tick_key(self.ns), Tick(tick=tick, t_ns=t_ns, dt_s=self.scn.dt_s, robots=self.robot_ids,
                                                  formation_tick=self.formation.tick, final=final)))
         return out
