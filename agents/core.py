@@ -16,7 +16,7 @@ from agents.leader import LeaderState, initial_leader_state, leader_step
 from fleetmath import trig
 from fleetmath.formations import governor_slots, slot_motion
 from schemas.config import AgentConfig
-from schemas.messages import AgentState, Command, Formation, Pose, SonarScan, Tick
+from schemas.messages import AgentState, Command, Formation, Pose, SonarScan, SquadFormations, Tick
 
 
 class TickInputs(msgspec.Struct, frozen=True, kw_only=True):
@@ -140,9 +140,10 @@ class TickAssembler:
     are dropped and counted in ``dropped``.
     """
 
-    def __init__(self, robot_id: str, robots: tuple[str, ...]) -> None:
+    def __init__(self, robot_id: str, robots: tuple[str, ...], squad: str = "") -> None:
         self.robot_id = robot_id
         self.robots = robots
+        self.squad = squad  # in a world of squads: whose formation (of a SquadFormations) is this agent's
         self.ticks: dict[int, Tick] = {}
         self.poses: dict[int, dict[str, Pose]] = {}
         self.sonars: dict[int, SonarScan] = {}
@@ -168,6 +169,15 @@ class TickAssembler:
         else:
             self.dropped += 1
 
+    def _keep_squads(self, msg: SquadFormations) -> None:
+        """Every squad's formations: this agent's squad's is kept under the message's tick (the one a
+        Tick names); one without this agent's squad is dropped."""
+        own = next((sf.formation for sf in msg.squads if sf.squad == self.squad), None)
+        if own is None:
+            self.dropped += 1
+        else:
+            self._keep_formation(msgspec.structs.replace(own, tick=msg.tick))
+
     def add(self, msg: object) -> list[tuple[TickInputs, bool]]:
         """Take one message; returns the ticks it completed, in order, as (inputs, final)."""
         if isinstance(msg, Pose):
@@ -178,6 +188,8 @@ class TickAssembler:
                 self.sonars[msg.tick] = msg
         elif isinstance(msg, Formation):
             self._keep_formation(msg)
+        elif isinstance(msg, SquadFormations):
+            self._keep_squads(msg)
         elif isinstance(msg, Tick) and self._admit(msg.tick, self.ticks):
             self.ticks[msg.tick] = msg
         out = []

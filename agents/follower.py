@@ -181,7 +181,7 @@ def _shell(
 
 def _rank(cfg: AgentConfig) -> int:
     """This follower's place in a column: 1 + its index among the followers in scenario order."""
-    followers = [r for r in cfg.robots if r != cfg.leader_id]
+    followers = [r for r in cfg.squad_robots or cfg.robots if r != cfg.leader_id]
     return followers.index(cfg.robot_id) + 1 if cfg.robot_id in followers else len(followers)
 
 

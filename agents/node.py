@@ -51,7 +51,7 @@ def run_agent(robot_id: str, bus: BusOptions, stop: StopFlag, config_timeout_s: 
     with open_session(bus) as session:
         cfg = get_config(session, ns, robot_id, config_timeout_s, stop)
         inbox = Inbox(session, ns, (keys.all_of(ns, "pose"), keys.sonar_key(ns, robot_id),
-                                     keys.formation_key(ns), keys.tick_key(ns)))
+                                     keys.formation_key(ns), keys.squads_key(ns), keys.tick_key(ns)))
         world = Presence(session, keys.alive_key(ns, "world", "*"))
         pubs = Publishers(session)
         token = session.liveliness().declare_token(keys.alive_key(ns, "agent", robot_id))

@@ -35,7 +35,7 @@ class AgentRunner:
         self.cmd_key = keys.cmd_key(ns, cfg.robot_id)
         self.state_key = keys.state_key(ns, cfg.robot_id)
         self.state: AgentCoreState = initial_state(cfg)
-        self.assembler = TickAssembler(cfg.robot_id, cfg.robots)
+        self.assembler = TickAssembler(cfg.robot_id, cfg.robots, cfg.squad)
 
     @property
     def robot_id(self) -> str:
@@ -49,7 +49,7 @@ class AgentRunner:
     def restart(self) -> None:
         """A restarted agent process: a fresh core and a fresh assembler."""
         self.state = initial_state(self.cfg)
-        self.assembler = TickAssembler(self.cfg.robot_id, self.cfg.robots)
+        self.assembler = TickAssembler(self.cfg.robot_id, self.cfg.robots, self.cfg.squad)
 
     def reset_core(self) -> None:
         """A fresh core (the assembler keeps what it holds)."""

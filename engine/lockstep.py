@@ -19,13 +19,13 @@ import msgspec
 from engine.agent import AgentRunner
 from fleetmath.drive import VelocityCommand
 from schemas.config import Scenario, agent_config
-from schemas.messages import AgentState, Event, Formation, Pose, SonarScan, Stamped, Tick
+from schemas.messages import AgentState, Event, Formation, Pose, SonarScan, SquadFormations, Stamped, Tick
 from world.run import WorldRun
 
 __all__ = ["Fleet", "InProcessResult", "Keyed", "Script", "Step", "lockstep", "run_in_process"]
 
 Keyed = tuple[str, Stamped]
-AGENT_INPUTS = (Pose, SonarScan, Formation, Tick)
+AGENT_INPUTS = (Pose, SonarScan, Formation, SquadFormations, Tick)
 
 
 class Fleet:

@@ -253,12 +253,13 @@ def cmd_formation(a: argparse.Namespace) -> int:
 
             a.zenoh_config = role_file(Path(str(run["secure"])), "operator")
     bus = _bus(a)
-    accepted, text = request_formation(bus, a.name, a.timeout)
+    accepted, text = request_formation(bus, a.name, a.timeout, a.squad)
     where = f"{bus.ns} at {bus.connect[0]}"
+    what = f"formation {a.name}" + (f" for squad {a.squad}" if a.squad else "")
     if not accepted:
-        print(f"fleet: formation {a.name} rejected by the world on {where}: {text}", file=sys.stderr)
+        print(f"fleet: {what} rejected by the world on {where}: {text}", file=sys.stderr)
         return EXIT_FAILED
-    print(f"formation {a.name}: accepted by the world on {where} at {text}")
+    print(f"{what}: accepted by the world on {where} at {text}")
     return 0
 
 
@@ -354,6 +355,8 @@ def build_parser() -> argparse.ArgumentParser:
     fs = fsub.add_parser("set", help="request a formation switch while the fleet runs")
     fs.add_argument("name", help="formation name (line, abreast, triangle, diamond, trapezoid, wedge)")
     fs.add_argument("--out", default="", metavar="DIR", help="the run to steer: its fleet up directory")
+    fs.add_argument("--squad", default="", metavar="S",
+                    help="the squad to switch, in a scenario with [[squads]] (default: the only formation)")
     fs.add_argument("--timeout", type=_positive, default=5.0, metavar="S",
                     help="wait this long for the world's answer (default: %(default)s)")
     _bus_args(fs, "client", listen=False)

@@ -26,10 +26,10 @@ from schemas import keys
 from schemas.codec import encode
 from schemas.config import AgentConfig, agent_config
 from schemas.errors import FleetError
-from schemas.messages import AgentState, Command, Event, Formation, Pose, SonarScan, Stamped, Tick
+from schemas.messages import AgentState, Command, Event, Formation, Pose, SonarScan, SquadFormations, Stamped, Tick
 
 _HEAD = msgspec.json.Decoder(Stamped)  # reads tick and t_ns, skips the rest
-_DECODERS: dict[type, Any] = {t: msgspec.json.Decoder(t) for t in (Pose, SonarScan, Tick, Formation)}
+_DECODERS: dict[type, Any] = {t: msgspec.json.Decoder(t) for t in (Pose, SonarScan, Tick, Formation, SquadFormations)}
 Key = tuple[int, str, str]  # (tick, robot id, channel)
 PARALLEL_MIN_TICKS = 3000  # below this, starting workers costs more than it saves
 

@@ -26,7 +26,7 @@ from replay.mcapio import LogWriter, read_log, read_metadata
 from replay.spec import RunSpec
 from schemas import keys
 from schemas.codec import decode_as, encode
-from schemas.events import REPRODUCIBLE, RUN_KINDS, SHELL_KINDS
+from schemas.events import REPRODUCIBLE, RUN_KINDS, SHELL_KINDS, formation_detail
 from schemas.messages import Command, Event, FormationRequest
 from world.run import WorldRun
 
@@ -38,7 +38,7 @@ class Outside:
     """Inputs from outside the fleet found in a log, and how many faults it could not reproduce."""
 
     copies: dict[int, list[tuple[bytes, FormationRequest]]] = field(default_factory=dict)
-    apply: dict[int, list[str]] = field(default_factory=dict)
+    apply: dict[int, list[tuple[str, str]]] = field(default_factory=dict)
     faults: int = 0
     shell: dict[int, list[tuple[Event, bool]]] = field(default_factory=dict)
     """tick -> the shell's events of that tick, each with whether it came before the tick's outputs."""
@@ -90,10 +90,11 @@ def outside_inputs(log: str, ns: str, dt_s: float) -> Outside:
             requests.append((tick, m.data, decode_as(m.data, FormationRequest)))
     for tick, data, req in requests:
         out.copies.setdefault(tick, []).append((data, req))
-        hit = next((s for s in switches if s[0] >= tick and (s[1] != "formation" or s[2] == req.name)), None)
+        head = formation_detail(req.squad, req.name)
+        hit = next((s for s in switches if s[0] >= tick and (s[1] != "formation" or s[2] == head)), None)
         if hit is not None:
             switches.remove(hit)
-        out.apply.setdefault(hit[0] if hit else tick + 1, []).append(req.name)
+        out.apply.setdefault(hit[0] if hit else tick + 1, []).append((req.name, req.squad))
     out.shell = _shell_events(events)
     if any(ev.kind == "agent-lost" for ev in events):
         robots = tuple(sorted({keys.robot_of(t) for t in _cmd_topics(log, ns)}))
@@ -129,8 +130,8 @@ class LogScript(Script):
         self.last: dict[str, bool] = dict.fromkeys(robots, True)
 
     def before(self, run: WorldRun, fleet: Fleet) -> list[Keyed]:
-        for name in self.outside.apply.get(run.tick, []):
-            run.request_formation(name)
+        for name, squad in self.outside.apply.get(run.tick, []):
+            run.request_formation(name, squad)
         return [_shell_event(run, ev) for ev, before in self.outside.shell.get(run.tick, []) if before]
 
     def answering(self, run: WorldRun, fleet: Fleet) -> set[str] | None:

@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import Annotated, Literal
 
 import msgspec
-from msgspec import Meta
+from msgspec import UNSET, Meta, UnsetType
 
 from schemas.errors import ConfigError
 from schemas.messages import Box, Circle, Segment
@@ -208,6 +208,30 @@ class FailoverParams(Base, frozen=True, kw_only=True, forbid_unknown_fields=True
         "formations tried, in order, when the one in force does not take the robots left")] = ("triangle", "line")
 
 
+SquadId = Annotated[str, Meta(pattern=r"^[A-Za-z][A-Za-z0-9_]{0,31}$")]
+
+
+class Squad(Base, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """One squad of a scenario with ``[[squads]]``: a leader, its followers, their formation and mission.
+
+    Robots of other squads are obstacles to this squad (through their broadcast poses and the sonar).
+    """
+
+    id: Annotated[SquadId, doc("squad id: a letter, then letters, digits or _ (at most 32)")]
+    leader: Annotated[str, doc("the squad's leader: a robot id with role = \"leader\"")]
+    followers: Annotated[tuple[str, ...], doc(
+        "the squad's followers (robot ids with role = \"follower\"); they take slots in this order")] = ()
+    goal: Annotated[Goal, doc("the squad leader's final goal, [squads.goal]")]
+    waypoints: Annotated[tuple[Goal, ...], doc(
+        "points the squad's leader visits in order before its goal, [[squads.waypoints]]")] = ()
+    formation: Annotated[str, doc("the squad's formation at the start")] = "line"
+    spacing_m: Annotated[PosFloat, doc("neighbour spacing d of the squad's slots")] = 1.0
+    schedule: Annotated[tuple[FormationSwitch, ...], doc(
+        "the squad's scheduled formation switches, [[squads.schedule]] (near_m: its leader near the point)")] = ()
+    succession: Annotated[tuple[str, ...], doc(
+        "squad members in the order they take over a lost squad leader; empty: the squad-mate nearest it")] = ()
+
+
 class Scenario(Base, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """A whole run: robots, goal, obstacles, formation, parameters, clock and seed.
 
@@ -243,10 +267,41 @@ class Scenario(Base, frozen=True, kw_only=True, forbid_unknown_fields=True):
     leader: Annotated[LeaderParams, doc("leader parameters, [leader]")] = LeaderParams()
     follower: Annotated[FollowerParams, doc("follower parameters, [follower]")] = FollowerParams()
     failover: Annotated[FailoverParams, doc("leader succession and lost followers, [failover]")] = FailoverParams()
+    squads: Annotated[tuple[Squad, ...] | UnsetType, doc(
+        "several formations in one world, [[squads]] tables: each robot in exactly one squad, each squad "
+        "with its own leader, goal and formation (the top-level goal, waypoints, formation, spacing_m and "
+        "schedule are then not used); absent: one squad of every robot, as the top level says")] = UNSET
+
+    @property
+    def has_squads(self) -> bool:
+        """Whether the scenario has ``[[squads]]`` tables."""
+        return self.squads is not UNSET
+
+    @property
+    def squad_list(self) -> tuple[Squad, ...]:
+        """The squads: the ``[[squads]]`` tables, or one squad of id "" made of the top-level keys."""
+        if not isinstance(self.squads, UnsetType):
+            return self.squads
+        return (Squad(id="", leader=self.leader_id, followers=self.follower_ids, goal=self.goal,
+                      waypoints=self.waypoints, formation=self.formation, spacing_m=self.spacing_m,
+                      schedule=self.schedule, succession=self.failover.succession),)
+
+    def squad_of(self, robot_id: str) -> Squad:
+        """The squad robot ``robot_id`` belongs to (the single squad without ``[[squads]]``).
+
+        Raises:
+            ConfigError: no squad has that robot.
+        """
+        for sq in self.squad_list:
+            if robot_id == sq.leader or robot_id in sq.followers:
+                return sq
+        raise ConfigError(f"robot {robot_id!r} is in no squad of scenario {self.name!r}")
 
     @property
     def leader_id(self) -> str:
-        """Id of the (single) leader robot."""
+        """Id of the leader robot (with ``[[squads]]``: the first squad's)."""
+        if not isinstance(self.squads, UnsetType) and self.squads:
+            return self.squads[0].leader
         return next(r.id for r in self.robots if r.role == "leader")
 
     @property
@@ -270,6 +325,9 @@ class AgentConfig(Base, frozen=True, kw_only=True, forbid_unknown_fields=True):
     leader: LeaderParams
     follower: FollowerParams
     waypoints: tuple[Goal, ...] = ()
+    squad: str = ""
+    squad_robots: tuple[str, ...] = ()
+    """The robots of this agent's squad (leader first), with ``[[squads]]``; empty: every robot."""
 
 
 def agent_config(scn: Scenario, robot_id: str) -> AgentConfig:
@@ -281,24 +339,35 @@ def agent_config(scn: Scenario, robot_id: str) -> AgentConfig:
     roles = {r.id: r.role for r in scn.robots}
     if robot_id not in roles:
         raise ConfigError(f"no robot {robot_id!r} in scenario {scn.name!r} (robots: {', '.join(roles)})")
+    sq = scn.squad_of(robot_id)
     return AgentConfig(
         robot_id=robot_id,
         role=roles[robot_id],
-        leader_id=scn.leader_id,
+        leader_id=sq.leader,
         robots=tuple(roles),
         dt_s=scn.dt_s,
-        goal=scn.goal,
+        goal=sq.goal,
         robot_radius_m=scn.robot_radius_m,
         limits=scn.limits,
         sonar=scn.sonar,
         leader=scn.leader,
         follower=scn.follower,
-        waypoints=scn.waypoints,
+        waypoints=sq.waypoints,
+        squad=sq.id,
+        squad_robots=(sq.leader, *sq.followers) if scn.has_squads else (),
     )
 
 
 _ENUMS = {"role": ("leader", "follower"), "clock": ("lockstep", "realtime")}
 _PATH_RE = re.compile(r"at `\$(?P<path>[^`]*)`")
+
+
+def _nested(name: str, counts: dict[str, int]) -> str:
+    """``squads.goal`` inside the second ``[[squads]]`` is ``squads[1].goal`` (msgspec's path)."""
+    head, dot, rest = name.partition(".")
+    if dot and head in counts and "[" not in head:
+        return f"{head}[{counts[head]}].{rest}"
+    return name
 
 
 def _key_lines(text: str) -> dict[str, int]:
@@ -313,12 +382,12 @@ def _key_lines(text: str) -> dict[str, int]:
     for no, raw in enumerate(text.splitlines(), start=1):
         line = raw.split("#", 1)[0].strip()
         if m := re.fullmatch(r"\[\[\s*([A-Za-z0-9_.\-]+)\s*\]\]", line):
-            name = m.group(1)
+            name = _nested(m.group(1), counts)
             counts[name] = counts.get(name, -1) + 1
             prefix = f"{name}[{counts[name]}]"
             lines.setdefault(prefix, no)
         elif m := re.fullmatch(r"\[\s*([A-Za-z0-9_.\-]+)\s*\]", line):
-            prefix = m.group(1)
+            prefix = _nested(m.group(1), counts)
             lines.setdefault(prefix, no)
         elif m := re.match(r"([A-Za-z0-9_\-\"]+)\s*=", line):
             key = m.group(1).strip('"')
@@ -342,7 +411,7 @@ def _line_of(text: str, path: str) -> int | None:
 def _all_fields() -> set[str]:
     names: set[str] = set()
     for typ in (Scenario, DriveLimits, SonarParams, LeaderParams, FollowerParams, RobotSpec, Goal, Obstacles,
-                FormationSwitch, Circle, Box, Segment):
+                FormationSwitch, Circle, Box, Segment, Squad):
         names |= {f.encode_name for f in msgspec.structs.fields(typ)}
     return names
 
@@ -359,13 +428,14 @@ def _validate(scn: Scenario) -> list[tuple[str, str]]:
     """Cross-field checks msgspec cannot express: (field path, message) pairs."""
     errs: list[tuple[str, str]] = []
     roles = [r.role for r in scn.robots]
-    if roles.count("leader") != 1:
+    if not scn.has_squads and roles.count("leader") != 1:
         errs.append(("robots", f"expected exactly one robot with role = \"leader\", found {roles.count('leader')}"))
     seen: set[str] = set()
     for i, r in enumerate(scn.robots):
         if r.id in seen:
             errs.append((f"robots[{i}].id", f"duplicate robot id {r.id!r}"))
         seen.add(r.id)
+    errs += _check_squads(scn)
     for i, c in enumerate(scn.obstacles.circles):
         if c.r_m <= 0:
             errs.append((f"obstacles.circles[{i}].r_m", f"expected a radius > 0, got {c.r_m}"))
@@ -378,23 +448,77 @@ def _validate(scn: Scenario) -> list[tuple[str, str]]:
     return errs
 
 
+def _check_squad_members(scn: Scenario, i: int, sq: Squad, owner: dict[str, str]) -> list[tuple[str, str]]:
+    """One squad's leader and followers: known robots of the right role, in no other squad."""
+    errs: list[tuple[str, str]] = []
+    roles = {r.id: r.role for r in scn.robots}
+    members = [(f"squads[{i}].leader", sq.leader, "leader")] + [
+        (f"squads[{i}].followers[{j}]", rid, "follower") for j, rid in enumerate(sq.followers)]
+    for path, rid, role in members:
+        if rid not in roles:
+            errs.append((path, f"no robot {rid!r} (robots: {', '.join(roles)})"))
+        elif rid in owner:
+            errs.append((path, f"robot {rid!r} is already in squad {owner[rid]!r}: a robot is in one squad only"))
+        elif roles[rid] != role:
+            errs.append((path, f"robot {rid!r} has role = \"{roles[rid]}\", expected \"{role}\" in a squad's {role}s"
+                         if role == "follower" else f"robot {rid!r} has role = \"{roles[rid]}\", a squad's leader "
+                         "must have role = \"leader\""))
+        else:
+            owner[rid] = sq.id
+    for j, rid in enumerate(sq.succession):
+        if rid != sq.leader and rid not in sq.followers:
+            errs.append((f"squads[{i}].succession[{j}]", f"robot {rid!r} is not in squad {sq.id!r}"))
+    return errs
+
+
+def _check_squads(scn: Scenario) -> list[tuple[str, str]]:
+    """``[[squads]]``: unique ids, every robot in exactly one squad, no top-level mission beside them."""
+    if isinstance(scn.squads, UnsetType):
+        return []
+    if not scn.squads:
+        return [("squads", "expected at least one [[squads]] table")]
+    errs: list[tuple[str, str]] = []
+    ids: set[str] = set()
+    owner: dict[str, str] = {}
+    for i, sq in enumerate(scn.squads):
+        if sq.id in ids:
+            errs.append((f"squads[{i}].id", f"duplicate squad id {sq.id!r}"))
+        ids.add(sq.id)
+        errs += _check_squad_members(scn, i, sq, owner)
+    for i, r in enumerate(scn.robots):
+        if r.id not in owner and not errs:
+            errs.append((f"robots[{i}].id", f"robot {r.id!r} is in no squad (each robot is in exactly one [[squads]])"))
+    for key in ("waypoints", "schedule"):
+        if getattr(scn, key):
+            errs.append((key, f"with [[squads]], {key} belong to each squad ([[squads.{key}]]), not the top level"))
+    if scn.failover.succession:
+        errs.append(("failover.succession", "with [[squads]], succession belongs to each squad (squads.succession)"))
+    return errs
+
+
 def _check_formations(scn: Scenario) -> list[tuple[str, str]]:
     from fleetmath.formations import FORMATIONS, slot_offsets  # pure table; imported late
 
     errs: list[tuple[str, str]] = []
-    n = len(scn.robots)
-    names = [("formation", scn.formation)] + [
-        (f"schedule[{i}].formation", s.formation) for i, s in enumerate(scn.schedule)
-    ]
+    if scn.has_squads:
+        names = [(f"squads[{i}].formation", sq.formation, 1 + len(sq.followers), sq.spacing_m)
+                 for i, sq in enumerate(scn.squad_list)] + [
+            (f"squads[{i}].schedule[{j}].formation", sw.formation, 1 + len(sq.followers), sq.spacing_m)
+            for i, sq in enumerate(scn.squad_list) for j, sw in enumerate(sq.schedule)]
+    else:
+        n = len(scn.robots)
+        names = [("formation", scn.formation, n, scn.spacing_m)] + [
+            (f"schedule[{i}].formation", s.formation, n, scn.spacing_m) for i, s in enumerate(scn.schedule)
+        ]
     for i, name in enumerate(scn.failover.fallback):
         if name not in FORMATIONS:
             errs.append((f"failover.fallback[{i}]", f"unknown formation {name!r}"))
-    for path, name in names:
+    for path, name, n, spacing in names:
         if name not in FORMATIONS:
             errs.append((path, f"unknown formation {name!r}; expected one of {', '.join(sorted(FORMATIONS))}"))
             continue
         try:
-            slot_offsets(name, n, scn.spacing_m)
+            slot_offsets(name, n, spacing)
         except ValueError as exc:
             errs.append((path, str(exc)))
     return errs

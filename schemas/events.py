@@ -34,3 +34,9 @@ REPRODUCIBLE: frozenset[str] = frozenset({"start", "end"}) | RUN_KINDS | SHELL_K
 def is_fault(kind: str) -> bool:
     """Whether an event of ``kind`` counts as a fault."""
     return kind not in NOT_FAULTS
+
+
+def formation_detail(squad: str, name: str) -> str:
+    """The detail of a formation event (and the head of a refusal's): the formation's name, after its
+    squad's id in a world of squads (``A: diamond``)."""
+    return f"{squad}: {name}" if squad else name

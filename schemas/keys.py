@@ -13,6 +13,7 @@ from schemas.messages import (
     FormationRequest,
     Pose,
     SonarScan,
+    SquadFormations,
     Stamped,
     Tick,
     WorldMap,
@@ -78,6 +79,11 @@ def formation_key(ns: str) -> str:
     return f"{ns}/formation"
 
 
+def squads_key(ns: str) -> str:
+    """Key of every squad's formation in force (a world with several squads)."""
+    return f"{ns}/squads"
+
+
 def formation_request_key(ns: str) -> str:
     """Key where operators request a formation switch."""
     return f"{ns}/formation/request"
@@ -133,6 +139,7 @@ KEY_TYPES: dict[str, type[Stamped]] = {
     "robot/*/state": AgentState,
     "formation": Formation,
     "formation/request": FormationRequest,
+    "squads": SquadFormations,
     "event": Event,
 }
 

@@ -121,6 +121,24 @@ class Formation(Stamped, frozen=True, kw_only=True, tag="formation"):
     mission_waypoint: int = 0
 
 
+class SquadFormation(msgspec.Struct, frozen=True, kw_only=True):
+    """One squad's formation in force (see Formation)."""
+
+    squad: str
+    formation: Formation
+
+
+class SquadFormations(Stamped, frozen=True, kw_only=True, tag="squads"):
+    """Every squad's formation in force, in scenario order, in a world with several squads.
+
+    Published (instead of a Formation) at each tick where a squad's formation changes; the
+    Tick's ``formation_tick`` names the latest. Each inner Formation keeps the tick and time
+    its switch started at; an agent takes its own squad's.
+    """
+
+    squads: tuple[SquadFormation, ...]
+
+
 class Event(Stamped, frozen=True, kw_only=True, tag="event"):
     """Something that happened: a fault, a run start or end, a role change.
 
@@ -179,13 +197,14 @@ class WorldMap(Stamped, frozen=True, kw_only=True, tag="map"):
 
 
 class FormationRequest(Stamped, frozen=True, kw_only=True, tag="formation_request"):
-    """An operator's request to switch formation (``fleet formation set NAME``).
+    """An operator's request to switch formation (``fleet formation set NAME [--squad S]``).
 
     Operators have no tick: they send ``tick = -1`` and the world applies the request at its
-    next tick.
+    next tick. ``squad`` names the squad of a world with several (empty: the only one).
     """
 
     name: str
+    squad: str = ""
 
 
 MESSAGE_TYPES: tuple[type[Stamped], ...] = (
@@ -198,4 +217,5 @@ MESSAGE_TYPES: tuple[type[Stamped], ...] = (
     Event,
     WorldMap,
     FormationRequest,
+    SquadFormations,
 )

@@ -47,6 +47,11 @@ SECTIONS: tuple[tuple[str, type, str], ...] = (
     ("[[obstacles.segments]]", Segment, "A thin wall from (x1, y1) to (x2, y2)."),
     ("[[schedule]]", c.FormationSwitch, "A formation switch at a time or near a point; operators can also switch "
      "live with `fleet formation set NAME`."),
+    ("[[squads]]", c.Squad, "Several formations in one world: one table per squad, each robot (by id) in exactly "
+     "one, the squad's leader with role = \"leader\". Each squad has its goal (`[squads.goal]`), waypoints "
+     "(`[[squads.waypoints]]`), formation and schedule (`[[squads.schedule]]`); robots of the other squads are "
+     "obstacles to it. Operators switch one squad with `fleet formation set NAME --squad S`. A scenario without "
+     "`[[squads]]` is one squad of every robot, as the top-level keys say."),
     ("[limits]", c.DriveLimits, "Pioneer 3-DX drive limits, applied by agents and world alike (fleetmath/drive.py)."),
     ("[sonar]", c.SonarParams, "The 16-transducer sonar model of the world."),
     ("[leader]", c.LeaderParams, "Goal seeking, sonar potential field, escape and stall recovery "
@@ -101,6 +106,8 @@ def default_text(f: mi.Field) -> str:
     if f.required:
         return "*required*"
     v = f.default
+    if v is msgspec.NODEFAULT:  # an UNSET default: the key is simply absent
+        return "absent"
     if isinstance(v, bool):
         return "`true`" if v else "`false`"
     if isinstance(v, float):

@@ -15,7 +15,7 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from fleetmath.formations import current_offsets, slot_offsets
-from schemas.config import Scenario
+from schemas.config import Scenario, Squad
 from schemas.messages import Formation, Slot
 
 V_REL_MPS = 0.25
@@ -44,15 +44,17 @@ def assign(cur: np.ndarray, tgt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return rows, cols
 
 
-def initial_formation(scn: Scenario, t_ns: int = 0) -> Formation:
-    """Formation at the start: scenario order gives slot order, no ramp."""
-    offs = slot_offsets(scn.formation, len(scn.robots), scn.spacing_m)
+def initial_formation(scn: Scenario, t_ns: int = 0, squad: Squad | None = None) -> Formation:
+    """Formation at the start of ``squad`` (default: the first, or only, one): its follower order
+    gives slot order, no ramp."""
+    sq = squad if squad is not None else scn.squad_list[0]
+    offs = slot_offsets(sq.formation, 1 + len(sq.followers), sq.spacing_m)
     slots = tuple(
         Slot(robot_id=rid, forward_m=o[0], left_m=o[1], from_forward_m=o[0], from_left_m=o[1])
-        for rid, o in zip(scn.follower_ids, offs, strict=True)
+        for rid, o in zip(sq.followers, offs, strict=True)
     )
     return Formation(
-        tick=0, t_ns=t_ns, name=scn.formation, leader_id=scn.leader_id, slots=slots, spacing_m=scn.spacing_m
+        tick=0, t_ns=t_ns, name=sq.formation, leader_id=sq.leader, slots=slots, spacing_m=sq.spacing_m
     )
 
 

@@ -73,7 +73,7 @@ class WorldShell:
         self.configs.serve(self.answer)
         for _key, msg, _ in self.requests.drain():
             if isinstance(msg, FormationRequest):
-                self.run.request_formation(msg.name)
+                self.run.request_formation(msg.name, msg.squad)
         came, went = self.presence.poll()
         lost, back = self.agents.update(came, went)
         for rid in lost:

@@ -13,9 +13,20 @@ from typing import NamedTuple
 from fleetmath import trig
 from fleetmath.formations import current_offsets
 from schemas import keys
-from schemas.config import Scenario
-from schemas.events import is_fault
-from schemas.messages import Event, Formation, Point, Pose, SonarScan, Stamped, Tick, WorldMap
+from schemas.config import Scenario, Squad
+from schemas.events import formation_detail, is_fault
+from schemas.messages import (
+    Event,
+    Formation,
+    Point,
+    Pose,
+    SonarScan,
+    SquadFormation,
+    SquadFormations,
+    Stamped,
+    Tick,
+    WorldMap,
+)
 from world import metrics
 from world.formation import initial_formation, reform, switch
 from world.sim import ObstacleSet, WorldState, initial_state, sense, world_step
@@ -31,6 +42,28 @@ class TickGroup(NamedTuple):
     final: bool
 
 
+class SquadRun:
+    """One squad's part of a run: its formation in force, its schedule and requests, its metrics."""
+
+    def __init__(self, scn: Scenario, spec: Squad) -> None:
+        self.spec = spec
+        self.members = (spec.leader, *spec.followers)
+        self.formation: Formation = initial_formation(scn, squad=spec)
+        self.metrics = metrics.RunMetrics()
+        self.pending_switch = ""
+        self.schedule_done: set[int] = set()
+        self.dirty = True
+        self.waypoints_passed = 0
+        self.slot_ids: list[str] = []  # the followers whose slot errors the metrics hold, in order
+        self.intended = spec.formation  # the formation asked for last: a re-forming goes back to it if it can
+        self.done_tick = -1  # the tick the squad's goal counted (settled), -1: not yet
+
+    @property
+    def id(self) -> str:
+        """The squad's id ("" for a scenario without [[squads]])."""
+        return self.spec.id
+
+
 class WorldRun:
     """One run of a scenario, tick by tick."""
 
@@ -40,22 +73,19 @@ class WorldRun:
         self.ns = ns
         self.obstacles = ObstacleSet.from_map(scn.obstacles.circles, scn.obstacles.boxes, scn.obstacles.segments)
         self.state: WorldState = initial_state(scn)
-        self.formation: Formation = initial_formation(scn)
-        self.metrics = metrics.RunMetrics()
+        self.squads = [SquadRun(scn, sq) for sq in scn.squad_list]
+        self.multi = scn.has_squads
+        self.all_metrics = metrics.RunMetrics()  # every squad's slot errors (a world of squads)
+        self.squads_tick = 0  # tick of the last SquadFormations published
         self.dt_ns = round(scn.dt_s * NS_PER_S)
         self.max_ticks = math.ceil(scn.duration_s / scn.dt_s)
         self.settle_ticks = max(1, round(scn.settle_s / scn.dt_s))
         self.window_ticks = max(1, round(10.0 / scn.dt_s))
         self.faults = 0
         self.faults_by_kind: dict[str, int] = {}
-        self.pending_switch = ""
-        self._schedule_done: set[int] = set()
-        self._formation_dirty = True
+        self.bad_requests: list[tuple[str, str]] = []  # (name, why) refused at the next tick
         self.end_reason = ""
-        self.waypoints_passed = 0
         self.lost: set[str] = set()  # robots whose agent is gone: held stopped, out of the formation
-        self._slot_ids: list[str] = []  # the followers whose slot errors the metrics hold, in order
-        self.intended = scn.formation  # the formation asked for last: a re-forming goes back to it if it can
         self._presence: list[tuple[str, bool]] = []  # (robot, alive) changes to apply at the next tick
 
     @property
@@ -73,6 +103,29 @@ class WorldRun:
         """Robot ids in scenario order."""
         return tuple(r.id for r in self.scn.robots)
 
+    @property
+    def formation(self) -> Formation:
+        """The (first) squad's formation in force."""
+        return self.squads[0].formation
+
+    @property
+    def metrics(self) -> metrics.RunMetrics:
+        """The (first) squad's metrics."""
+        return self.squads[0].metrics
+
+    @property
+    def waypoints_passed(self) -> int:
+        """Waypoints the (first) squad's leader has passed."""
+        return self.squads[0].waypoints_passed
+
+    def squad(self, squad_id: str) -> SquadRun | None:
+        """The squad of that id (None: no such squad)."""
+        return next((sq for sq in self.squads if sq.id == squad_id), None)
+
+    def squad_of(self, robot_id: str) -> SquadRun:
+        """The squad robot ``robot_id`` belongs to."""
+        return next(sq for sq in self.squads if robot_id in sq.members)
+
     def agent_lost(self, robot_id: str) -> None:
         """Robot ``robot_id``'s agent is gone: from the next published tick it is out of the formation
         (and a lost leader has a successor)."""
@@ -84,12 +137,21 @@ class WorldRun:
 
     @property
     def leader_id(self) -> str:
-        """The leader now (after a succession, the robot that took over)."""
-        return self.formation.leader_id
+        """The (first) squad's leader now (after a succession, the robot that took over)."""
+        return self.squads[0].formation.leader_id
 
-    def request_formation(self, name: str) -> None:
-        """An operator's switch request, applied at the next published tick."""
-        self.pending_switch = name
+    def request_formation(self, name: str, squad: str = "") -> None:
+        """An operator's switch request for ``squad`` ("" in a world of one squad), applied at the next
+        published tick; a request naming no squad of the world is refused then."""
+        sq = self.squad(squad)
+        if sq is not None:
+            sq.pending_switch = name
+        elif squad:
+            known = ", ".join(s.id for s in self.squads if s.id) or "none: this world has one squad"
+            self.bad_requests.append((formation_detail(squad, name), f"no squad {squad!r} (squads: {known})"))
+        else:
+            known = ", ".join(s.id for s in self.squads)
+            self.bad_requests.append((name, f"this world has several squads: name one ({known})"))
 
     def event(self, kind: str, robot_id: str = "", detail: str = "") -> tuple[str, Event]:
         """Publish an event: the keyed message stamped with the current tick; a fault is counted
@@ -108,36 +170,35 @@ class WorldRun:
         """The run's end event, carrying the summary, published after the last tick."""
         return self.event("end", detail=json.dumps(self.summary()))
 
-    def _leader_xy(self) -> tuple[float, float, float]:
-        r = self.state.robots[self.robot_ids.index(self.formation.leader_id)]
-        return r.x_m, r.y_m, r.theta_rad
-
     def _apply_presence(self) -> list[tuple[str, Stamped]]:
         """Losses and returns noted since the last tick: succession, re-forming, events."""
         out: list[tuple[str, Stamped]] = []
         for rid, alive in self._presence:
+            sq = self.squad_of(rid)
             if alive and rid in self.lost:
                 self.lost.discard(rid)
-                out += self._regroup(self.formation.leader_id)
+                out += self._regroup(sq, sq.formation.leader_id)
             elif not alive and rid not in self.lost:
                 self.lost.add(rid)
-                out += self._on_loss(rid)
+                out += self._on_loss(sq, rid)
         self._presence = []
         return out
 
-    def _on_loss(self, rid: str) -> list[tuple[str, Stamped]]:
-        if rid != self.formation.leader_id:
-            return self._regroup(self.formation.leader_id) if self.scn.failover.follower_loss == "close" else []
-        succ = self._successor(rid)
+    def _on_loss(self, sq: SquadRun, rid: str) -> list[tuple[str, Stamped]]:
+        if rid != sq.formation.leader_id:
+            return self._regroup(sq, sq.formation.leader_id) if self.scn.failover.follower_loss == "close" else []
+        succ = self._successor(sq, rid)
         if succ is None:
             return []
-        ev = self.event("leader-succession", succ, f"{rid} lost: {succ} leads on from waypoint {self.waypoints_passed}")
-        return [ev, *self._regroup(succ)]
+        where = f"{sq.id}: " if sq.id else ""
+        ev = self.event("leader-succession", succ,
+                        f"{where}{rid} lost: {succ} leads on from waypoint {sq.waypoints_passed}")
+        return [ev, *self._regroup(sq, succ)]
 
-    def _successor(self, lost: str) -> str | None:
-        """The scenario's succession order, else the follower nearest the lost leader (ties: scenario order)."""
-        alive = [r for r in self.robot_ids if r not in self.lost]
-        for rid in self.scn.failover.succession:
+    def _successor(self, sq: SquadRun, lost: str) -> str | None:
+        """The squad's succession order, else the squad-mate nearest the lost leader (ties: scenario order)."""
+        alive = [r for r in self.robot_ids if r not in self.lost and r in sq.members]
+        for rid in sq.spec.succession:
             if rid in alive:
                 return rid
         if not alive:
@@ -154,52 +215,60 @@ class WorldRun:
         r = self.state.robots[self.robot_ids.index(rid)]
         return r.x_m, r.y_m, r.theta_rad
 
-    def _regroup(self, leader: str) -> list[tuple[str, Stamped]]:
-        """Re-form over the live robots under ``leader``: each follower ramps from where it is."""
+    def _regroup(self, sq: SquadRun, leader: str) -> list[tuple[str, Stamped]]:
+        """Re-form the squad's live robots under ``leader``: each follower ramps from where it is."""
         lx, ly, lth = self._pose_of(leader)
         c, s = trig.cos(lth), trig.sin(lth)
         ell = self.scn.follower.offset_m
         members = {}
         for rid in self.robot_ids:
-            if rid == leader or rid in self.lost:
+            if rid == leader or rid in self.lost or rid not in sq.members:
                 continue
             x, y, th = self._pose_of(rid)
             hx, hy = x + ell * trig.cos(th) - lx, y + ell * trig.sin(th) - ly  # h-point, as slots are
             members[rid] = (c * hx + s * hy, -s * hx + c * hy)
-        names = (self.intended, self.formation.name, *self.scn.failover.fallback)
+        names = (sq.intended, sq.formation.name, *self.scn.failover.fallback)
         try:
-            self.formation = reform(self.formation, leader, members, names, self.tick, self.t_ns, self.waypoints_passed)
+            sq.formation = reform(sq.formation, leader, members, names, self.tick, self.t_ns, sq.waypoints_passed)
         except ValueError as exc:
-            return [self.event("formation-failed", detail=str(exc))]
-        self._formation_dirty = True
-        return [self.event("formation", detail=self.formation.name)]
+            return [self.event("formation-failed", detail=formation_detail(sq.id, str(exc)))]
+        sq.dirty = True
+        return [self.event("formation", detail=formation_detail(sq.id, sq.formation.name))]
 
-    def _switches(self) -> list[tuple[str, Stamped]]:
-        out: list[tuple[str, Stamped]] = []
-        lx, ly, _ = self._leader_xy()
+    def _due(self, sq: SquadRun) -> list[str]:
+        """The squad's scheduled switches due now, and its operator's request."""
+        lx, ly, _ = self._pose_of(sq.formation.leader_id)
         names = []
-        for i, sw in enumerate(self.scn.schedule):
-            if i in self._schedule_done:
+        for i, sw in enumerate(sq.spec.schedule):
+            if i in sq.schedule_done:
                 continue
             if sw.near_m > 0:
                 due = math.hypot(lx - sw.x_m, ly - sw.y_m) <= sw.near_m
             else:
                 due = self.t_ns >= sw.at_s * NS_PER_S
             if due:
-                self._schedule_done.add(i)
+                sq.schedule_done.add(i)
                 names.append(sw.formation)
-        if self.pending_switch:
-            names.append(self.pending_switch)
-            self.pending_switch = ""
-        for name in names:
-            try:
-                self.formation = switch(self.formation, name, len(self.formation.slots) + 1, self.tick, self.t_ns)
-            except ValueError as exc:
-                out.append(self.event("bad-formation-request", detail=f"{name}: {exc}"))
-                continue
-            self._formation_dirty = True
-            self.intended = name
-            out.append(self.event("formation", detail=name))
+        if sq.pending_switch:
+            names.append(sq.pending_switch)
+            sq.pending_switch = ""
+        return names
+
+    def _switches(self) -> list[tuple[str, Stamped]]:
+        out: list[tuple[str, Stamped]] = []
+        for name, why in self.bad_requests:
+            out.append(self.event("bad-formation-request", detail=f"{name}: {why}"))
+        self.bad_requests = []
+        for sq in self.squads:
+            for name in self._due(sq):
+                try:
+                    sq.formation = switch(sq.formation, name, len(sq.formation.slots) + 1, self.tick, self.t_ns)
+                except ValueError as exc:
+                    out.append(self.event("bad-formation-request", detail=formation_detail(sq.id, f"{name}: {exc}")))
+                    continue
+                sq.dirty = True
+                sq.intended = name
+                out.append(self.event("formation", detail=formation_detail(sq.id, name)))
         return out
 
     def tick_group(self) -> TickGroup:
@@ -207,6 +276,19 @@ class WorldRun:
         msgs = self.outputs()
         final = next(m.final for _, m in reversed(msgs) if isinstance(m, Tick))
         return TickGroup(self.tick, msgs, final)
+
+    def _formation_messages(self) -> list[tuple[str, Stamped]]:
+        """The formation in force if it changed: a Formation (one squad) or every squad's (several)."""
+        if not any(sq.dirty for sq in self.squads):
+            return []
+        for sq in self.squads:
+            sq.dirty = False
+        if not self.multi:
+            return [(keys.formation_key(self.ns), self.squads[0].formation)]
+        self.squads_tick = self.tick
+        return [(keys.squads_key(self.ns), SquadFormations(
+            tick=self.tick, t_ns=self.t_ns,
+            squads=tuple(SquadFormation(squad=sq.id, formation=sq.formation) for sq in self.squads)))]
 
     def outputs(self) -> list[tuple[str, Stamped]]:
         """Messages of the current tick, in publishing order (the Tick marker last).
@@ -220,9 +302,7 @@ class WorldRun:
             out.append((keys.map_key(self.ns), self.world_map()))
         out += self._apply_presence()
         out += self._switches()
-        if self._formation_dirty:
-            out.append((keys.formation_key(self.ns), self.formation))
-            self._formation_dirty = False
+        out += self._formation_messages()
         ranges = sense(self.state, self.scn, self.obstacles, self.seed)
         for r, rng in zip(self.state.robots, ranges, strict=True):
             out.append((keys.pose_key(self.ns, r.id), Pose(
@@ -233,46 +313,63 @@ class WorldRun:
                 tick=tick, t_ns=t_ns, robot_id=r.id, ranges_m=tuple(rng), max_range_m=self.scn.sonar.max_range_m,
             )))
         final = self._close_tick()
+        ftick = self.squads_tick if self.multi else self.squads[0].formation.tick
         out.append((keys.tick_key(self.ns), Tick(tick=tick, t_ns=t_ns, dt_s=self.scn.dt_s, robots=self.robot_ids,
-                                                 formation_tick=self.formation.tick, final=final)))
+                                                 formation_tick=ftick, final=final)))
         return out
 
     def world_map(self) -> WorldMap:
-        """Ground truth for viewers and metrics."""
+        """Ground truth for viewers and metrics. In a world of squads the goal is the first squad's and the
+        waypoints are every squad's waypoints and the other squads' goals."""
         o = self.scn.obstacles
+        first = self.scn.squad_list[0]
+        pts = [Point(x_m=w.x_m, y_m=w.y_m) for w in first.waypoints]
+        for sq in self.scn.squad_list[1:]:
+            pts += [Point(x_m=w.x_m, y_m=w.y_m) for w in (*sq.waypoints, sq.goal)]
         return WorldMap(
             tick=self.tick, t_ns=self.t_ns, circles=o.circles, boxes=o.boxes, segments=o.segments,
-            goal_x_m=self.scn.goal.x_m, goal_y_m=self.scn.goal.y_m, robot_radius_m=self.scn.robot_radius_m,
-            waypoints=tuple(Point(x_m=w.x_m, y_m=w.y_m) for w in self.scn.waypoints),
+            goal_x_m=first.goal.x_m, goal_y_m=first.goal.y_m, robot_radius_m=self.scn.robot_radius_m,
+            waypoints=tuple(pts),
         )
 
-    def _observe(self) -> None:
-        """Fold the current tick's ground truth into the metrics."""
-        lead = self._leader_xy()
-        offs = current_offsets(self.formation, self.t_ns)
-        errs, self._slot_ids = [], []
+    def _observe_squad(self, sq: SquadRun) -> tuple[float, ...]:
+        """Fold the current tick's ground truth into one squad's metrics; its slot errors."""
+        lead = self._pose_of(sq.formation.leader_id)
+        offs = current_offsets(sq.formation, self.t_ns)
+        errs, sq.slot_ids = [], []
         for r in self.state.robots:
             if r.id in offs and r.id not in self.lost:  # a kept hole is not an error
                 own = (r.x_m, r.y_m, r.theta_rad)
                 errs.append(metrics.slot_error_m(own, lead, offs[r.id], self.scn.follower.offset_m))
-                self._slot_ids.append(r.id)
-        gd = math.hypot(lead[0] - self.scn.goal.x_m, lead[1] - self.scn.goal.y_m)
-        wps = self.scn.waypoints
-        while self.waypoints_passed < len(wps) and math.hypot(
-            lead[0] - wps[self.waypoints_passed].x_m, lead[1] - wps[self.waypoints_passed].y_m
+                sq.slot_ids.append(r.id)
+        gd = math.hypot(lead[0] - sq.spec.goal.x_m, lead[1] - sq.spec.goal.y_m)
+        wps = sq.spec.waypoints
+        while sq.waypoints_passed < len(wps) and math.hypot(
+            lead[0] - wps[sq.waypoints_passed].x_m, lead[1] - wps[sq.waypoints_passed].y_m
         ) <= self.scn.leader.waypoint_tolerance_m:
-            self.waypoints_passed += 1
+            sq.waypoints_passed += 1
         # The goal only counts once the leader has passed every waypoint (a tour may end where it began).
-        self.metrics = metrics.update(
-            self.metrics, tuple(errs), gd, self.scn.leader.goal_tolerance_m, self.scn.follower.slot_tolerance_m,
-            self.window_ticks, goal_open=self.waypoints_passed == len(wps),
+        sq.metrics = metrics.update(
+            sq.metrics, tuple(errs), gd, self.scn.leader.goal_tolerance_m, self.scn.follower.slot_tolerance_m,
+            self.window_ticks, goal_open=sq.waypoints_passed == len(wps),
         )
+        if sq.done_tick < 0 and sq.metrics.settled_ticks >= self.settle_ticks:
+            sq.done_tick = self.tick
+        return tuple(errs)
+
+    def _observe(self) -> None:
+        """Fold the current tick's ground truth into the metrics."""
+        errs = [e for sq in self.squads for e in self._observe_squad(sq)]
+        if self.multi:
+            gd = max(sq.metrics.goal_distance_m for sq in self.squads)
+            self.all_metrics = metrics.update(self.all_metrics, tuple(errs), gd, 0.0, 0.0, self.window_ticks,
+                                              goal_open=False)
 
     def _close_tick(self) -> bool:
         """Fold the current tick into the metrics (once) and decide whether it is the run's last
-        one (goal settled, or duration), setting ``end_reason``."""
+        one (every squad's goal settled, or duration), setting ``end_reason``."""
         self._observe_once()
-        if self.metrics.settled_ticks >= self.settle_ticks:
+        if all(sq.done_tick >= 0 for sq in self.squads):
             self.end_reason = "goal"
             return True
         if self.tick >= self.max_ticks:
@@ -281,29 +378,44 @@ class WorldRun:
         return False
 
     def _observe_once(self) -> None:
-        if self.metrics.ticks == self.tick:
+        if self.squads[0].metrics.ticks == self.tick:
             self._observe()
 
     def advance(self, commands: dict[str, tuple[float, float]]) -> None:
         """Apply this tick's commands (missing robots get (0, 0)) and step to the next tick."""
         self.state = world_step(self.state, commands, self.scn, self.obstacles)
 
-    def summary(self) -> dict[str, object]:
-        """The world's part of summary.json."""
-        m = self.metrics
-        settled = m.settled_ticks >= 1
+    def _squad_summary(self, sq: SquadRun) -> dict[str, object]:
+        m = sq.metrics
         return {
+            "leader": sq.formation.leader_id,
+            "robots": list(sq.members),
+            "formation": sq.formation.name,
+            "success": sq.done_tick >= 0,
+            "goal_s": round(sq.done_tick * self.scn.dt_s, 6) if sq.done_tick >= 0 else None,
+            "goal_distance_m": round(m.goal_distance_m, 4),
+            "waypoints_passed": sq.waypoints_passed,
+            "final_slot_errors_m": dict(zip(sq.slot_ids, (round(e, 4) for e in m.final_slot_errors_m), strict=False)),
+            "formation_rms_m": round(metrics.formation_rms_m(m), 4),
+            "formation_rms_run_m": round(metrics.formation_rms_run_m(m), 4),
+        }
+
+    def summary(self) -> dict[str, object]:
+        """The world's part of summary.json (a world of squads adds each squad's, under ``squads``)."""
+        one = self.squads[0]
+        m = self.all_metrics if self.multi else one.metrics
+        slot_ids = [r for sq in self.squads for r in sq.slot_ids]
+        out: dict[str, object] = {
             "scenario": self.scn.name,
             "seed": self.seed,
             "robots": list(self.robot_ids),
             "ticks": self.tick + 1,
             "sim_s": round(self.tick * self.scn.dt_s, 6),
-            "success": bool(settled),
+            "success": all(sq.done_tick >= 0 for sq in self.squads) if self.multi else one.metrics.settled_ticks >= 1,
             "end_reason": self.end_reason,
             "goal_distance_m": round(m.goal_distance_m, 4),
-            "final_slot_errors_m": dict(zip(self._slot_ids, (round(e, 4) for e in m.final_slot_errors_m),
-                                            strict=False)),
-            "leader": self.formation.leader_id,
+            "final_slot_errors_m": dict(zip(slot_ids, (round(e, 4) for e in m.final_slot_errors_m), strict=False)),
+            "leader": one.formation.leader_id,
             "lost": sorted(self.lost),
             "collisions": self.state.contacts,
             "min_clearance_m": round(self.state.min_clearance_m, 4),
@@ -313,3 +425,6 @@ class WorldRun:
             "faults": self.faults,
             "faults_by_kind": dict(sorted(self.faults_by_kind.items())),
         }
+        if self.multi:
+            out["squads"] = {sq.id: self._squad_summary(sq) for sq in self.squads}
+        return out
