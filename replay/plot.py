@@ -56,8 +56,23 @@ class RunData:
 
     @property
     def leader(self) -> str:
-        """The leader's id."""
+        """The leader's id (of the first squad)."""
         return next((rid for rid, role in self.roles.items() if role == "leader"), min(self.tracks, default=""))
+
+    @property
+    def squads(self) -> list[dict]:
+        """The ``[[squads]]`` of the log's resolved scenario (id, leader, followers, goal; empty: one formation)."""
+        try:
+            out = json.loads(self.meta["parameters"]).get("squads", [])
+        except (KeyError, ValueError, TypeError, AttributeError):
+            return []
+        return out if isinstance(out, list) else []
+
+    def leaders(self) -> dict[str, list[str]]:
+        """Each (starting) leader -> its followers: one squad of every robot without [[squads]]."""
+        if self.squads:
+            return {sq["leader"]: list(sq.get("followers", [])) for sq in self.squads}
+        return {self.leader: [rid for rid in self.tracks if rid != self.leader]}
 
     def pose_at(self, rid: str, tick: int) -> Pose | None:
         """Robot ``rid``'s pose at ``tick`` (the last one before it if that tick is missing)."""
@@ -113,7 +128,20 @@ def load_tracks(log: Path) -> tuple[WorldMap | None, dict[str, list[Pose]]]:
     return data.world, data.tracks
 
 
-def _draw_map(ax: plt.Axes, world: WorldMap) -> None:
+def _draw_squad_goals(ax: plt.Axes, squads: list[dict]) -> None:
+    for k, sq in enumerate(squads):
+        g = sq.get("goal", {})
+        color = COLORS[k % len(COLORS)]
+        ax.plot(g.get("x_m", 0.0), g.get("y_m", 0.0), marker="*", ms=16, color="gold", mec=color, mew=1.5, zorder=5)
+        ax.annotate(f"goal {sq.get('id', '')}", (g.get("x_m", 0.0), g.get("y_m", 0.0)), textcoords="offset points",
+                    xytext=(8, -12), fontsize=8, color=color)
+        for i, w in enumerate(sq.get("waypoints", []), start=1):
+            ax.plot(w["x_m"], w["y_m"], marker="D", ms=7, color="tab:cyan", mec=color, zorder=5)
+            ax.annotate(f"{sq.get('id', '')}{i}", (w["x_m"], w["y_m"]), textcoords="offset points", xytext=(6, 6),
+                        fontsize=8)
+
+
+def _draw_map(ax: plt.Axes, world: WorldMap, squads: list[dict] | None = None) -> None:
     for c in world.circles:
         ax.add_patch(CirclePatch((c.x_m, c.y_m), c.r_m, color="0.35"))
     for b in world.boxes:
@@ -121,6 +149,9 @@ def _draw_map(ax: plt.Axes, world: WorldMap) -> None:
     for s in world.segments:
         ax.plot([s.x1_m, s.x2_m], [s.y1_m, s.y2_m], color="0.2", lw=3, solid_capstyle="round")
     ax.plot(world.goal_x_m, world.goal_y_m, marker="*", ms=16, color="gold", mec="k", zorder=5, label="goal")
+    if squads:  # each squad's goal and waypoints, named by the squad
+        _draw_squad_goals(ax, squads)
+        return
     for i, w in enumerate(world.waypoints, start=1):
         ax.plot(w.x_m, w.y_m, marker="D", ms=7, color="tab:cyan", mec="k", zorder=5,
                 label="waypoint" if i == 1 else None)
@@ -173,25 +204,31 @@ def panel_windows(box: tuple[float, float, float, float]) -> list[tuple[float, f
 
 
 def _draw_links(ax: plt.Axes, data: RunData, every_s: float) -> None:
-    """Thin lines from the leader to every follower at the body-drawing times: the formation's shape."""
-    lead = {p.tick: p for p in data.tracks.get(data.leader, [])}
-    last: dict[str, float] = {}
-    for rid, poses in data.tracks.items():
-        if rid == data.leader:
-            continue
-        for p in poses:
-            if p.t_ns - last.get(rid, -1e18) >= every_s * 1e9 and (q := lead.get(p.tick)) is not None:
-                ax.plot([q.x_m, p.x_m], [q.y_m, p.y_m], color="0.6", lw=0.6, ls=":", zorder=1)
-                last[rid] = p.t_ns
+    """Thin lines from each leader to its followers at the body-drawing times: the formation's shape."""
+    for leader, followers in data.leaders().items():
+        lead = {p.tick: p for p in data.tracks.get(leader, [])}
+        last: dict[str, float] = {}
+        for rid in followers:
+            for p in data.tracks.get(rid, []):
+                if p.t_ns - last.get(rid, -1e18) >= every_s * 1e9 and (q := lead.get(p.tick)) is not None:
+                    ax.plot([q.x_m, p.x_m], [q.y_m, p.y_m], color="0.6", lw=0.6, ls=":", zorder=1)
+                    last[rid] = p.t_ns
 
 
 def _draw_tracks(ax: plt.Axes, data: RunData, every_s: float, radius: float) -> None:
     roles = data.roles
+    squad_of = {r: (k, sq.get("id", "")) for k, sq in enumerate(data.squads)
+                for r in (sq.get("leader"), *sq.get("followers", []))}
+    leaders = set(data.leaders())
     for i, (rid, poses) in enumerate(sorted(data.tracks.items())):
-        color = COLORS[i % len(COLORS)]
-        lead = rid == data.leader
+        lead = rid in leaders
+        if squad_of:  # a world of squads: a squad's robots share its colour, its leader's line is the thick one
+            k, sid = squad_of.get(rid, (i, "?"))
+            color, label = COLORS[k % len(COLORS)], f"{rid} ({roles.get(rid, '?')}, squad {sid})"
+        else:
+            color, label = COLORS[i % len(COLORS)], f"{rid} ({roles.get(rid, '?')})"
         ax.plot([p.x_m for p in poses], [p.y_m for p in poses], color=color, lw=2.0 if lead else 1.4,
-                label=f"{rid} ({roles.get(rid, '?')})")
+                ls="-" if lead or not squad_of else "--", label=label)
         last_t = -1e18
         for p in poses:
             if p.t_ns - last_t >= every_s * 1e9:
@@ -207,8 +244,9 @@ def _draw_tracks(ax: plt.Axes, data: RunData, every_s: float, radius: float) -> 
 
 def _draw_marks(ax: plt.Axes, data: RunData) -> None:
     """Formation switches, faults and stall recoveries where they happened, the end at the leader's last pose."""
+    squad_leader = {sq.get("id", ""): sq.get("leader", "") for sq in data.squads}
     for ev in data.events:
-        rid = ev.robot_id or data.leader
+        rid = ev.robot_id or squad_leader.get(ev.detail.split(": ", 1)[0], "") or data.leader  # "A: line": A's leader
         p = data.pose_at(rid, ev.tick)
         if p is None:
             continue
@@ -286,7 +324,7 @@ def plot_run(log: Path, out: Path, every_s: float = 5.0, dpi: float | None = Non
     radius = data.world.robot_radius_m if data.world else 0.25
     for ax, (x0, x1, y0, y1) in zip(axes, windows, strict=True):
         if data.world:
-            _draw_map(ax, data.world)
+            _draw_map(ax, data.world, data.squads)
         _draw_links(ax, data, every_s)
         _draw_tracks(ax, data, every_s, radius)
         _draw_marks(ax, data)

@@ -490,7 +490,8 @@ def _check_squads(scn: Scenario) -> list[tuple[str, str]]:
             errs.append((f"robots[{i}].id", f"robot {r.id!r} is in no squad (each robot is in exactly one [[squads]])"))
     for key in ("waypoints", "schedule"):
         if getattr(scn, key):
-            errs.append((key, f"with [[squads]], {key} belong to each squad ([[squads.{key}]]), not the top level"))
+            errs.append((f"{key}[0]", f"with [[squads]], {key} belong to each squad ([[squads.{key}]]), "
+                         "not the top level"))
     if scn.failover.succession:
         errs.append(("failover.succession", "with [[squads]], succession belongs to each squad (squads.succession)"))
     return errs

@@ -45,6 +45,8 @@ SCENARIO_TABLE: dict[str, str] = {
     "goal_near_wall": "a goal 0.7 m from a wall (goal scaling)",
     "shell_post": "a post on a follower's path (shell + CBF)",
     "leader_failover": "a diamond with a waypoint (tests/test_failover.py kills its leader)",
+    "squads_crossing": "four squads of four whose paths cross (tests/test_squads.py)",
+    "squads_corridor": "two squads head-on through a corridor (tests/test_squads.py)",
 }
 
 class Trace(NamedTuple):
