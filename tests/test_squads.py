@@ -110,11 +110,11 @@ def test_bad_squads_name_file_line_and_field(tmp_path: Path, old: str, new: str,
         assert needle in str(info.value), str(info.value)
 
 
-def test_bad_squad_on_the_cli_exits_2_without_traceback(tmp_path: Path) -> None:
+def test_bad_squad_on_the_cli_exits_1_without_traceback(tmp_path: Path) -> None:
     bad = tmp_path / "bad.toml"
     bad.write_text(TWO.replace('followers = ["b1"]', 'followers = ["a1"]'))
     proc = run_fleet("up", str(bad), "--out", str(tmp_path / "out"))
-    assert proc.returncode == 2, proc.stderr
+    assert proc.returncode == 1, proc.stderr
     assert "squads[1].followers[0]" in proc.stderr and "Traceback" not in proc.stderr
 
 
