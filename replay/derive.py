@@ -33,7 +33,7 @@ import msgspec
 from agents.formations import current_offsets
 from fleetmath import trig
 from replay import foxglove as fg
-from schemas.messages import AgentState, Event, Formation, Pose, SonarScan, Stamped, Tick, WorldMap
+from schemas.messages import AgentState, Event, Formation, Pose, SonarScan, SquadFormations, Stamped, Tick, WorldMap
 from world.sonar import P3DX_SONAR
 
 MAP_TOPIC = "/viz/scene/map"
@@ -83,6 +83,8 @@ class DeriveState(msgspec.Struct, frozen=True, kw_only=True):
     last_publish_ns: int = -PUBLISH_NS
     epoch_ns: int = 0
     formation: Formation | None = None
+    squads: tuple[tuple[str, Formation], ...] = ()
+    """A world of squads: each squad's formation in force (squad id, formation)."""
 
 
 def robot_hex(robots: tuple[str, ...], robot_id: str) -> str:
@@ -190,6 +192,10 @@ def sonar_scene(t_ns: int, scans: list[SonarScan], epoch_ns: int = 0) -> fg.Scen
 
 def formation_scene(t_ns: int, state: DeriveState, f: Formation) -> fg.SceneUpdate:
     """Each follower's slot at ``t_ns`` (along the switch ramp) as a ghost disc linked to the leader."""
+    return fg.SceneUpdate(entities=(_formation_entity(t_ns, state, f, "formation"),))
+
+
+def _formation_entity(t_ns: int, state: DeriveState, f: Formation, eid: str) -> fg.SceneEntity:
     t = fg.stamp(state.epoch_ns + t_ns)
     offsets = current_offsets(f, t_ns)
     ghosts = tuple(_disc(fwd, left, 0.4, robot_color(state, rid, 0.3), 0.02) for rid, (fwd, left) in offsets.items())
@@ -197,7 +203,7 @@ def formation_scene(t_ns: int, state: DeriveState, f: Formation) -> fg.SceneUpda
                              points=tuple(p for fwd, left in offsets.values() for p in (fg.vec(0, 0, 0.03),
                                                                                         fg.vec(fwd, left, 0.03))),
                              color=robot_color(state, f.leader_id, 0.5))
-    return fg.SceneUpdate(entities=(_entity(t, f.leader_id, "formation", True, cylinders=ghosts, lines=(links,)),))
+    return _entity(t, f.leader_id, eid, True, cylinders=ghosts, lines=(links,))
 
 
 def _ramping(f: Formation | None, t_ns: int) -> bool:
@@ -245,6 +251,16 @@ def _formation(state: DeriveState, t_ns: int, formations: list[Formation]) -> tu
     return state, [(SLOTS_TOPIC, formation_scene(t_ns, state, f))]
 
 
+def _squads(state: DeriveState, t_ns: int, msgs: list[SquadFormations]) -> tuple[DeriveState, list]:
+    """A world of squads: every squad's slots (entity ``formation/<squad>``) on a change and while one ramps."""
+    if msgs:
+        state = msgspec.structs.replace(state, squads=tuple((sf.squad, sf.formation) for sf in msgs[-1].squads))
+    if not state.squads or not (msgs or any(_ramping(f, t_ns) for _, f in state.squads)):
+        return state, []
+    ents = tuple(_formation_entity(t_ns, state, f, f"formation/{sid}") for sid, f in state.squads if f.slots)
+    return state, [(SLOTS_TOPIC, fg.SceneUpdate(entities=ents))] if ents else []
+
+
 def derive_tick(state: DeriveState, t_ns: int, msgs: list[Stamped]) -> tuple[DeriveState, list[tuple[str, object]]]:
     """The derived messages of one tick, as (topic, Foxglove Struct) pairs in a fixed order.
 
@@ -269,6 +285,8 @@ def derive_tick(state: DeriveState, t_ns: int, msgs: list[Stamped]) -> tuple[Der
         out.append((SONAR_TOPIC, sonar_scene(t_ns, scans, epoch)))
     state, formation = _formation(state, t_ns, by_type.get(Formation, []))
     out += formation
+    state, squads = _squads(state, t_ns, by_type.get(SquadFormations, []))
+    out += squads
     if state.robots:
         state, paths = _paths(state, t_ns, poses, any(t.final for t in ticks))
         out += paths
