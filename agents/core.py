@@ -101,7 +101,9 @@ def agent_step(
     if cfg.role == "leader":
         slots = governor_slots(inp.formation) if inp.formation else ()
         others = _followers_behind(own, inp, cfg)
-        new, v, w, info = leader_step(cast(LeaderState, state), t_s, cfg.dt_s, own, inp.sonar, slots, cfg, others)
+        traffic = tuple(p for p in inp.poses if p.robot_id not in cfg.squad_robots) if cfg.squad_robots else ()
+        new, v, w, info = leader_step(cast(LeaderState, state), t_s, cfg.dt_s, own, inp.sonar, slots, cfg, others,
+                                      traffic)
         st = AgentState(
             tick=inp.tick, t_ns=inp.t_ns, robot_id=cfg.robot_id, role=cfg.role, behaviour=info.behaviour,
             nearest_obstacle_m=info.nearest_obstacle_m, goal_distance_m=info.goal_distance_m,

@@ -25,6 +25,7 @@ from agents.sonar import ALL_SONAR_IDS, EMPTY_MEMORY, beam_points, update_memory
 from agents.stall import Recovery
 from agents.stall import start as stall_start
 from agents.stall import step as stall_step
+from agents.traffic import keep_clear
 from fleetmath import trig
 from fleetmath.drive import command
 from schemas.config import AgentConfig
@@ -258,6 +259,7 @@ def leader_step(
     slots: tuple[tuple[float, float], ...],
     cfg: AgentConfig,
     others: tuple[Pose, ...] = (),
+    traffic: tuple[Pose, ...] = (),
 ) -> tuple[LeaderState, float, float, LeaderInfo]:
     """One leader control cycle (CONTROL.md 8).
 
@@ -272,6 +274,8 @@ def leader_step(
             are visited in order (passed within waypoint_tolerance_m), then the goal.
         others: optional broadcast poses of the other robots; sonar returns on their bodies
             are ignored (so that followers do not repel the leader).
+        traffic: broadcast poses of other squads' robots (a world of squads): the leader steps
+            aside from one coming head-on (agents/traffic.py).
 
     Returns:
         (new state, v [m/s], w [rad/s], info); (v, w) after governor, saturation and rate
@@ -292,6 +296,7 @@ def leader_step(
     if lp.planner:
         plan_fields, target = _planned(state, t_s, own, measured, sonar, others, target, cfg)
         state = msgspec.structs.replace(state, **plan_fields)
+    target = keep_clear(own, target, traffic)
     stall = _stall(state, t_s, measured, sonar, cfg, own.theta_rad)
     if stall is not None and stall[1:] == (0.0, 0.0):  # the manoeuvre just ended: resume now
         state, stall = msgspec.structs.replace(state, stall=stall[0]), None

@@ -238,3 +238,22 @@ def test_formation_set_squad_on_a_running_fleet(tmp_path: Path) -> None:
     s = json.loads((out / "summary.json").read_text())
     assert s["squads"]["B"]["formation"] == "abreast" and s["squads"]["A"]["formation"] == "line"
     assert s["faults_by_kind"].get("bad-formation-request") == 2
+
+
+def _pose(rid: str, x: float, y: float, th: float) -> Pose:
+    return Pose(tick=0, t_ns=0, robot_id=rid, x_m=x, y_m=y, theta_rad=th, v_mps=0.4, w_radps=0.0)
+
+
+def test_two_leaders_head_on_both_step_to_their_right() -> None:
+    from agents.traffic import keep_clear
+
+    a, b = _pose("a0", 0.0, 0.0, 0.0), _pose("b0", 4.0, 0.0, math.pi)
+    ta = keep_clear(a, (10.0, 0.0, True), (b,))
+    tb = keep_clear(b, (-6.0, 0.0, True), (a,))
+    assert ta[1] < -1.0 and ta[0] > 0.0 and ta[2] is False  # a (heading +x) aims right of its way: -y
+    assert tb[1] > 1.0 and tb[0] < 4.0  # b (heading -x) aims right of its way: +y; they pass
+    same_way = _pose("b0", 4.0, 0.0, 0.0)
+    assert keep_clear(a, (10.0, 0.0, True), (same_way,)) == (10.0, 0.0, True)  # not oncoming: the APF's
+    aside = _pose("b0", 4.0, 2.5, math.pi)
+    assert keep_clear(a, (10.0, 0.0, True), (aside,)) == (10.0, 0.0, True)  # off the lane
+    assert keep_clear(a, (10.0, 0.0, True), ()) == (10.0, 0.0, True)  # one formation: no traffic
