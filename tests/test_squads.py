@@ -257,3 +257,34 @@ def test_two_leaders_head_on_both_step_to_their_right() -> None:
     aside = _pose("b0", 4.0, 2.5, math.pi)
     assert keep_clear(a, (10.0, 0.0, True), (aside,)) == (10.0, 0.0, True)  # off the lane
     assert keep_clear(a, (10.0, 0.0, True), ()) == (10.0, 0.0, True)  # one formation: no traffic
+
+
+class _KillAt(Script):
+    """``kill``'s agent is lost at ``tick`` (as the shell sees it): held stopped from then on."""
+
+    def __init__(self, kill: str, tick: int) -> None:
+        self.kill, self.tick = kill, tick
+
+    def after(self, run: WorldRun, fleet: Fleet, cmds: dict) -> list:
+        if run.tick == self.tick:
+            run.agent_lost(self.kill)
+        if run.tick >= self.tick:
+            cmds.pop(self.kill, None)
+        return []
+
+
+def test_a_lost_squad_leader_is_succeeded_within_its_squad() -> None:
+    three = TWO.replace('followers = ["a1"]', 'followers = ["a1", "a2"]').replace(
+        '[[robots]]\nid = "b0"',
+        '[[robots]]\nid = "a2"\nrole = "follower"\nx_m = -2.4\ny_m = 3.0\n\n[[robots]]\nid = "b0"')
+    scn = decode_scenario(three)
+    tr = _Trace(scn, _KillAt("a0", 40))
+    succ = [e for e in tr.events if e.kind == "leader-succession"]
+    assert len(succ) == 1 and succ[0].robot_id in ("a1", "a2") and succ[0].detail.startswith("A: a0 lost")
+    s = tr.summary
+    assert s["squads"]["A"]["leader"] == succ[0].robot_id and s["squads"]["B"]["leader"] == "b0"
+    assert s["lost"] == ["a0"] and s["collisions"] == 0
+    assert s["squads"]["A"]["success"] and s["squads"]["B"]["success"]
+    last = tr.squads_msgs[-1]
+    assert last.tick == 41 and {sf.squad: sf.formation.leader_id for sf in last.squads} == {
+        "A": succ[0].robot_id, "B": "b0"}
