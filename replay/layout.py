@@ -30,7 +30,7 @@ from schemas import keys
 from schemas.codec import decode_as
 from schemas.config import Scenario
 from schemas.errors import FleetError, SchemaMismatch
-from schemas.messages import Formation, Pose, Tick, WorldMap
+from schemas.messages import Formation, Pose, SquadFormations, Tick, WorldMap
 
 MARGIN_M = 2.0
 PANEL_ASPECT = 0.75
@@ -81,7 +81,7 @@ def layout_for_scenario(scn: Scenario, ns: str) -> dict[str, Any]:
 def _first_of_each(path: str | Path, ns: str) -> tuple[Tick | None, WorldMap | None, str, list[Pose]]:
     """The first Tick and WorldMap, the leader's id and the first pose of each robot in a log."""
     tick, world, leader, poses = None, None, "", {}
-    wanted = [keys.tick_key(ns), keys.map_key(ns), keys.formation_key(ns)]
+    wanted = [keys.tick_key(ns), keys.map_key(ns), keys.formation_key(ns), keys.squads_key(ns)]
     for m in read_log(path, wanted):
         if m.topic == wanted[0] and tick is None:
             tick = decode_as(m.data, Tick)
@@ -89,6 +89,9 @@ def _first_of_each(path: str | Path, ns: str) -> tuple[Tick | None, WorldMap | N
             world = decode_as(m.data, WorldMap)
         elif m.topic == wanted[2] and not leader:
             leader = decode_as(m.data, Formation).leader_id
+        elif m.topic == wanted[3] and not leader:  # a world of squads: the first squad's leader
+            sq = decode_as(m.data, SquadFormations).squads
+            leader = sq[0].formation.leader_id if sq else ""
         if tick is not None and world is not None and leader:
             break
     for rid in tick.robots if tick else ():
