@@ -57,8 +57,9 @@ class Grant:
 def grants(scn: Scenario) -> dict[str, Grant]:
     """Every role of ``scn``'s fleet and what it may publish, query, serve and declare."""
     robots = [r.id for r in scn.robots]
+    squads = ("squads",) if scn.has_squads else ()  # every squad's formation, a world of squads only
     out = {
-        "world": Grant(put=("world/tick", "world/map", "robot/*/pose", "robot/*/sonar", "formation", "event"),
+        "world": Grant(put=("world/tick", "world/map", "robot/*/pose", "robot/*/sonar", "formation", *squads, "event"),
                        queryable=("world/**",), token=("alive/world/world",)),
         "recorder": Grant(query=("world/run",), token=("alive/recorder/recorder",)),
         "operator": Grant(put=("formation/request",), subscribe=("event",)),
