@@ -30,7 +30,7 @@ from schemas import keys
 from schemas.config import Scenario
 from schemas.errors import FleetError
 from schemas.keys import type_for_key
-from schemas.messages import Event, Point, Stamped, WorldMap
+from schemas.messages import Event, Stamped, WorldMap
 
 log = logging.getLogger("fleet.view")
 DEFAULT_ADDRESS = "127.0.0.1:8765"
@@ -65,7 +65,7 @@ class LiveSink:
         self._channels: dict[str, Any] = {}
         self._latched: dict[int, tuple[Any, bytes, int]] = {}
         self._pending: set[int] = set()
-        self._latch = {keys.map_key(ns), keys.formation_key(ns), MAP_TOPIC, SLOTS_TOPIC}
+        self._latch = {keys.map_key(ns), keys.formation_key(ns), keys.squads_key(ns), MAP_TOPIC, SLOTS_TOPIC}
         sink = self
 
         class Listener(ServerListener):
@@ -138,11 +138,9 @@ def scenario_map(info: dict[str, str], first: Stamped) -> WorldMap | None:
         scn = msgspec.json.decode(info.get("parameters", ""), type=Scenario)
     except (msgspec.DecodeError, msgspec.ValidationError):
         return None
-    o = scn.obstacles
-    return WorldMap(tick=max(first.tick, 0), t_ns=max(first.t_ns, 0), circles=o.circles, boxes=o.boxes,
-                    segments=o.segments, goal_x_m=scn.goal.x_m, goal_y_m=scn.goal.y_m,
-                    robot_radius_m=scn.robot_radius_m, waypoints=tuple(Point(x_m=w.x_m, y_m=w.y_m)
-                                                                       for w in scn.waypoints))
+    from world.run import scenario_map as run_map  # the world's own map (a world of squads: every goal)
+
+    return run_map(scn, max(first.tick, 0), max(first.t_ns, 0))
 
 
 class _View:

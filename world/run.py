@@ -42,6 +42,21 @@ class TickGroup(NamedTuple):
     final: bool
 
 
+def scenario_map(scn: Scenario, tick: int, t_ns: int) -> WorldMap:
+    """The scenario's ground-truth map. In a world of squads the goal is the first squad's and the
+    waypoints are every squad's waypoints and the other squads' goals."""
+    o = scn.obstacles
+    first = scn.squad_list[0]
+    pts = [Point(x_m=w.x_m, y_m=w.y_m) for w in first.waypoints]
+    for sq in scn.squad_list[1:]:
+        pts += [Point(x_m=w.x_m, y_m=w.y_m) for w in (*sq.waypoints, sq.goal)]
+    return WorldMap(
+        tick=tick, t_ns=t_ns, circles=o.circles, boxes=o.boxes, segments=o.segments,
+        goal_x_m=first.goal.x_m, goal_y_m=first.goal.y_m, robot_radius_m=scn.robot_radius_m,
+        waypoints=tuple(pts),
+    )
+
+
 class SquadRun:
     """One squad's part of a run: its formation in force, its schedule and requests, its metrics."""
 
@@ -319,18 +334,8 @@ class WorldRun:
         return out
 
     def world_map(self) -> WorldMap:
-        """Ground truth for viewers and metrics. In a world of squads the goal is the first squad's and the
-        waypoints are every squad's waypoints and the other squads' goals."""
-        o = self.scn.obstacles
-        first = self.scn.squad_list[0]
-        pts = [Point(x_m=w.x_m, y_m=w.y_m) for w in first.waypoints]
-        for sq in self.scn.squad_list[1:]:
-            pts += [Point(x_m=w.x_m, y_m=w.y_m) for w in (*sq.waypoints, sq.goal)]
-        return WorldMap(
-            tick=self.tick, t_ns=self.t_ns, circles=o.circles, boxes=o.boxes, segments=o.segments,
-            goal_x_m=first.goal.x_m, goal_y_m=first.goal.y_m, robot_radius_m=self.scn.robot_radius_m,
-            waypoints=tuple(pts),
-        )
+        """Ground truth for viewers and metrics."""
+        return scenario_map(self.scn, self.tick, self.t_ns)
 
     def _observe_squad(self, sq: SquadRun) -> tuple[float, ...]:
         """Fold the current tick's ground truth into one squad's metrics; its slot errors."""
