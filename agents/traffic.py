@@ -5,9 +5,10 @@ leader's way to its target (within ``RANGE_M``), near that line (``LANE_M`` eith
 heading against it (the cosine of the heading difference below ``ONCOMING_COS``). The leader
 then aims ``AHEAD_M`` along its way and ``SIDESTEP_M`` to the side away from the nearest
 oncoming robot, to its right on a tie. For two leaders meeting head-on both see the other on
-the same side of their own line, so both step to their own right (or both to their left) and
-the squads pass instead of pushing on each other. Only squads' leaders use it (agents/core.py
-hands the other squads' poses in a world of squads; a single formation has no traffic).
+the same side of their own line (exactly so when their headings are opposite), so both step to
+their own right (or both to their left) and the squads pass instead of pushing on each other.
+Only squads' leaders use it (agents/core.py hands the other squads' poses in a world of squads;
+a single formation has no traffic).
 """
 
 from __future__ import annotations
