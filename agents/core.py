@@ -16,7 +16,7 @@ from agents.leader import LeaderState, initial_leader_state, leader_step
 from fleetmath import trig
 from fleetmath.formations import governor_slots, slot_motion
 from schemas.config import AgentConfig
-from schemas.messages import AgentInputs, AgentState, Command, Formation, Pose, SonarScan, Tick
+from schemas.messages import AgentInputs, AgentState, Command, Formation, Pose, SonarScan, SquadFormations, Tick
 
 
 class TickInputs(msgspec.Struct, frozen=True, kw_only=True):
@@ -101,7 +101,9 @@ def agent_step(
     if cfg.role == "leader":
         slots = governor_slots(inp.formation) if inp.formation else ()
         others = _followers_behind(own, inp, cfg)
-        new, v, w, info = leader_step(cast(LeaderState, state), t_s, cfg.dt_s, own, inp.sonar, slots, cfg, others)
+        traffic = tuple(p for p in inp.poses if p.robot_id not in cfg.squad_robots) if cfg.squad_robots else ()
+        new, v, w, info = leader_step(cast(LeaderState, state), t_s, cfg.dt_s, own, inp.sonar, slots, cfg, others,
+                                      traffic)
         st = AgentState(
             tick=inp.tick, t_ns=inp.t_ns, robot_id=cfg.robot_id, role=cfg.role, behaviour=info.behaviour,
             nearest_obstacle_m=info.nearest_obstacle_m, goal_distance_m=info.goal_distance_m,
@@ -141,9 +143,10 @@ class TickAssembler:
     are dropped and counted in ``dropped``.
     """
 
-    def __init__(self, robot_id: str, robots: tuple[str, ...]) -> None:
+    def __init__(self, robot_id: str, robots: tuple[str, ...], squad: str = "") -> None:
         self.robot_id = robot_id
         self.robots = robots
+        self.squad = squad  # in a world of squads: whose formation (of a SquadFormations) is this agent's
         self.ticks: dict[int, Tick] = {}
         self.poses: dict[int, dict[str, Pose]] = {}
         self.sonars: dict[int, SonarScan] = {}
@@ -180,6 +183,15 @@ class TickAssembler:
         elif self._admit(msg.tick, self.frames):
             self.frames[msg.tick] = msg
 
+    def _keep_squads(self, msg: SquadFormations) -> None:
+        """Every squad's formations: this agent's squad's is kept under the message's tick (the one a
+        Tick names); one without this agent's squad is dropped."""
+        own = next((sf.formation for sf in msg.squads if sf.squad == self.squad), None)
+        if own is None:
+            self.dropped += 1
+        else:
+            self._keep_formation(msgspec.structs.replace(own, tick=msg.tick))
+
     def add(self, msg: object) -> list[tuple[TickInputs, bool]]:
         """Take one message; returns the ticks it completed, in order, as (inputs, final)."""
         if isinstance(msg, AgentInputs):
@@ -192,6 +204,8 @@ class TickAssembler:
                 self.sonars[msg.tick] = msg
         elif isinstance(msg, Formation):
             self._keep_formation(msg)
+        elif isinstance(msg, SquadFormations):
+            self._keep_squads(msg)
         elif isinstance(msg, Tick) and self._admit(msg.tick, self.ticks):
             self.ticks[msg.tick] = msg
         out = []

@@ -50,9 +50,9 @@ def run_agent(robot_id: str, bus: BusOptions, stop: StopFlag, config_timeout_s: 
     ns = bus.ns
     with open_session(bus) as session:
         cfg = get_config(session, ns, robot_id, config_timeout_s, stop)
-        # One input frame per tick (its sonar, the poses it needs, the tick) and the formation:
+        # One input frame per tick (its sonar, the poses it needs, the tick) and the formations:
         # the agent's callbacks per tick do not grow with the fleet.
-        inbox = Inbox(session, ns, (keys.inputs_key(ns, robot_id), keys.formation_key(ns)))
+        inbox = Inbox(session, ns, (keys.inputs_key(ns, robot_id), keys.formation_key(ns), keys.squads_key(ns)))
         world = Presence(session, keys.alive_key(ns, "world", "*"))
         pubs = Publishers(session)
         token = session.liveliness().declare_token(keys.alive_key(ns, "agent", robot_id))

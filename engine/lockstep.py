@@ -19,13 +19,13 @@ import msgspec
 from engine.agent import AgentRunner
 from fleetmath.drive import VelocityCommand
 from schemas.config import Scenario, agent_config
-from schemas.messages import AgentInputs, AgentState, Event, Formation, Stamped
+from schemas.messages import AgentInputs, AgentState, Event, Formation, SquadFormations, Stamped
 from world.run import WorldRun
 
 __all__ = ["Fleet", "InProcessResult", "Keyed", "Script", "Step", "lockstep", "run_in_process"]
 
 Keyed = tuple[str, Stamped]
-AGENT_INPUTS = (AgentInputs, Formation)
+AGENT_INPUTS = (AgentInputs, Formation, SquadFormations)
 
 
 class Fleet:
@@ -45,14 +45,14 @@ class Fleet:
 
         ``answering``: the agents alive this tick (None: all of them); the others are not fed.
         """
-        formations = [m for _, m in messages if isinstance(m, Formation)]
+        formations = [m for _, m in messages if isinstance(m, (Formation, SquadFormations))]
         frames = {m.robot_id: m for _, m in messages if isinstance(m, AgentInputs)}
         answers: list[Keyed] = []
         cmds: dict[str, VelocityCommand] = {}
         for rid, agent in self.agents.items():
             if answering is not None and rid not in answering:
                 continue
-            # What the agent process subscribes to: the formation and its own input frame.
+            # What the agent process subscribes to: the formation(s) and its own input frame.
             feed = [*formations, frames[rid]] if rid in frames else formations
             for ans in agent.feed_all(feed):
                 answers += agent.keyed(ans)

@@ -27,10 +27,22 @@ from schemas import keys
 from schemas.codec import encode
 from schemas.config import AgentConfig, agent_config
 from schemas.errors import FleetError
-from schemas.messages import AgentInputs, AgentState, Command, Event, Formation, Pose, SonarScan, Stamped, Tick
+from schemas.messages import (
+    AgentInputs,
+    AgentState,
+    Command,
+    Event,
+    Formation,
+    Pose,
+    SonarScan,
+    SquadFormations,
+    Stamped,
+    Tick,
+)
 
 _HEAD = msgspec.json.Decoder(Stamped)  # reads tick and t_ns, skips the rest
-_DECODERS: dict[type, Any] = {t: msgspec.json.Decoder(t) for t in (Pose, SonarScan, Tick, Formation, AgentInputs)}
+_DECODERS: dict[type, Any] = {t: msgspec.json.Decoder(t)
+                              for t in (Pose, SonarScan, Tick, Formation, SquadFormations, AgentInputs)}
 Key = tuple[int, str, str]  # (tick, robot id, channel)
 PARALLEL_MIN_TICKS = 3000  # below this, starting workers costs more than it saves
 
@@ -147,7 +159,7 @@ class Checker:
         """Who hears an input: each agent its own frame and the formation (a log recorded before
         frames: its own sonar, every pose, the ticks); ticks are decoded in any case (counted)."""
         per_robot = (AgentInputs,) if self.frames else (SonarScan,)
-        shared = (Formation,) if self.frames else (Formation, Pose, Tick)
+        shared = (Formation, SquadFormations) if self.frames else (Formation, SquadFormations, Pose, Tick)
         if typ in per_robot:
             return (INPUT, rid, _DECODERS[typ], [self.agents[rid]]) if rid in self.agents else (SKIP, "", None, [])
         if typ in shared:

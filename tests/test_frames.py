@@ -50,11 +50,13 @@ def test_needed_robots_is_self_partners_and_the_near_in_scenario_order() -> None
 def test_build_frames_carry_the_tick_own_sonar_and_leader() -> None:
     poses = [_pose("r0", 0.0, 0.0), _pose("r1", 0.0, 20.0), _pose("r2", 0.0, 21.0)]
     scans = [_scan(p.robot_id) for p in poses]
-    form = Formation(tick=0, t_ns=0, name="line", leader_id="r0", slots=())
-    frames = build_frames(poses, scans, form, 0.1, True, 5.0)
+    frames = build_frames(poses, scans, dict.fromkeys(("r0", "r1", "r2"), "r0"), 0, 0.1, True, 5.0)
     assert [f.robot_id for f in frames] == ["r0", "r1", "r2"]
     assert [[p.robot_id for p in f.poses] for f in frames] == [["r0"], ["r0", "r1", "r2"], ["r0", "r1", "r2"]]
     assert all(f.sonar.robot_id == f.robot_id and f.final and f.formation_tick == 0 for f in frames)
+    squads = build_frames(poses, scans, {"r0": "r0", "r1": "r1", "r2": "r1"}, 7, 0.1, False, 5.0)  # r1 leads r2
+    assert [[p.robot_id for p in f.poses] for f in squads] == [["r0"], ["r1", "r2"], ["r1", "r2"]]
+    assert all(f.formation_tick == 7 and not f.final for f in squads)
 
 
 def _world_keys(group) -> list:

@@ -10,15 +10,15 @@ point (masks), beyond the shell radius, and its safety-filter half-plane
 size, and the agent's work per tick does not grow with N.
 
 Which robots are a robot's formation partners is decided in one place, ``partners``: today every
-robot of a run is in one formation under one leader; squads give each robot its squad's leader.
+robot of a squad needs its squad's leader (a scenario without squads is one squad).
 Pure: no I/O, no clock; plain arithmetic only (docs/NUMERICS.md).
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
-from schemas.messages import AgentInputs, Formation, Pose, SonarScan
+from schemas.messages import AgentInputs, Pose, SonarScan
 
 __all__ = ["SENSE_MARGIN_M", "build_frames", "needed_robots", "partners", "sensing_radius_m"]
 
@@ -32,9 +32,10 @@ def sensing_radius_m(max_range_m: float) -> float:
     return max_range_m + SENSE_MARGIN_M
 
 
-def partners(formation: Formation, robot_id: str) -> frozenset[str]:
-    """The robots ``robot_id`` needs wherever they are: the leader of its formation."""
-    return frozenset((formation.leader_id,))
+def partners(leaders: Mapping[str, str], robot_id: str) -> frozenset[str]:
+    """The robots ``robot_id`` needs wherever they are: the leader of its squad's formation
+    (``leaders``: robot id -> its squad's leader now)."""
+    return frozenset((leaders[robot_id],)) if robot_id in leaders else frozenset()
 
 
 def needed_robots(i: int, xy: Sequence[tuple[float, float]], ids: Sequence[str], always: frozenset[str],
@@ -51,16 +52,17 @@ def needed_robots(i: int, xy: Sequence[tuple[float, float]], ids: Sequence[str],
     return out
 
 
-def build_frames(poses: Sequence[Pose], scans: Sequence[SonarScan], formation: Formation, dt_s: float,
-                 final: bool, max_range_m: float) -> list[AgentInputs]:
-    """One frame per robot (scenario order) from the tick's poses and scans (same order)."""
+def build_frames(poses: Sequence[Pose], scans: Sequence[SonarScan], leaders: Mapping[str, str], formation_tick: int,
+                 dt_s: float, final: bool, max_range_m: float) -> list[AgentInputs]:
+    """One frame per robot (scenario order) from the tick's poses and scans (same order);
+    ``formation_tick`` is the Tick's (the formation message in force)."""
     xy = [(p.x_m, p.y_m) for p in poses]
     ids = [p.robot_id for p in poses]
     radius = sensing_radius_m(max_range_m)
     out = []
     for i, (p, scan) in enumerate(zip(poses, scans, strict=True)):
-        near = needed_robots(i, xy, ids, partners(formation, p.robot_id), radius)
+        near = needed_robots(i, xy, ids, partners(leaders, p.robot_id), radius)
         out.append(AgentInputs(tick=p.tick, t_ns=p.t_ns, robot_id=p.robot_id, dt_s=dt_s,
                                poses=tuple(poses[j] for j in near), sonar=scan,
-                               formation_tick=formation.tick, final=final))
+                               formation_tick=formation_tick, final=final))
     return out

@@ -78,7 +78,7 @@ class WorldShell:
         self.configs.serve(self.answer)
         for _key, msg, _ in self.requests.drain():
             if isinstance(msg, FormationRequest):
-                self.run.request_formation(msg.name)
+                self.run.request_formation(msg.name, msg.squad)
         came, went = self.presence.poll()
         if (on_presence := getattr(self.run, "on_presence", None)) is not None:  # bridges: their tokens
             self.publish(on_presence(came, went))
