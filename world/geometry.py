@@ -11,11 +11,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from schemas.messages import Box, Circle, Segment
+from world.spatial import BoxGrid, box_grid
 
 __all__ = [
     "ObstacleSet",
@@ -30,6 +31,10 @@ __all__ = [
 ]
 
 _TWO_PI = 2.0 * math.pi
+SHAPE_CELL_M = 1.0
+"""Cell side of the obstacle grid of the scalar queries (:func:`near_shapes`) [m]."""
+SCAN_MAX_SHAPES = 32
+"""With at most this many obstacles :func:`near_shapes` scans them all (cheaper than the grid)."""
 _CIRCLE, _BOX, _SEGMENT = 0, 1, 2
 
 Shape = tuple[int, float, float, float, float, float, float, float, float]
@@ -81,6 +86,7 @@ class ObstacleSet:
         ray_segments: (S + 4B, 4) the walls plus the four edges of every box, as (x1, y1, ex, ey)
             with (ex, ey) = (x2 - x1, y2 - y1) [m], for ray casting.
         shapes: every obstacle as a :data:`Shape` tuple, for scalar queries.
+        grids: spatial indexes built on first use (:meth:`shape_grid`, ``world.sonar``), by key.
     """
 
     circles: np.ndarray
@@ -88,6 +94,14 @@ class ObstacleSet:
     segments: np.ndarray
     ray_segments: np.ndarray
     shapes: tuple[Shape, ...]
+    grids: dict[object, BoxGrid] = field(default_factory=dict, repr=False)
+
+    def shape_grid(self) -> BoxGrid:
+        """The grid of :attr:`shapes` by bounding box (cells of :data:`SHAPE_CELL_M`), built once."""
+        g = self.grids.get("shapes")
+        if g is None:
+            g = self.grids["shapes"] = box_grid([s[1:5] for s in self.shapes], SHAPE_CELL_M)
+        return g
 
     @classmethod
     def from_map(
@@ -276,9 +290,16 @@ def shape_clearance(s: Shape, x: float, y: float) -> float:
 def near_shapes(x: float, y: float, q: float, obstacles: ObstacleSet) -> list[Shape]:
     """The obstacles whose bounding box comes within ``q`` [m] of (x, y) [m] (per axis).
 
-    Every obstacle whose surface is closer than ``q`` is included (conservative test).
+    Every obstacle whose surface is closer than ``q`` is included (conservative test). The result
+    is the same list, in obstacle order, whether it comes from the grid or from a scan of all.
     """
-    return [s for s in obstacles.shapes if s[1] - q <= x <= s[3] + q and s[2] - q <= y <= s[4] + q]
+    shapes = obstacles.shapes
+    ids = None
+    if len(shapes) > SCAN_MAX_SHAPES:
+        pad = 1e-9 * (1.0 + abs(x) + abs(y) + q)  # x - q <= s3 vs s1 - q <= x: rounding slack only
+        ids = obstacles.shape_grid().query(x - q - pad, y - q - pad, x + q + pad, y + q + pad)
+    cand = shapes if ids is None else [shapes[k] for k in ids]
+    return [s for s in cand if s[1] - q <= x <= s[3] + q and s[2] - q <= y <= s[4] + q]
 
 
 def clearance_near(x: float, y: float, q: float, obstacles: ObstacleSet) -> float:

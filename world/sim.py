@@ -23,6 +23,7 @@ from schemas.config import DriveLimits, Scenario
 from world.geometry import ObstacleSet, Shape, clearance_near, near_shapes, shape_clearance, wrap_angle
 from world.kinematics import unicycle_step
 from world.sonar import cast_sonar, finish_ranges, gaussian_noise, noise_rng
+from world.spatial import point_neighbours
 
 __all__ = ["ObstacleSet", "RobotState", "WorldState", "initial_state", "obstacles_of", "sense", "world_step"]
 
@@ -66,15 +67,29 @@ def obstacles_of(scn: Scenario) -> ObstacleSet:
     return ObstacleSet.from_map(o.circles, o.boxes, o.segments)
 
 
+PAIR_SCAN_MAX = 32
+"""Up to this many robots, robot pairs are tested all against all; above it through a grid
+(``world.spatial.point_neighbours``), which yields the same pairs that pass each test."""
+
+
+def _neighbours(xs: list[float], ys: list[float], d: float) -> list[list[int]] | None:
+    """Per robot, a superset of the others within ``d`` [m] per axis; None: test every pair."""
+    if len(xs) <= PAIR_SCAN_MAX:
+        return None
+    return point_neighbours(xs, ys, d + 1e-9 * (1.0 + d))  # + slack for the rounding of the exact test
+
+
 def _hull_clearance(xs: list[float], ys: list[float], radius: float, bound: float, obstacles: ObstacleSet) -> float:
     """Min hull clearance of bodies at (xs, ys) [m], exact when below ``bound`` [m].
 
-    Obstacles: centre clearance minus R; robot pairs: centre distance minus 2R.
+    Obstacles: centre clearance minus R; robot pairs: centre distance minus 2R. Otherwise the
+    result is some value >= ``bound`` (pairs farther apart than ``bound + 2R`` may be skipped).
     """
     q = radius + max(bound, 0.0)
     best = min((clearance_near(x, y, q, obstacles) - radius for x, y in zip(xs, ys, strict=True)), default=math.inf)
+    near = _neighbours(xs, ys, max(bound, 0.0) + 2.0 * radius) if math.isfinite(bound) else None
     for i in range(len(xs)):
-        for j in range(i + 1, len(xs)):
+        for j in range(i + 1, len(xs)) if near is None else (j for j in near[i] if j > i):
             best = min(best, math.hypot(xs[i] - xs[j], ys[i] - ys[j]) - 2.0 * radius)
     return best
 
@@ -104,8 +119,10 @@ def _partners(robots: tuple[RobotState, ...], reach: list[float], radius: float)
     """For each robot, the others it could touch this tick (bounding-circle test)."""
     n = len(robots)
     out: list[list[int]] = [[] for _ in range(n)]
+    xs, ys = [r.x_m for r in robots], [r.y_m for r in robots]
+    near = _neighbours(xs, ys, 2.0 * radius + 1e-9 + 2.0 * max(reach, default=0.0))
     for i in range(n):
-        for j in range(i + 1, n):
+        for j in range(i + 1, n) if near is None else (j for j in near[i] if j > i):
             d = math.hypot(robots[i].x_m - robots[j].x_m, robots[i].y_m - robots[j].y_m)
             if d - reach[i] - reach[j] <= 2.0 * radius + 1e-9:
                 out[i].append(j)

@@ -9,6 +9,7 @@ Optional Gaussian noise comes from a generator keyed by (seed, robot, tick).
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 
@@ -16,6 +17,7 @@ from fleetmath import trig
 from schemas.config import SonarParams
 from schemas.pioneer import P3DX_SONAR
 from world.geometry import ObstacleSet, ray_cast_xy
+from world.spatial import BoxGrid, box_grid
 
 __all__ = ["N_SONAR", "P3DX_SONAR", "cast_sonar", "finish_ranges", "gaussian_noise", "noise_rng", "sonar_ranges"]
 
@@ -34,6 +36,14 @@ _SA = _ro(np.array([s[2] for s in P3DX_SONAR]))
 _CA = _ro(np.array([trig.cos(s[2]) for s in P3DX_SONAR]))
 _SNA = _ro(np.array([trig.sin(s[2]) for s in P3DX_SONAR]))
 """Transducer axis directions in the robot frame (scalar ``math``: the numeric contract)."""
+_OFFSET_M = max(math.sqrt(sx * sx + sy * sy) for sx, sy, _ in P3DX_SONAR)
+"""The farthest transducer from the robot centre [m]."""
+INDEX_MIN_WORK = 4096
+"""Robots x (obstacles + bodies) above which :func:`cast_sonar` casts through the spatial index."""
+_SLACK_M = 1e-4
+"""Prefilter margin of the indexed cast [m]: far above the rounding of any of its tests (~1e-13 m)."""
+_INDEX_MAX_COORD_M = 1e6
+"""Poses farther out than this are cast by brute force (the grid's rounding analysis assumes less)."""
 
 
 def noise_rng(seed: int, robot_index: int, tick: int) -> np.random.Generator:
@@ -81,8 +91,14 @@ def cast_sonar(
     robot_radius_m: float,
     own: np.ndarray,
     max_range_m: float,
+    indexed: bool | None = None,
 ) -> np.ndarray:
     """Raw single-ray distances of the 16 transducers of N robots, in one vectorised cast.
+
+    With the spatial index each robot's rays are cast only against the obstacles and bodies whose
+    bounding box comes within reach of it (transducer offset + max range + a margin): the others
+    cannot give a hit within ``max_range_m``, and each candidate's distance is computed by the
+    same element-wise operations as the brute-force cast, so both give the same floats.
 
     Args:
         poses: (N, 3) robot poses (x [m], y [m], theta [rad]).
@@ -91,6 +107,8 @@ def cast_sonar(
         robot_radius_m: body radius of every robot [m].
         own: (N,) index into ``bodies`` of each robot's own body (ignored), -1 for none.
         max_range_m: farthest echo [m].
+        indexed: cast through the spatial index (True), against everything (False), or choose
+            by the amount of work (None: :data:`INDEX_MIN_WORK`).
 
     Returns:
         (N, 16) distances from each transducer [m]; inf when there is no echo.
@@ -104,6 +122,14 @@ def cast_sonar(
     oy = (y + (s * _SX + c * _SY)).reshape(-1, 1)
     dx = (c * _CA - s * _SNA).reshape(-1, 1)
     dy = (s * _CA + c * _SNA).reshape(-1, 1)
+    n = len(poses)
+    if indexed is None:
+        items = len(obstacles.circles) + len(obstacles.ray_segments) + len(obstacles.boxes) + len(bodies)
+        indexed = n * items > INDEX_MIN_WORK
+    if indexed and _indexable(poses, bodies, max_range_m):
+        rays = _Rays(ox.reshape(-1), oy.reshape(-1), dx.reshape(-1), dy.reshape(-1), poses[:, 0], poses[:, 1],
+                     c.reshape(-1), s.reshape(-1), max_range_m)
+        return _cast_indexed(rays, obstacles, bodies, robot_radius_m, own)
     circles = mask = None
     if len(bodies):
         circles = np.empty((len(bodies), 3))
@@ -112,6 +138,161 @@ def cast_sonar(
         mask = np.repeat(own, N_SONAR)[:, None] != np.arange(len(bodies))
     dist = ray_cast_xy(ox, oy, dx, dy, max_range_m, obstacles, circles, mask)
     return dist.reshape(len(poses), N_SONAR)
+
+
+def _indexable(poses: np.ndarray, bodies: np.ndarray, max_range_m: float) -> bool:
+    """True when every pose and body is within :data:`_INDEX_MAX_COORD_M` and the range is finite."""
+    lim = _INDEX_MAX_COORD_M
+    return bool(math.isfinite(max_range_m) and np.all(np.abs(poses[:, :2]) <= lim)
+                and np.all(np.abs(bodies) <= lim))
+
+
+class _Rays(NamedTuple):
+    """The rays of N robots for the indexed cast: flat (N * 16,) origins and directions, as
+    computed for the brute-force cast, and each robot's centre and heading cosine and sine (N,)."""
+
+    ox: np.ndarray
+    oy: np.ndarray
+    dx: np.ndarray
+    dy: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    c: np.ndarray
+    s: np.ndarray
+    max_range: float
+
+
+def _sonar_grid(obstacles: ObstacleSet, half: float) -> tuple[BoxGrid, np.ndarray]:
+    """The grid of circles, ray segments and boxes (ids in that order) in cells of ``half``, and
+    their (K, 4) bounding boxes; built once per obstacle set and reach."""
+    key = ("sonar", half)
+    got = obstacles.grids.get(key)
+    if got is None:
+        bbs = [(x - r, y - r, x + r, y + r) for x, y, r in obstacles.circles.tolist()]
+        bbs += [(min(x, x + ex), min(y, y + ey), max(x, x + ex), max(y, y + ey))
+                for x, y, ex, ey in obstacles.ray_segments.tolist()]
+        bbs += [(x0, y0, x1, y1) for x0, y0, x1, y1 in obstacles.boxes.tolist()]
+        arr = np.array(bbs, dtype=np.float64).reshape(len(bbs), 4)
+        arr.setflags(write=False)
+        got = obstacles.grids[key] = (box_grid(bbs, half), arr)
+    return got
+
+
+def _pairs(grid: BoxGrid, bbs: np.ndarray, rays: _Rays, half: float) -> tuple[np.ndarray, np.ndarray]:
+    """(robot, item) pairs, robot-major, of the items whose bounding box is within ``half`` [m] of
+    the robot centre (Euclidean distance to the box; a superset test)."""
+    blocks = [grid.block(*grid.cell_of(x, y)) for x, y in zip(rays.x.tolist(), rays.y.tolist(), strict=True)]
+    items = np.concatenate(blocks) if blocks else np.zeros(0, dtype=np.int64)
+    robot = np.repeat(np.arange(len(blocks)), [len(b) for b in blocks])
+    px, py = rays.x[robot], rays.y[robot]
+    bb = bbs[items]
+    gx = np.maximum(np.maximum(bb[:, 0] - px, px - bb[:, 2]), 0.0)
+    gy = np.maximum(np.maximum(bb[:, 1] - py, py - bb[:, 3]), 0.0)
+    keep = gx * gx + gy * gy <= half * half
+    return robot[keep], items[keep]
+
+
+def _local(rays: _Rays, robot: np.ndarray, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(P, 16) position of points (x, y) [m] relative to each transducer of ``robot``, along its
+    axis and across it (robot frame; for the prefilters only, never for a recorded value)."""
+    gx, gy = x - rays.x[robot], y - rays.y[robot]
+    c, s = rays.c[robot], rays.s[robot]
+    qx = (c * gx + s * gy)[:, None] - _SX
+    qy = (c * gy - s * gx)[:, None] - _SY
+    return qx * _CA + qy * _SNA, qy * _CA - qx * _SNA
+
+
+def _circle_hits(
+    best: np.ndarray, rays: _Rays, robot: np.ndarray, cx: np.ndarray, cy: np.ndarray, cr: np.ndarray
+) -> None:
+    """Fold the hits of the pairs' rays on their circles (x, y, r) [m] into ``best`` (N * 16,).
+
+    A ray is cast at a circle only when its axis passes within r + :data:`_SLACK_M` of the centre,
+    ahead of it and within range: the others give no finite t >= 0 in range nor start inside it,
+    and those are cast with geometry._ray_circles' operations, element for element.
+    """
+    along, across = _local(rays, robot, cx, cy)
+    reach = (cr + _SLACK_M)[:, None]
+    pair, ray = np.nonzero((np.abs(across) <= reach) & (along >= -reach) & (along <= rays.max_range + reach))
+    idx = robot[pair] * N_SONAR + ray
+    fx = rays.ox[idx] - cx[pair]
+    fy = rays.oy[idx] - cy[pair]
+    b = fx * rays.dx[idx] + fy * rays.dy[idx]
+    c = fx * fx + fy * fy - cr[pair] * cr[pair]
+    t = -b - np.sqrt(b * b - c)  # nan when the line misses the circle
+    np.minimum.at(best, idx, np.where(c < 0.0, 0.0, np.where(t >= 0.0, t, np.inf)))
+
+
+def _segment_hits(best: np.ndarray, rays: _Rays, robot: np.ndarray, segs: np.ndarray) -> None:
+    """Fold the hits of the pairs' rays on their segments (x1, y1, ex, ey) into ``best`` (N * 16,).
+
+    A ray is cast at a segment only when the segment's ends are not both more than
+    :data:`_SLACK_M` to the same side of its axis; the others give u outside [0, 1]. Those are cast
+    with geometry._ray_segments' operations, element for element.
+    """
+    _, across1 = _local(rays, robot, segs[:, 0], segs[:, 1])
+    _, across2 = _local(rays, robot, segs[:, 0] + segs[:, 2], segs[:, 1] + segs[:, 3])
+    pair, ray = np.nonzero((np.minimum(across1, across2) <= _SLACK_M) & (np.maximum(across1, across2) >= -_SLACK_M))
+    idx = robot[pair] * N_SONAR + ray
+    ox, oy, dx, dy = rays.ox[idx], rays.oy[idx], rays.dx[idx], rays.dy[idx]
+    ex, ey = segs[pair, 2], segs[pair, 3]
+    wx = segs[pair, 0] - ox
+    wy = segs[pair, 1] - oy
+    inv = 1.0 / (dx * ey - dy * ex)  # inf when parallel: t and u become inf or nan
+    t = (wx * ey - wy * ex) * inv
+    u = (wx * dy - wy * dx) * inv
+    np.minimum.at(best, idx, np.where((t >= 0.0) & (u >= 0.0) & (u <= 1.0), t, np.inf))
+
+
+def _inside_boxes(best: np.ndarray, rays: _Rays, robot: np.ndarray, bx: np.ndarray) -> None:
+    """Set ``best`` (N * 16,) to 0 where a pair's ray starts inside its box (as geometry.ray_cast_xy)."""
+    idx = (robot[:, None] * N_SONAR + np.arange(N_SONAR)).reshape(-1)
+    b = np.repeat(bx, N_SONAR, axis=0)
+    ox, oy = rays.ox[idx], rays.oy[idx]
+    inside = (ox > b[:, 0]) & (ox < b[:, 2]) & (oy > b[:, 1]) & (oy < b[:, 3])
+    best[idx[inside]] = 0.0
+
+
+def _static_hits(
+    best: np.ndarray, rays: _Rays, obstacles: ObstacleSet, half: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Fold the hits on the static obstacles within reach into ``best``; return the (robot, box) pairs."""
+    circ, segs, bx = obstacles.circles, obstacles.ray_segments, obstacles.boxes
+    nc, ns = len(circ), len(segs)
+    grid, bbs = _sonar_grid(obstacles, half)
+    robot, item = _pairs(grid, bbs, rays, half)
+    m = item < nc
+    k = item[m]
+    _circle_hits(best, rays, robot[m], circ[k, 0], circ[k, 1], circ[k, 2])
+    m = (item >= nc) & (item < nc + ns)
+    _segment_hits(best, rays, robot[m], segs[item[m] - nc])
+    m = item >= nc + ns
+    return robot[m], bx[item[m] - nc - ns]
+
+
+def _cast_indexed(
+    rays: _Rays, obstacles: ObstacleSet, bodies: np.ndarray, radius: float, own: np.ndarray
+) -> np.ndarray:
+    """:func:`cast_sonar` through the spatial index: (N, 16) distances."""
+    n = len(rays.x)
+    half = (_OFFSET_M + rays.max_range) * 1.01 + 0.05  # generous: prunes only what is out of reach
+    best = np.full(n * N_SONAR, np.inf)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        if len(bodies):
+            bbb = np.empty((len(bodies), 4))
+            bbb[:, 0:2] = bodies - radius
+            bbb[:, 2:4] = bodies + radius
+            robot, item = _pairs(box_grid([tuple(b) for b in bbb.tolist()], half), bbb, rays, half)
+            m = item != own[robot]
+            robot, item = robot[m], item[m]
+            _circle_hits(best, rays, robot, bodies[item, 0], bodies[item, 1], np.full(len(item), radius))
+        inside = None
+        if len(obstacles.circles) + len(obstacles.ray_segments) + len(obstacles.boxes):
+            inside = _static_hits(best, rays, obstacles, half)
+        if inside is not None and len(inside[0]):
+            _inside_boxes(best, rays, *inside)
+    np.copyto(best, np.inf, where=best > rays.max_range)
+    return best.reshape(n, N_SONAR)
 
 
 def finish_ranges(raw: np.ndarray, params: SonarParams, noise: np.ndarray | None) -> np.ndarray:

@@ -1,0 +1,174 @@
+"""Uniform-grid bucket indexes: which obstacles and robots can matter near a point.
+
+The world's queries (sonar casting, sub-step contacts, hull clearance) are a min or an any over
+candidates. These indexes only prune candidates that cannot take part: every query returns a
+superset of the items the exact test can accept, and the caller then runs the very same float
+test on each candidate as the brute-force scan would, so results are bit-identical (a min over
+float64 values is exact in any order). Cells are squares of side ``cell`` [m]; an item goes into
+every cell its bounding box overlaps (``floor`` is monotone, so an overlap of the boxes is an
+overlap of the cell ranges), or, when it spans more than :data:`MAX_ITEM_CELLS` cells (a long
+diagonal wall), into a list every query returns. Built deterministically from the inputs only;
+pure (no I/O), integer bookkeeping plus ``+ - * /`` and ``floor`` (docs/NUMERICS.md).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = ["MAX_ITEM_CELLS", "BoxGrid", "box_grid", "point_neighbours"]
+
+MAX_ITEM_CELLS = 64
+"""An item whose bounding box covers more cells than this is a candidate of every query."""
+MAX_QUERY_CELLS = 256
+"""A query box covering more cells than this is answered by "scan everything" (None)."""
+_MAX_SPAN_CELLS = 1e7
+"""Point grids whose extent is more cells than this per axis fall back to the brute-force scan."""
+
+
+def _cell(v: float, v0: float, cell: float) -> int:
+    """The cell index of coordinate ``v`` (monotone non-decreasing in ``v``)."""
+    return math.floor((v - v0) / cell)
+
+
+@dataclass(frozen=True, eq=False)
+class BoxGrid:
+    """Bounding boxes of items bucketed in square cells; build it with :func:`box_grid`.
+
+    Attributes:
+        x0, y0: the corner of cell (0, 0) [m] (the smallest bounding-box corner).
+        cell: cell side [m].
+        n: number of items (ids 0..n-1).
+        buckets: (i, j) -> ascending ids of the items whose box overlaps cell (i, j).
+        big: ascending ids of items covering more than :data:`MAX_ITEM_CELLS` cells (or non-finite).
+        blocks: memo of :meth:`block` (3 x 3 cell neighbourhoods as int64 arrays).
+    """
+
+    x0: float
+    y0: float
+    cell: float
+    n: int
+    buckets: dict[tuple[int, int], tuple[int, ...]]
+    big: tuple[int, ...]
+    blocks: dict[tuple[int, int], np.ndarray] = field(default_factory=dict, repr=False)
+
+    def cell_of(self, x: float, y: float) -> tuple[int, int]:
+        """The cell (i, j) holding point (x, y) [m] (finite)."""
+        return _cell(x, self.x0, self.cell), _cell(y, self.y0, self.cell)
+
+    def query(self, x_lo: float, y_lo: float, x_hi: float, y_hi: float) -> list[int] | None:
+        """Ascending ids of every item whose bounding box overlaps the box [x_lo, x_hi] x [y_lo, y_hi].
+
+        May include items that do not overlap it. None when the box is not finite or spans more
+        than :data:`MAX_QUERY_CELLS` cells: the caller then scans all items.
+        """
+        if not (math.isfinite(x_lo) and math.isfinite(y_lo) and math.isfinite(x_hi) and math.isfinite(y_hi)):
+            return None
+        i0, j0 = self.cell_of(x_lo, y_lo)
+        i1, j1 = self.cell_of(x_hi, y_hi)
+        if (i1 - i0 + 1) * (j1 - j0 + 1) > MAX_QUERY_CELLS:
+            return None
+        found = set(self.big)
+        get = self.buckets.get
+        for i in range(i0, i1 + 1):
+            for j in range(j0, j1 + 1):
+                b = get((i, j))
+                if b:
+                    found.update(b)
+        return sorted(found)
+
+    def block(self, i: int, j: int) -> np.ndarray:
+        """Ascending ids (int64) of the items in the 3 x 3 cells around cell (i, j), plus the big ones.
+
+        With ``cell`` at least the query half-width, this covers every box within that half-width
+        (per axis) of any point of cell (i, j). Memoised.
+        """
+        got = self.blocks.get((i, j))
+        if got is None:
+            if len(self.blocks) > 100_000:
+                self.blocks.clear()
+            found = set(self.big)
+            for a in (i - 1, i, i + 1):
+                for b in (j - 1, j, j + 1):
+                    found.update(self.buckets.get((a, b), ()))
+            got = np.array(sorted(found), dtype=np.int64)
+            got.setflags(write=False)
+            self.blocks[(i, j)] = got
+        return got
+
+
+def box_grid(bboxes: Sequence[tuple[float, float, float, float]], cell: float) -> BoxGrid:
+    """Bucket items by their bounding boxes (x_min, y_min, x_max, y_max) [m] in cells of side ``cell`` [m].
+
+    Args:
+        bboxes: one box per item, in id order.
+        cell: cell side [m] (> 0, finite).
+
+    Returns:
+        The grid.
+    """
+    finite = [b for b in bboxes if all(math.isfinite(v) for v in b)]
+    x0 = min((b[0] for b in finite), default=0.0)
+    y0 = min((b[1] for b in finite), default=0.0)
+    buckets: dict[tuple[int, int], list[int]] = {}
+    big: list[int] = []
+    for k, b in enumerate(bboxes):
+        if not all(math.isfinite(v) for v in b):
+            big.append(k)
+            continue
+        i0, j0 = _cell(b[0], x0, cell), _cell(b[1], y0, cell)
+        i1, j1 = _cell(b[2], x0, cell), _cell(b[3], y0, cell)
+        if (i1 - i0 + 1) * (j1 - j0 + 1) > MAX_ITEM_CELLS:
+            big.append(k)
+            continue
+        for i in range(i0, i1 + 1):
+            for j in range(j0, j1 + 1):
+                buckets.setdefault((i, j), []).append(k)
+    frozen = {key: tuple(v) for key, v in buckets.items()}
+    return BoxGrid(x0=x0, y0=y0, cell=cell, n=len(bboxes), buckets=frozen, big=tuple(big))
+
+
+def point_neighbours(xs: Sequence[float], ys: Sequence[float], d: float) -> list[list[int]] | None:
+    """For each point, the ascending ids of the other points that may lie within ``d`` [m] per axis.
+
+    Every j != i with |x_i - x_j| <= d and |y_i - y_j| <= d is included (others may be too).
+
+    Args:
+        xs: point x [m].
+        ys: point y [m].
+        d: reach [m] (> 0).
+
+    Returns:
+        One list per point; None when ``d`` or a coordinate is not finite, or the points span too
+        many cells: the caller then tests every pair.
+    """
+    n = len(xs)
+    if n == 0:
+        return []
+    if not (d > 0.0 and math.isfinite(d)):
+        return None
+    x0, y0 = min(xs), min(ys)
+    span = max(max(xs) - x0, max(ys) - y0)
+    cell = d * (1.0 + 1e-6)  # absorbs the rounding of (x - x0) / cell at a cell border
+    if not math.isfinite(span) or span / cell > _MAX_SPAN_CELLS:
+        return None
+    cells = [(_cell(x, x0, cell), _cell(y, y0, cell)) for x, y in zip(xs, ys, strict=True)]
+    buckets: dict[tuple[int, int], list[int]] = {}
+    for k, c in enumerate(cells):
+        buckets.setdefault(c, []).append(k)
+    blocks: dict[tuple[int, int], list[int]] = {}
+    out: list[list[int]] = []
+    for k, (i, j) in enumerate(cells):
+        blk = blocks.get((i, j))
+        if blk is None:
+            blk = []
+            for a in (i - 1, i, i + 1):
+                for b in (j - 1, j, j + 1):
+                    blk += buckets.get((a, b), ())
+            blk.sort()
+            blocks[(i, j)] = blk
+        out.append([m for m in blk if m != k])
+    return out
