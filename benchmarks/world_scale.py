@@ -8,8 +8,9 @@ and 100 robots a 31.6 m one. Every scale runs ``--ticks`` ticks (after one warm-
 scenario's 10 Hz.
 
 Prints JSON: per robot count, ms per tick of ``world_step`` and of ``sense`` (median and mean
-over the ticks), the real-time factor (dt / (step + sense)), and a digest of every sensed range
-and final pose (to compare runs of two code versions: same digest = same numbers).
+over the ticks, wall clock), the real-time factor (dt / (step + sense)), the same per tick in
+process CPU time (``tick_cpu_ms_median``: less disturbed on a shared, loaded machine), and a
+digest of every sensed range and final pose (to compare runs of two code versions: same digest = same numbers).
 Usage: python benchmarks/world_scale.py [--robots 10,100,1000] [--ticks 20] [--seed 0]
 """
 
@@ -108,16 +109,20 @@ def run(n: int, ticks: int, seed: int) -> dict[str, object]:
     state = world_step(state, policy(state, ranges, seed), scn, obstacles)  # warm-up tick
     step_ms: list[float] = []
     sense_ms: list[float] = []
+    cpu_ms: list[float] = []
     for _ in range(ticks):
-        t0 = time.perf_counter()
+        c0, t0 = time.process_time(), time.perf_counter()
         ranges = sense(state, scn, obstacles, seed)
         t1 = time.perf_counter()
+        c1 = time.process_time()
         cmds = policy(state, ranges, seed)
-        t2 = time.perf_counter()
+        c2, t2 = time.process_time(), time.perf_counter()
         state = world_step(state, cmds, scn, obstacles)
         t3 = time.perf_counter()
+        c3 = time.process_time()
         sense_ms.append((t1 - t0) * 1e3)
         step_ms.append((t3 - t2) * 1e3)
+        cpu_ms.append((c1 - c0 + c3 - c2) * 1e3)
         for row in ranges:
             digest.update(struct.pack(f"{len(row)}d", *row))
     for r in state.robots:
@@ -136,6 +141,8 @@ def run(n: int, ticks: int, seed: int) -> dict[str, object]:
         "sense_ms_mean": round(statistics.fmean(sense_ms), 3),
         "tick_ms_median": round(tick_ms, 3),
         "real_time_factor": round(scn.dt_s * 1e3 / tick_ms, 3),
+        "tick_cpu_ms_median": round(statistics.median(cpu_ms), 3),
+        "real_time_factor_cpu": round(scn.dt_s * 1e3 / statistics.median(cpu_ms), 3),
         "contacts": state.contacts,
         "min_clearance_m": state.min_clearance_m,
         "digest": digest.hexdigest()[:16],

@@ -108,7 +108,8 @@ def test_indexed_cast_sees_what_matters() -> None:
     sx, sy, sa = P3DX_SONAR[3]
     ax, ay = math.cos(sa), math.sin(sa)
     obs = ObstacleSet.from_map(
-        [Circle(x_m=sx + 4.6 * ax, y_m=sy + 4.6 * ay, r_m=0.05), Circle(x_m=39 + sx + 0.9 * ax, y_m=sy + 0.9 * ay, r_m=0.05)],
+        [Circle(x_m=sx + 4.6 * ax, y_m=sy + 4.6 * ay, r_m=0.05),
+         Circle(x_m=39 + sx + 0.9 * ax, y_m=sy + 0.9 * ay, r_m=0.05)],
         [Box(x_min_m=-20.0, y_min_m=-20.0, x_max_m=-10.0, y_max_m=-10.0)],
         [Segment(x1_m=0.0, y1_m=3.0, x2_m=60.0, y2_m=3.0)],
     )
@@ -140,8 +141,8 @@ def test_indexed_world_step_equals_brute_force(seed: int, monkeypatch: pytest.Mo
     runs = []
     used: list[object] = []
 
-    def spy(*args: object) -> object:
-        used.append(point_neighbours(*args))  # type: ignore[arg-type]
+    def spy(*args: object, **kw: object) -> object:
+        used.append(point_neighbours(*args, **kw))  # type: ignore[arg-type]
         return used[-1]
 
     monkeypatch.setattr(sim, "point_neighbours", spy)
@@ -169,7 +170,8 @@ def test_indexed_world_step_equals_brute_force(seed: int, monkeypatch: pytest.Mo
 def test_near_shapes_grid_equals_scan(seed: int, monkeypatch: pytest.MonkeyPatch) -> None:
     rng = np.random.default_rng([13, seed])
     obs = ObstacleSet.from_map(*_world(rng, 30.0))
-    pts = rng.uniform(-3, 33, (300, 2)).tolist() + [[float(np.floor(x)), float(y)] for x, y in rng.uniform(0, 30, (50, 2))]
+    pts = rng.uniform(-3, 33, (300, 2)).tolist()
+    pts += [[float(np.floor(x)), float(y)] for x, y in rng.uniform(0, 30, (50, 2))]  # on cell borders
     qs = [0.0, 0.25, 0.3, 1.0, 3.7, 40.0, math.inf]
     monkeypatch.setattr(geometry, "SCAN_MAX_SHAPES", 10**9)
     want = [near_shapes(x, y, q, obs) for x, y in pts for q in qs]

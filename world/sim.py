@@ -73,10 +73,10 @@ PAIR_SCAN_MAX = 32
 
 
 def _neighbours(xs: list[float], ys: list[float], d: float) -> list[list[int]] | None:
-    """Per robot, a superset of the others within ``d`` [m] per axis; None: test every pair."""
+    """Per robot i, a superset of the robots j > i within ``d`` [m] per axis, ascending; None: test every pair."""
     if len(xs) <= PAIR_SCAN_MAX:
         return None
-    return point_neighbours(xs, ys, d + 1e-9 * (1.0 + d))  # + slack for the rounding of the exact test
+    return point_neighbours(xs, ys, d + 1e-9 * (1.0 + d), after=True)  # + slack for the exact test's rounding
 
 
 def _hull_clearance(xs: list[float], ys: list[float], radius: float, bound: float, obstacles: ObstacleSet) -> float:
@@ -89,7 +89,7 @@ def _hull_clearance(xs: list[float], ys: list[float], radius: float, bound: floa
     best = min((clearance_near(x, y, q, obstacles) - radius for x, y in zip(xs, ys, strict=True)), default=math.inf)
     near = _neighbours(xs, ys, max(bound, 0.0) + 2.0 * radius) if math.isfinite(bound) else None
     for i in range(len(xs)):
-        for j in range(i + 1, len(xs)) if near is None else (j for j in near[i] if j > i):
+        for j in range(i + 1, len(xs)) if near is None else near[i]:
             best = min(best, math.hypot(xs[i] - xs[j], ys[i] - ys[j]) - 2.0 * radius)
     return best
 
@@ -122,7 +122,7 @@ def _partners(robots: tuple[RobotState, ...], reach: list[float], radius: float)
     xs, ys = [r.x_m for r in robots], [r.y_m for r in robots]
     near = _neighbours(xs, ys, 2.0 * radius + 1e-9 + 2.0 * max(reach, default=0.0))
     for i in range(n):
-        for j in range(i + 1, n) if near is None else (j for j in near[i] if j > i):
+        for j in range(i + 1, n) if near is None else near[i]:
             d = math.hypot(robots[i].x_m - robots[j].x_m, robots[i].y_m - robots[j].y_m)
             if d - reach[i] - reach[j] <= 2.0 * radius + 1e-9:
                 out[i].append(j)

@@ -17,7 +17,7 @@ from fleetmath import trig
 from schemas.config import SonarParams
 from schemas.pioneer import P3DX_SONAR
 from world.geometry import ObstacleSet, ray_cast_xy
-from world.spatial import BoxGrid, box_grid
+from world.spatial import BoxGrid, box_grid, point_grid
 
 __all__ = ["N_SONAR", "P3DX_SONAR", "cast_sonar", "finish_ranges", "gaussian_noise", "noise_rng", "sonar_ranges"]
 
@@ -181,7 +181,7 @@ def _sonar_grid(obstacles: ObstacleSet, half: float) -> tuple[BoxGrid, np.ndarra
 def _pairs(grid: BoxGrid, bbs: np.ndarray, rays: _Rays, half: float) -> tuple[np.ndarray, np.ndarray]:
     """(robot, item) pairs, robot-major, of the items whose bounding box is within ``half`` [m] of
     the robot centre (Euclidean distance to the box; a superset test)."""
-    blocks = [grid.block(*grid.cell_of(x, y)) for x, y in zip(rays.x.tolist(), rays.y.tolist(), strict=True)]
+    blocks = grid.blocks_of(rays.x, rays.y)
     items = np.concatenate(blocks) if blocks else np.zeros(0, dtype=np.int64)
     robot = np.repeat(np.arange(len(blocks)), [len(b) for b in blocks])
     px, py = rays.x[robot], rays.y[robot]
@@ -282,7 +282,8 @@ def _cast_indexed(
             bbb = np.empty((len(bodies), 4))
             bbb[:, 0:2] = bodies - radius
             bbb[:, 2:4] = bodies + radius
-            robot, item = _pairs(box_grid([tuple(b) for b in bbb.tolist()], half), bbb, rays, half)
+            grid = point_grid(bodies[:, 0], bodies[:, 1], (half + radius) * (1.0 + 1e-6))
+            robot, item = _pairs(grid, bbb, rays, half)
             m = item != own[robot]
             robot, item = robot[m], item[m]
             _circle_hits(best, rays, robot, bodies[item, 0], bodies[item, 1], np.full(len(item), radius))

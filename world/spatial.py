@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["MAX_ITEM_CELLS", "BoxGrid", "box_grid", "point_neighbours"]
+__all__ = ["MAX_ITEM_CELLS", "BoxGrid", "box_grid", "point_grid", "point_neighbours"]
 
 MAX_ITEM_CELLS = 64
 """An item whose bounding box covers more cells than this is a candidate of every query."""
@@ -71,14 +71,27 @@ class BoxGrid:
         i1, j1 = self.cell_of(x_hi, y_hi)
         if (i1 - i0 + 1) * (j1 - j0 + 1) > MAX_QUERY_CELLS:
             return None
-        found = set(self.big)
         get = self.buckets.get
+        if i0 == i1 and j0 == j1 and not self.big:
+            return list(get((i0, j0), ()))
+        found = set(self.big)
         for i in range(i0, i1 + 1):
             for j in range(j0, j1 + 1):
                 b = get((i, j))
                 if b:
                     found.update(b)
         return sorted(found)
+
+    def blocks_of(self, xs: np.ndarray, ys: np.ndarray) -> list[np.ndarray]:
+        """:meth:`block` of the cell of each point (xs[k], ys[k]) [m] (finite)."""
+        ci = np.floor((xs - self.x0) / self.cell).astype(np.int64).tolist()
+        cj = np.floor((ys - self.y0) / self.cell).astype(np.int64).tolist()
+        memo, block = self.blocks, self.block
+        out = []
+        for key in zip(ci, cj, strict=True):
+            got = memo.get(key)
+            out.append(block(*key) if got is None else got)
+        return out
 
     def block(self, i: int, j: int) -> np.ndarray:
         """Ascending ids (int64) of the items in the 3 x 3 cells around cell (i, j), plus the big ones.
@@ -131,7 +144,27 @@ def box_grid(bboxes: Sequence[tuple[float, float, float, float]], cell: float) -
     return BoxGrid(x0=x0, y0=y0, cell=cell, n=len(bboxes), buckets=frozen, big=tuple(big))
 
 
-def point_neighbours(xs: Sequence[float], ys: Sequence[float], d: float) -> list[list[int]] | None:
+def point_grid(xs: np.ndarray, ys: np.ndarray, cell: float) -> BoxGrid:
+    """Bucket points (xs[k], ys[k]) [m] (finite) in cells of side ``cell`` [m]: a :class:`BoxGrid`
+    of zero-size boxes, so :meth:`BoxGrid.block` of a cell holds every point within ``cell`` per
+    axis of any point of that cell."""
+    if len(xs) == 0:
+        return BoxGrid(x0=0.0, y0=0.0, cell=cell, n=0, buckets={}, big=())
+    x0, y0 = float(xs.min()), float(ys.min())
+    ci = np.floor((xs - x0) / cell).astype(np.int64).tolist()
+    cj = np.floor((ys - y0) / cell).astype(np.int64).tolist()
+    buckets: dict[tuple[int, int], list[int]] = {}
+    for k, key in enumerate(zip(ci, cj, strict=True)):
+        b = buckets.get(key)
+        if b is None:
+            buckets[key] = [k]
+        else:
+            b.append(k)
+    frozen = {key: tuple(v) for key, v in buckets.items()}
+    return BoxGrid(x0=x0, y0=y0, cell=cell, n=len(xs), buckets=frozen, big=())
+
+
+def point_neighbours(xs: Sequence[float], ys: Sequence[float], d: float, after: bool = False) -> list[list[int]] | None:
     """For each point, the ascending ids of the other points that may lie within ``d`` [m] per axis.
 
     Every j != i with |x_i - x_j| <= d and |y_i - y_j| <= d is included (others may be too).
@@ -140,6 +173,7 @@ def point_neighbours(xs: Sequence[float], ys: Sequence[float], d: float) -> list
         xs: point x [m].
         ys: point y [m].
         d: reach [m] (> 0).
+        after: only the ids j > i (each pair once).
 
     Returns:
         One list per point; None when ``d`` or a coordinate is not finite, or the points span too
@@ -150,25 +184,27 @@ def point_neighbours(xs: Sequence[float], ys: Sequence[float], d: float) -> list
         return []
     if not (d > 0.0 and math.isfinite(d)):
         return None
-    x0, y0 = min(xs), min(ys)
-    span = max(max(xs) - x0, max(ys) - y0)
+    ax, ay = np.asarray(xs, dtype=np.float64), np.asarray(ys, dtype=np.float64)
+    x0, y0 = float(ax.min()), float(ay.min())
+    span = max(float(ax.max()) - x0, float(ay.max()) - y0)
     cell = d * (1.0 + 1e-6)  # absorbs the rounding of (x - x0) / cell at a cell border
     if not math.isfinite(span) or span / cell > _MAX_SPAN_CELLS:
         return None
-    cells = [(_cell(x, x0, cell), _cell(y, y0, cell)) for x, y in zip(xs, ys, strict=True)]
-    buckets: dict[tuple[int, int], list[int]] = {}
-    for k, c in enumerate(cells):
-        buckets.setdefault(c, []).append(k)
+    g = point_grid(ax, ay, cell)
+    ci = np.floor((ax - x0) / cell).astype(np.int64).tolist()
+    cj = np.floor((ay - y0) / cell).astype(np.int64).tolist()
     blocks: dict[tuple[int, int], list[int]] = {}
+    get = g.buckets.get
     out: list[list[int]] = []
-    for k, (i, j) in enumerate(cells):
-        blk = blocks.get((i, j))
+    for k, key in enumerate(zip(ci, cj, strict=True)):
+        blk = blocks.get(key)
         if blk is None:
+            i, j = key
             blk = []
             for a in (i - 1, i, i + 1):
                 for b in (j - 1, j, j + 1):
-                    blk += buckets.get((a, b), ())
+                    blk += get((a, b), ())
             blk.sort()
-            blocks[(i, j)] = blk
-        out.append([m for m in blk if m != k])
+            blocks[key] = blk
+        out.append([m for m in blk if m > k] if after else [m for m in blk if m != k])
     return out
