@@ -40,6 +40,10 @@ _OFFSET_M = max(math.sqrt(sx * sx + sy * sy) for sx, sy, _ in P3DX_SONAR)
 """The farthest transducer from the robot centre [m]."""
 INDEX_MIN_WORK = 4096
 """Robots x (obstacles + bodies) above which :func:`cast_sonar` casts through the spatial index."""
+_ACROSS0 = _ro(_SY * _CA - _SX * _SNA)
+_ALONG0 = _ro(_SX * _CA + _SY * _SNA)
+"""Each transducer's position across and along its own axis, for the prefilters: a point at
+(lx, ly) in the robot frame is ``ly * ca - lx * sa - across0`` to the left of axis k."""
 _SLACK_M = 1e-4
 """Prefilter margin of the indexed cast [m]: far above the rounding of any of its tests (~1e-13 m)."""
 _INDEX_MAX_COORD_M = 1e6
@@ -193,13 +197,11 @@ def _pairs(grid: BoxGrid, bbs: np.ndarray, rays: _Rays, half: float) -> tuple[np
 
 
 def _local(rays: _Rays, robot: np.ndarray, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(P, 16) position of points (x, y) [m] relative to each transducer of ``robot``, along its
-    axis and across it (robot frame; for the prefilters only, never for a recorded value)."""
+    """Points (x, y) [m] in the frame of each pair's robot, (P, 1) each (for the prefilters only,
+    never for a recorded value)."""
     gx, gy = x - rays.x[robot], y - rays.y[robot]
     c, s = rays.c[robot], rays.s[robot]
-    qx = (c * gx + s * gy)[:, None] - _SX
-    qy = (c * gy - s * gx)[:, None] - _SY
-    return qx * _CA + qy * _SNA, qy * _CA - qx * _SNA
+    return (c * gx + s * gy)[:, None], (c * gy - s * gx)[:, None]
 
 
 def _circle_hits(
@@ -211,9 +213,12 @@ def _circle_hits(
     ahead of it and within range: the others give no finite t >= 0 in range nor start inside it,
     and those are cast with geometry._ray_circles' operations, element for element.
     """
-    along, across = _local(rays, robot, cx, cy)
-    reach = (cr + _SLACK_M)[:, None]
-    pair, ray = np.nonzero((np.abs(across) <= reach) & (along >= -reach) & (along <= rays.max_range + reach))
+    lx, ly = _local(rays, robot, cx, cy)
+    reach = cr + _SLACK_M
+    pair, ray = np.nonzero(np.abs(ly * _CA - lx * _SNA - _ACROSS0) <= reach[:, None])
+    along = lx[pair, 0] * _CA[ray] + ly[pair, 0] * _SNA[ray] - _ALONG0[ray]
+    keep = (along >= -reach[pair]) & (along <= rays.max_range + reach[pair])
+    pair, ray = pair[keep], ray[keep]
     idx = robot[pair] * N_SONAR + ray
     fx = rays.ox[idx] - cx[pair]
     fy = rays.oy[idx] - cy[pair]
@@ -230,8 +235,10 @@ def _segment_hits(best: np.ndarray, rays: _Rays, robot: np.ndarray, segs: np.nda
     :data:`_SLACK_M` to the same side of its axis; the others give u outside [0, 1]. Those are cast
     with geometry._ray_segments' operations, element for element.
     """
-    _, across1 = _local(rays, robot, segs[:, 0], segs[:, 1])
-    _, across2 = _local(rays, robot, segs[:, 0] + segs[:, 2], segs[:, 1] + segs[:, 3])
+    lx, ly = _local(rays, robot, segs[:, 0], segs[:, 1])
+    across1 = ly * _CA - lx * _SNA - _ACROSS0
+    lx, ly = _local(rays, robot, segs[:, 0] + segs[:, 2], segs[:, 1] + segs[:, 3])
+    across2 = ly * _CA - lx * _SNA - _ACROSS0
     pair, ray = np.nonzero((np.minimum(across1, across2) <= _SLACK_M) & (np.maximum(across1, across2) >= -_SLACK_M))
     idx = robot[pair] * N_SONAR + ray
     ox, oy, dx, dy = rays.ox[idx], rays.oy[idx], rays.dx[idx], rays.dy[idx]
