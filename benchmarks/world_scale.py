@@ -4,14 +4,15 @@ No agents and no bus: a deterministic in-process policy (seeded wander, turn awa
 sonars see something close) drives every robot. The field keeps the density of the issue's
 1,000-robot case (1,000 robots and 2,000 posts of 0.05 m in 100 m x 100 m, i.e. one robot per
 10 m^2 and two posts per robot), walled by four boundary segments, so 10 robots get a 10 m field
-and 100 robots a 31.6 m one. Every scale runs ``--ticks`` ticks (after one warm-up tick) at the
-scenario's 10 Hz.
+and 100 robots a 31.6 m one. Every scale runs ``--ticks`` timed ticks at the scenario's 10 Hz
+after ``--warmup`` untimed ones (the 0.3 s actuation delay and the 0.3 m/s^2 ramp: robots at rest
+are cheap to step).
 
 Prints JSON: per robot count, ms per tick of ``world_step`` and of ``sense`` (median and mean
 over the ticks, wall clock), the real-time factor (dt / (step + sense)), the same per tick in
 process CPU time (``tick_cpu_ms_median``: less disturbed on a shared, loaded machine), and a
 digest of every sensed range and final pose (to compare runs of two code versions: same digest = same numbers).
-Usage: python benchmarks/world_scale.py [--robots 10,100,1000] [--ticks 20] [--seed 0]
+Usage: python benchmarks/world_scale.py [--robots 10,100,1000] [--ticks 20] [--warmup 20] [--seed 0]
 """
 
 from __future__ import annotations
@@ -99,14 +100,15 @@ def policy(state: WorldState, ranges: tuple[tuple[float, ...], ...], seed: int) 
     return out
 
 
-def run(n: int, ticks: int, seed: int) -> dict[str, object]:
+def run(n: int, ticks: int, seed: int, warmup: int) -> dict[str, object]:
     """Time ``ticks`` ticks of one scale; returns its JSON row."""
     scn = scenario(n, seed)
     obstacles = obstacles_of(scn)
     state = initial_state(scn)
     digest = hashlib.sha256()
-    ranges = sense(state, scn, obstacles, seed)
-    state = world_step(state, policy(state, ranges, seed), scn, obstacles)  # warm-up tick
+    for _ in range(warmup):  # the 0.3 s actuation delay and the acceleration limit: up to speed first
+        ranges = sense(state, scn, obstacles, seed)
+        state = world_step(state, policy(state, ranges, seed), scn, obstacles)
     step_ms: list[float] = []
     sense_ms: list[float] = []
     cpu_ms: list[float] = []
@@ -135,6 +137,8 @@ def run(n: int, ticks: int, seed: int) -> dict[str, object]:
         "posts": len(scn.obstacles.circles),
         "field_m": round(math.sqrt(AREA_PER_ROBOT_M2 * n), 2),
         "ticks": ticks,
+        "warmup_ticks": warmup,
+        "moving": sum(1 for r in state.robots if r.v_mps != 0.0),
         "step_ms_median": round(statistics.median(step_ms), 3),
         "step_ms_mean": round(statistics.fmean(step_ms), 3),
         "sense_ms_median": round(statistics.median(sense_ms), 3),
@@ -154,8 +158,9 @@ def main() -> None:
     ap.add_argument("--robots", default="10,100,1000", help="comma-separated robot counts")
     ap.add_argument("--ticks", type=int, default=20, help="timed ticks per scale")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--warmup", type=int, default=20, help="untimed ticks first (robots reach cruise speed)")
     args = ap.parse_args()
-    rows = [run(int(n), args.ticks, args.seed) for n in args.robots.split(",")]
+    rows = [run(int(n), args.ticks, args.seed, args.warmup) for n in args.robots.split(",")]
     print(json.dumps({"benchmark": "world_scale", "dt_s": 0.1, "goal_tick_ms": 50.0, "curve": rows}, indent=1))
 
 
