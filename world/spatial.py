@@ -144,6 +144,18 @@ def box_grid(bboxes: Sequence[tuple[float, float, float, float]], cell: float) -
     return BoxGrid(x0=x0, y0=y0, cell=cell, n=len(bboxes), buckets=frozen, big=tuple(big))
 
 
+def _buckets(keys: list[tuple[int, int]]) -> dict[tuple[int, int], list[int]]:
+    """Cell -> ascending ids of the points in it."""
+    buckets: dict[tuple[int, int], list[int]] = {}
+    for k, key in enumerate(keys):
+        b = buckets.get(key)
+        if b is None:
+            buckets[key] = [k]
+        else:
+            b.append(k)
+    return buckets
+
+
 def point_grid(xs: np.ndarray, ys: np.ndarray, cell: float) -> BoxGrid:
     """Bucket points (xs[k], ys[k]) [m] (finite) in cells of side ``cell`` [m]: a :class:`BoxGrid`
     of zero-size boxes, so :meth:`BoxGrid.block` of a cell holds every point within ``cell`` per
@@ -153,14 +165,7 @@ def point_grid(xs: np.ndarray, ys: np.ndarray, cell: float) -> BoxGrid:
     x0, y0 = float(xs.min()), float(ys.min())
     ci = np.floor((xs - x0) / cell).astype(np.int64).tolist()
     cj = np.floor((ys - y0) / cell).astype(np.int64).tolist()
-    buckets: dict[tuple[int, int], list[int]] = {}
-    for k, key in enumerate(zip(ci, cj, strict=True)):
-        b = buckets.get(key)
-        if b is None:
-            buckets[key] = [k]
-        else:
-            b.append(k)
-    frozen = {key: tuple(v) for key, v in buckets.items()}
+    frozen = {key: tuple(v) for key, v in _buckets(list(zip(ci, cj, strict=True))).items()}
     return BoxGrid(x0=x0, y0=y0, cell=cell, n=len(xs), buckets=frozen, big=())
 
 
@@ -190,20 +195,17 @@ def point_neighbours(xs: Sequence[float], ys: Sequence[float], d: float, after: 
     cell = d * (1.0 + 1e-6)  # absorbs the rounding of (x - x0) / cell at a cell border
     if not math.isfinite(span) or span / cell > _MAX_SPAN_CELLS:
         return None
-    g = point_grid(ax, ay, cell)
     ci = np.floor((ax - x0) / cell).astype(np.int64).tolist()
     cj = np.floor((ay - y0) / cell).astype(np.int64).tolist()
+    keys = list(zip(ci, cj, strict=True))
+    get = _buckets(keys).get
     blocks: dict[tuple[int, int], list[int]] = {}
-    get = g.buckets.get
     out: list[list[int]] = []
-    for k, key in enumerate(zip(ci, cj, strict=True)):
+    for k, key in enumerate(keys):
         blk = blocks.get(key)
         if blk is None:
             i, j = key
-            blk = []
-            for a in (i - 1, i, i + 1):
-                for b in (j - 1, j, j + 1):
-                    blk += get((a, b), ())
+            blk = [m for a in (i - 1, i, i + 1) for b in (j - 1, j, j + 1) for m in get((a, b), ())]
             blk.sort()
             blocks[key] = blk
         out.append([m for m in blk if m > k] if after else [m for m in blk if m != k])
