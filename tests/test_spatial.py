@@ -17,7 +17,7 @@ import world.geometry as geometry
 import world.sim as sim
 from schemas.config import Goal, Obstacles, RobotSpec, Scenario, SonarParams
 from schemas.messages import Box, Circle, Segment
-from world.geometry import ObstacleSet, near_shapes
+from world.geometry import ObstacleSet, near_shapes, near_shapes_many
 from world.sonar import N_SONAR, P3DX_SONAR, cast_sonar, finish_ranges
 from world.spatial import box_grid, point_neighbours
 
@@ -178,14 +178,21 @@ def test_near_shapes_grid_equals_scan(seed: int, monkeypatch: pytest.MonkeyPatch
     monkeypatch.setattr(geometry, "SCAN_MAX_SHAPES", 0)
     got = [near_shapes(x, y, q, obs) for x, y in pts for q in qs]
     assert got == want
+    xs, ys = [p[0] for p in pts for _ in qs], [p[1] for p in pts for _ in qs]
+    assert near_shapes_many(xs, ys, qs * len(pts), obs) == want
     assert any(w for w in want)
 
 
-def test_point_neighbours_include_every_close_pair() -> None:
+@pytest.mark.parametrize("layout", ["spread", "column", "grid"])
+def test_point_neighbours_include_every_close_pair(layout: str) -> None:
     rng = np.random.default_rng(3)
     xs = rng.uniform(0, 50, 400).tolist()
     ys = rng.uniform(0, 50, 400).tolist()
-    xs[:40] = [float(np.floor(x)) for x in xs[:40]]  # on cell borders of d = 1
+    if layout == "column":  # all on one x: the sweep runs along y
+        xs = [7.0] * 400
+    elif layout == "grid":  # exactly d apart: pairs at the limit of the test
+        xs = [float(k % 20) for k in range(400)]
+        ys = [float(k // 20) for k in range(400)]
     for d in (0.3, 1.0, 2.5):
         near = point_neighbours(xs, ys, d)
         assert near is not None
@@ -193,8 +200,11 @@ def test_point_neighbours_include_every_close_pair() -> None:
             want = [j for j in range(len(xs)) if j != i and abs(xs[i] - xs[j]) <= d and abs(ys[i] - ys[j]) <= d]
             assert set(want) <= set(near[i])
             assert near[i] == sorted(near[i]) and i not in near[i]
+        after = point_neighbours(xs, ys, d, after=True)
+        assert after == [[j for j in near[i] if j > i] for i in range(len(xs))]
     assert point_neighbours(xs, ys, math.inf) is None
     assert point_neighbours([], [], 1.0) == []
+    assert point_neighbours([0.0] * 300, [0.0] * 300, 1.0) is None  # all close: the caller tests every pair
 
 
 def test_box_grid_query_covers_overlaps_and_falls_back() -> None:

@@ -24,6 +24,7 @@ __all__ = [
     "clearance_near",
     "clearances",
     "near_shapes",
+    "near_shapes_many",
     "ray_cast",
     "ray_cast_xy",
     "shape_clearance",
@@ -300,6 +301,32 @@ def near_shapes(x: float, y: float, q: float, obstacles: ObstacleSet) -> list[Sh
         ids = obstacles.shape_grid().query(x - q - pad, y - q - pad, x + q + pad, y + q + pad)
     cand = shapes if ids is None else [shapes[k] for k in ids]
     return [s for s in cand if s[1] - q <= x <= s[3] + q and s[2] - q <= y <= s[4] + q]
+
+
+def near_shapes_many(
+    xs: list[float], ys: list[float], qs: list[float], obstacles: ObstacleSet
+) -> list[list[Shape]]:
+    """:func:`near_shapes` of many points at once (the same lists), the grid cells found in one pass."""
+    shapes = obstacles.shapes
+    if len(shapes) <= SCAN_MAX_SHAPES or not xs:
+        return [near_shapes(x, y, q, obstacles) for x, y, q in zip(xs, ys, qs, strict=True)]
+    g = obstacles.shape_grid()
+    ax, ay, aq = (np.array(v, dtype=np.float64) for v in (xs, ys, qs))
+    pad = aq + 1e-9 * (1.0 + np.abs(ax) + np.abs(ay) + aq)
+    with np.errstate(invalid="ignore"):
+        lo = np.floor((ax - pad - g.x0) / g.cell), np.floor((ay - pad - g.y0) / g.cell)
+        hi = np.floor((ax + pad - g.x0) / g.cell), np.floor((ay + pad - g.y0) / g.cell)
+    one = (lo[0] == hi[0]) & (lo[1] == hi[1]) & np.isfinite(pad) & (np.abs(lo[0]) < 1e15) & (np.abs(lo[1]) < 1e15)
+    ci, cj = (np.where(one, v, 0.0).astype(np.int64).tolist() for v in lo)
+    get = g.buckets.get
+    out: list[list[Shape]] = []
+    for k, (x, y, q) in enumerate(zip(xs, ys, qs, strict=True)):
+        if not one[k] or g.big:
+            out.append(near_shapes(x, y, q, obstacles))
+            continue
+        out.append([s for s in (shapes[m] for m in get((ci[k], cj[k]), ()))
+                    if s[1] - q <= x <= s[3] + q and s[2] - q <= y <= s[4] + q])
+    return out
 
 
 def clearance_near(x: float, y: float, q: float, obstacles: ObstacleSet) -> float:

@@ -20,7 +20,7 @@ import numpy as np
 
 from fleetmath.drive import delay_ticks, execute
 from schemas.config import DriveLimits, Scenario
-from world.geometry import ObstacleSet, Shape, clearance_near, near_shapes, shape_clearance, wrap_angle
+from world.geometry import ObstacleSet, Shape, near_shapes_many, shape_clearance, wrap_angle
 from world.kinematics import unicycle_step
 from world.sonar import cast_sonar, finish_ranges, gaussian_noise, noise_rng
 from world.spatial import point_neighbours
@@ -86,7 +86,12 @@ def _hull_clearance(xs: list[float], ys: list[float], radius: float, bound: floa
     result is some value >= ``bound`` (pairs farther apart than ``bound + 2R`` may be skipped).
     """
     q = radius + max(bound, 0.0)
-    best = min((clearance_near(x, y, q, obstacles) - radius for x, y in zip(xs, ys, strict=True)), default=math.inf)
+    near_obs = near_shapes_many(xs, ys, [q] * len(xs), obstacles)
+    best = min(
+        (min((shape_clearance(s, x, y) for s in ns), default=math.inf) - radius  # geometry.clearance_near
+         for x, y, ns in zip(xs, ys, near_obs, strict=True)),
+        default=math.inf,
+    )
     near = _neighbours(xs, ys, max(bound, 0.0) + 2.0 * radius) if math.isfinite(bound) else None
     for i in range(len(xs)):
         for j in range(i + 1, len(xs)) if near is None else near[i]:
@@ -197,9 +202,13 @@ def _paths(
     partners = _partners(robots, reach, radius)
     paths: list[list[tuple[float, float]]] = []
     near: list[list[Shape]] = []
+    moving = [i for i, (v, _) in enumerate(vw) if v != 0.0]
+    found = near_shapes_many([robots[i].x_m for i in moving], [robots[i].y_m for i in moving],
+                             [radius + reach[i] for i in moving], obstacles)
+    near_of = dict(zip(moving, found, strict=True))
     for i, r in enumerate(robots):
         v, w = vw[i]
-        shapes = near_shapes(r.x_m, r.y_m, radius + reach[i], obstacles) if v != 0.0 else []
+        shapes = near_of[i] if v != 0.0 else []
         if v == 0.0:
             path = [(r.x_m, r.y_m)]
         elif shapes or partners[i]:

@@ -19,14 +19,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["MAX_ITEM_CELLS", "BoxGrid", "box_grid", "point_grid", "point_neighbours"]
+__all__ = ["MAX_ITEM_CELLS", "BoxGrid", "box_grid", "close_pairs", "point_grid", "point_neighbours"]
 
 MAX_ITEM_CELLS = 64
 """An item whose bounding box covers more cells than this is a candidate of every query."""
 MAX_QUERY_CELLS = 256
 """A query box covering more cells than this is answered by "scan everything" (None)."""
-_MAX_SPAN_CELLS = 1e7
-"""Point grids whose extent is more cells than this per axis fall back to the brute-force scan."""
+MAX_SWEEP = 256
+""":func:`close_pairs` gives up (None: test every pair) when more points than this are close along its axis."""
 
 
 def _cell(v: float, v0: float, cell: float) -> int:
@@ -169,6 +169,38 @@ def point_grid(xs: np.ndarray, ys: np.ndarray, cell: float) -> BoxGrid:
     return BoxGrid(x0=x0, y0=y0, cell=cell, n=len(xs), buckets=frozen, big=())
 
 
+def close_pairs(xs: np.ndarray, ys: np.ndarray, d: float) -> tuple[np.ndarray, np.ndarray] | None:
+    """Every pair (i, j), i < j, whose coordinates differ by at most ``d`` [m] on both axes, by
+    sort and sweep along the axis of larger spread (others may be included too: the test is on
+    the rounded differences, and the caller's exact test decides).
+
+    Returns:
+        Arrays (i, j) of equal length, in no particular order; None when more than
+        :data:`MAX_SWEEP` points fall within ``d`` along the sweep axis (the caller tests every pair).
+    """
+    n = len(xs)
+    if n < 2:
+        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+    a, b = (xs, ys) if float(xs.max() - xs.min()) >= float(ys.max() - ys.min()) else (ys, xs)
+    order = np.argsort(a, kind="stable")
+    sa, sb = a[order], b[order]
+    pi: list[np.ndarray] = []
+    pj: list[np.ndarray] = []
+    for shift in range(1, n):
+        near = sa[shift:] - sa[:-shift] <= d
+        if not near.any():
+            break
+        if shift > MAX_SWEEP:
+            return None
+        k = np.flatnonzero(near & (np.abs(sb[shift:] - sb[:-shift]) <= d))
+        pi.append(order[k])
+        pj.append(order[k + shift])
+    if not pi:
+        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+    i, j = np.concatenate(pi), np.concatenate(pj)
+    return np.minimum(i, j), np.maximum(i, j)
+
+
 def point_neighbours(xs: Sequence[float], ys: Sequence[float], d: float, after: bool = False) -> list[list[int]] | None:
     """For each point, the ascending ids of the other points that may lie within ``d`` [m] per axis.
 
@@ -181,32 +213,21 @@ def point_neighbours(xs: Sequence[float], ys: Sequence[float], d: float, after: 
         after: only the ids j > i (each pair once).
 
     Returns:
-        One list per point; None when ``d`` or a coordinate is not finite, or the points span too
-        many cells: the caller then tests every pair.
+        One list per point; None when ``d`` or a coordinate is not finite, or too many points are
+        close along both axes (:func:`close_pairs`): the caller then tests every pair.
     """
     n = len(xs)
-    if n == 0:
-        return []
-    if not (d > 0.0 and math.isfinite(d)):
-        return None
     ax, ay = np.asarray(xs, dtype=np.float64), np.asarray(ys, dtype=np.float64)
-    x0, y0 = float(ax.min()), float(ay.min())
-    span = max(float(ax.max()) - x0, float(ay.max()) - y0)
-    cell = d * (1.0 + 1e-6)  # absorbs the rounding of (x - x0) / cell at a cell border
-    if not math.isfinite(span) or span / cell > _MAX_SPAN_CELLS:
+    if not (d > 0.0 and math.isfinite(d) and np.isfinite(ax).all() and np.isfinite(ay).all()):
         return None
-    ci = np.floor((ax - x0) / cell).astype(np.int64).tolist()
-    cj = np.floor((ay - y0) / cell).astype(np.int64).tolist()
-    keys = list(zip(ci, cj, strict=True))
-    get = _buckets(keys).get
-    blocks: dict[tuple[int, int], list[int]] = {}
-    out: list[list[int]] = []
-    for k, key in enumerate(keys):
-        blk = blocks.get(key)
-        if blk is None:
-            i, j = key
-            blk = [m for a in (i - 1, i, i + 1) for b in (j - 1, j, j + 1) for m in get((a, b), ())]
-            blk.sort()
-            blocks[key] = blk
-        out.append([m for m in blk if m > k] if after else [m for m in blk if m != k])
+    got = close_pairs(ax, ay, d * (1.0 + 1e-6))  # + slack for the rounding of the differences
+    if got is None:
+        return None
+    i, j = got
+    if not after:
+        i, j = np.concatenate((i, j)), np.concatenate((j, i))
+    out: list[list[int]] = [[] for _ in range(n)]
+    key = i * n + j
+    for p in np.argsort(key, kind="stable").tolist():
+        out[int(i[p])].append(int(j[p]))
     return out
