@@ -10,7 +10,8 @@ are cheap to step).
 
 Prints JSON: per robot count, ms per tick of ``world_step`` and of ``sense`` (median and mean
 over the ticks, wall clock), the real-time factor (dt / (step + sense)), the same per tick in
-process CPU time (``tick_cpu_ms_median``: less disturbed on a shared, loaded machine), and a
+process CPU time (``tick_cpu_ms_median``: less disturbed on a shared, loaded machine), the
+fastest tick (``*_min``, the least disturbed one), and a
 digest of every sensed range and final pose (to compare runs of two code versions: same digest = same numbers).
 Usage: python benchmarks/world_scale.py [--robots 10,100,1000] [--ticks 20] [--warmup 20] [--seed 0]
 """
@@ -145,7 +146,9 @@ def run(n: int, ticks: int, seed: int, warmup: int) -> dict[str, object]:
         "sense_ms_mean": round(statistics.fmean(sense_ms), 3),
         "tick_ms_median": round(tick_ms, 3),
         "real_time_factor": round(scn.dt_s * 1e3 / tick_ms, 3),
+        "tick_ms_min": round(min(a + b for a, b in zip(step_ms, sense_ms, strict=True)), 3),
         "tick_cpu_ms_median": round(statistics.median(cpu_ms), 3),
+        "tick_cpu_ms_min": round(min(cpu_ms), 3),
         "real_time_factor_cpu": round(scn.dt_s * 1e3 / statistics.median(cpu_ms), 3),
         "contacts": state.contacts,
         "min_clearance_m": state.min_clearance_m,

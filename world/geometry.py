@@ -308,7 +308,7 @@ def near_shapes_many(
 ) -> list[list[Shape]]:
     """:func:`near_shapes` of many points at once (the same lists), the grid cells found in one pass."""
     shapes = obstacles.shapes
-    if len(shapes) <= SCAN_MAX_SHAPES or not xs:
+    if len(shapes) <= SCAN_MAX_SHAPES or len(xs) < 8:
         return [near_shapes(x, y, q, obstacles) for x, y, q in zip(xs, ys, qs, strict=True)]
     g = obstacles.shape_grid()
     ax, ay, aq = (np.array(v, dtype=np.float64) for v in (xs, ys, qs))

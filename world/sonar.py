@@ -38,7 +38,7 @@ _SNA = _ro(np.array([trig.sin(s[2]) for s in P3DX_SONAR]))
 """Transducer axis directions in the robot frame (scalar ``math``: the numeric contract)."""
 _OFFSET_M = max(math.sqrt(sx * sx + sy * sy) for sx, sy, _ in P3DX_SONAR)
 """The farthest transducer from the robot centre [m]."""
-INDEX_MIN_WORK = 4096
+INDEX_MIN_WORK = 2000
 """Robots x (obstacles + bodies) above which :func:`cast_sonar` casts through the spatial index."""
 _ACROSS0 = _ro(_SY * _CA - _SX * _SNA)
 _ALONG0 = _ro(_SX * _CA + _SY * _SNA)
