@@ -295,12 +295,12 @@ def near_shapes(x: float, y: float, q: float, obstacles: ObstacleSet) -> list[Sh
     is the same list, in obstacle order, whether it comes from the grid or from a scan of all.
     """
     shapes = obstacles.shapes
-    ids = None
     if len(shapes) > SCAN_MAX_SHAPES:
         pad = 1e-9 * (1.0 + abs(x) + abs(y) + q)  # x - q <= s3 vs s1 - q <= x: rounding slack only
         ids = obstacles.shape_grid().query(x - q - pad, y - q - pad, x + q + pad, y + q + pad)
-    cand = shapes if ids is None else [shapes[k] for k in ids]
-    return [s for s in cand if s[1] - q <= x <= s[3] + q and s[2] - q <= y <= s[4] + q]
+        if ids is not None:
+            shapes = tuple(shapes[k] for k in ids)
+    return [s for s in shapes if s[1] - q <= x <= s[3] + q and s[2] - q <= y <= s[4] + q]
 
 
 def near_shapes_many(

@@ -20,7 +20,15 @@ import numpy as np
 
 from fleetmath.drive import delay_ticks, execute
 from schemas.config import DriveLimits, Scenario
-from world.geometry import ObstacleSet, Shape, near_shapes_many, shape_clearance, wrap_angle
+from world.geometry import (
+    ObstacleSet,
+    Shape,
+    clearance_near,
+    near_shapes,
+    near_shapes_many,
+    shape_clearance,
+    wrap_angle,
+)
 from world.kinematics import unicycle_step
 from world.sonar import cast_sonar, finish_ranges, gaussian_noise, noise_rng
 from world.spatial import point_neighbours
@@ -74,27 +82,40 @@ PAIR_SCAN_MAX = 32
 
 def _neighbours(xs: list[float], ys: list[float], d: float) -> list[list[int]] | None:
     """Per robot i, a superset of the robots j > i within ``d`` [m] per axis, ascending; None: test every pair."""
-    if len(xs) <= PAIR_SCAN_MAX:
-        return None
     return point_neighbours(xs, ys, d + 1e-9 * (1.0 + d), after=True)  # + slack for the exact test's rounding
+
+
+def _obstacle_clearance(xs: list[float], ys: list[float], radius: float, q: float, obstacles: ObstacleSet) -> float:
+    """Min over bodies of (clearance_near(x, y, q) - radius) [m]; the grid in one pass for many bodies."""
+    if len(xs) <= PAIR_SCAN_MAX:
+        return min((clearance_near(x, y, q, obstacles) - radius for x, y in zip(xs, ys, strict=True)),
+                   default=math.inf)
+    near = near_shapes_many(xs, ys, [q] * len(xs), obstacles)
+    return min(
+        (min((shape_clearance(s, x, y) for s in ns), default=math.inf) - radius  # = geometry.clearance_near
+         for x, y, ns in zip(xs, ys, near, strict=True)),
+        default=math.inf,
+    )
 
 
 def _hull_clearance(xs: list[float], ys: list[float], radius: float, bound: float, obstacles: ObstacleSet) -> float:
     """Min hull clearance of bodies at (xs, ys) [m], exact when below ``bound`` [m].
 
     Obstacles: centre clearance minus R; robot pairs: centre distance minus 2R. Otherwise the
-    result is some value >= ``bound`` (pairs farther apart than ``bound + 2R`` may be skipped).
+    result is some value >= ``bound`` (many robots: pairs farther apart than ``bound + 2R`` are skipped).
     """
-    q = radius + max(bound, 0.0)
-    near_obs = near_shapes_many(xs, ys, [q] * len(xs), obstacles)
-    best = min(
-        (min((shape_clearance(s, x, y) for s in ns), default=math.inf) - radius  # geometry.clearance_near
-         for x, y, ns in zip(xs, ys, near_obs, strict=True)),
-        default=math.inf,
-    )
-    near = _neighbours(xs, ys, max(bound, 0.0) + 2.0 * radius) if math.isfinite(bound) else None
-    for i in range(len(xs)):
-        for j in range(i + 1, len(xs)) if near is None else near[i]:
+    best = _obstacle_clearance(xs, ys, radius, radius + max(bound, 0.0), obstacles)
+    n = len(xs)
+    near = None
+    if n > PAIR_SCAN_MAX and math.isfinite(bound):
+        near = _neighbours(xs, ys, max(bound, 0.0) + 2.0 * radius)
+    if near is None:
+        for i in range(n):
+            for j in range(i + 1, n):
+                best = min(best, math.hypot(xs[i] - xs[j], ys[i] - ys[j]) - 2.0 * radius)
+        return best
+    for i in range(n):
+        for j in near[i]:
             best = min(best, math.hypot(xs[i] - xs[j], ys[i] - ys[j]) - 2.0 * radius)
     return best
 
@@ -124,8 +145,10 @@ def _partners(robots: tuple[RobotState, ...], reach: list[float], radius: float)
     """For each robot, the others it could touch this tick (bounding-circle test)."""
     n = len(robots)
     out: list[list[int]] = [[] for _ in range(n)]
-    xs, ys = [r.x_m for r in robots], [r.y_m for r in robots]
-    near = _neighbours(xs, ys, 2.0 * radius + 1e-9 + 2.0 * max(reach, default=0.0))
+    near = None
+    if n > PAIR_SCAN_MAX:
+        xs, ys = [r.x_m for r in robots], [r.y_m for r in robots]
+        near = _neighbours(xs, ys, 2.0 * radius + 1e-9 + 2.0 * max(reach))
     for i in range(n):
         for j in range(i + 1, n) if near is None else near[i]:
             d = math.hypot(robots[i].x_m - robots[j].x_m, robots[i].y_m - robots[j].y_m)
@@ -193,6 +216,23 @@ def _arc_point(r: RobotState, v: float, w: float, t: float) -> tuple[float, floa
     return x, y
 
 
+def _near_moving(
+    robots: tuple[RobotState, ...], vw: list[tuple[float, float]], reach: list[float], radius: float,
+    obstacles: ObstacleSet,
+) -> list[list[Shape]]:
+    """The obstacles each moving robot could reach this tick (none for a robot with v = 0)."""
+    if len(robots) <= PAIR_SCAN_MAX:
+        return [near_shapes(r.x_m, r.y_m, radius + reach[i], obstacles) if vw[i][0] != 0.0 else []
+                for i, r in enumerate(robots)]
+    moving = [i for i, (v, _) in enumerate(vw) if v != 0.0]
+    found = near_shapes_many([robots[i].x_m for i in moving], [robots[i].y_m for i in moving],
+                             [radius + reach[i] for i in moving], obstacles)
+    out: list[list[Shape]] = [[] for _ in robots]
+    for i, shapes in zip(moving, found, strict=True):
+        out[i] = shapes
+    return out
+
+
 def _paths(
     robots: tuple[RobotState, ...], vw: list[tuple[float, float]], scn: Scenario, obstacles: ObstacleSet
 ) -> tuple[list[list[tuple[float, float]]], list[list[Shape]], list[list[int]]]:
@@ -202,13 +242,10 @@ def _paths(
     partners = _partners(robots, reach, radius)
     paths: list[list[tuple[float, float]]] = []
     near: list[list[Shape]] = []
-    moving = [i for i, (v, _) in enumerate(vw) if v != 0.0]
-    found = near_shapes_many([robots[i].x_m for i in moving], [robots[i].y_m for i in moving],
-                             [radius + reach[i] for i in moving], obstacles)
-    near_of = dict(zip(moving, found, strict=True))
+    near_of = _near_moving(robots, vw, reach, radius, obstacles)
     for i, r in enumerate(robots):
         v, w = vw[i]
-        shapes = near_of[i] if v != 0.0 else []
+        shapes = near_of[i]
         if v == 0.0:
             path = [(r.x_m, r.y_m)]
         elif shapes or partners[i]:
