@@ -9,6 +9,11 @@ or another body while v != 0 is refused: the robot keeps its position, still rot
 for the rest of the tick and is stalled for this tick. Robots are resolved sub-step by
 sub-step in scenario order, each against the poses the others hold at that moment, so two
 bodies can never interpenetrate. Units: m, rad, s.
+
+With more than :data:`PAIR_SCAN_MAX` robots the candidate robot pairs (sub-step partners, hull
+clearance) come from a sort-and-sweep (``world.spatial.point_neighbours``) and the nearby
+obstacles from a grid (``world.geometry.near_shapes_many``); each candidate then meets the very
+test the all-pairs scan applies, so the results are the same bits (tests/test_spatial.py).
 """
 
 from __future__ import annotations

@@ -4,6 +4,13 @@ Layout from PIONEER.md section 5 (x forward, y left, heading CCW). Each reading 
 the transducer position along its axis, measured from the transducer, clipped to
 [min_range_m, max_range_m]; no echo reads exactly max_range_m (PIONEER.md section 3 "Sonar").
 Optional Gaussian noise comes from a generator keyed by (seed, robot, tick).
+
+Many robots and obstacles are cast through a spatial index (``world.spatial``): per robot only
+the obstacles and bodies whose bounding box is within transducer offset + max range (+1 % + 5 cm),
+and per ray only those its axis can meet (prefilters with a 0.1 mm margin). Each remaining
+(ray, candidate) distance is computed with the same element-wise operations on the same operands
+as the brute-force cast (``world.geometry.ray_cast_xy``) and folded in by a min, which is exact in
+any order, so both casts give the same floats (tests/test_spatial.py holds it).
 """
 
 from __future__ import annotations
