@@ -223,3 +223,61 @@ def test_box_grid_query_covers_overlaps_and_falls_back() -> None:
         assert set(want) <= set(got) and got == sorted(got)
     assert g.query(-math.inf, 0.0, 1.0, 1.0) is None
     assert g.query(0.0, 0.0, 1000.0, 1000.0) is None
+
+
+_PROBE = """
+import hashlib, struct, sys
+import numpy as np
+import world.geometry as geometry, world.sim as sim, world.sonar as sonar
+from schemas.config import Goal, Obstacles, RobotSpec, Scenario, SonarParams
+from schemas.messages import Box, Circle, Segment
+rng = np.random.default_rng(21)
+side = 30.0
+scn = Scenario(
+    name="probe", goal=Goal(x_m=0.0, y_m=0.0), seed=3, sonar=SonarParams(noise_std_m=0.01),
+    robots=tuple(RobotSpec(id=f"r{i}", role="leader" if i == 0 else "follower", x_m=float(x), y_m=float(y),
+                           theta_deg=float(t)) for i, (x, y, t) in enumerate(zip(
+        rng.uniform(1, side - 1, 100), rng.uniform(1, side - 1, 100), rng.uniform(-180, 180, 100)))),
+    obstacles=Obstacles(
+        circles=tuple(Circle(x_m=float(x), y_m=float(y), r_m=0.05) for x, y in rng.uniform(0, side, (200, 2))),
+        boxes=(Box(x_min_m=10.0, y_min_m=10.0, x_max_m=12.5, y_max_m=11.0),),
+        segments=(Segment(x1_m=0.0, y1_m=0.0, x2_m=side, y2_m=0.0), Segment(x1_m=0.0, y1_m=0.0, x2_m=0.0, y2_m=side))),
+)
+out = []
+for brute in (False, True):
+    if brute:
+        sim.PAIR_SCAN_MAX = geometry.SCAN_MAX_SHAPES = sonar.INDEX_MIN_WORK = 10 ** 9
+    obs = sim.obstacles_of(scn)
+    st = sim.initial_state(scn)
+    h = hashlib.sha256()
+    crng = np.random.default_rng(5)
+    for _ in range(12):
+        for row in sim.sense(st, scn, obs, scn.seed):
+            h.update(struct.pack("16d", *row))
+        cmds = {r.id: (float(v), float(w)) for r, v, w in zip(st.robots, crng.uniform(0, 0.75, 100),
+                                                            crng.uniform(-1, 1, 100))}
+        st = sim.world_step(st, cmds, scn, obs)
+        h.update(repr(st).encode())
+    out.append(h.hexdigest())
+print(" ".join(out))
+"""
+
+
+def test_indexed_paths_same_bits_under_every_cpu_setting() -> None:
+    """The indexed cast and step (100 robots, 200 posts, noise) equal the brute-force ones, in
+    subprocesses under numpy without AVX-512, at its baseline, and glibc without FMA."""
+    import subprocess
+    import sys
+
+    from tests.conftest import ROOT
+    from tests.test_cpu_dispatch import SETTINGS, _env
+
+    digests = {}
+    for name, extra in SETTINGS.items():
+        proc = subprocess.run([sys.executable, "-c", _PROBE], cwd=ROOT, env=_env(extra), capture_output=True,
+                              text=True, timeout=600, check=False)
+        assert proc.returncode == 0, f"{name}: {proc.stderr}"
+        indexed, brute = proc.stdout.split()
+        assert indexed == brute, name
+        digests[name] = indexed
+    assert len(set(digests.values())) == 1, digests
