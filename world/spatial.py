@@ -7,8 +7,10 @@ test on each candidate as the brute-force scan would, so results are bit-identic
 float64 values is exact in any order). Cells are squares of side ``cell`` [m]; an item goes into
 every cell its bounding box overlaps (``floor`` is monotone, so an overlap of the boxes is an
 overlap of the cell ranges), or, when it spans more than :data:`MAX_ITEM_CELLS` cells (a long
-diagonal wall), into a list every query returns. Built deterministically from the inputs only;
-pure (no I/O), integer bookkeeping plus ``+ - * /`` and ``floor`` (docs/NUMERICS.md).
+diagonal wall), into a list every query returns. Close pairs of points (robots) come from a
+sort and sweep along one axis (:func:`close_pairs`). Built deterministically from the inputs
+only (stable sorts); pure (no I/O), integer bookkeeping plus ``+ - * /``, ``floor`` and
+comparisons (docs/NUMERICS.md).
 """
 
 from __future__ import annotations
