@@ -316,15 +316,23 @@ def near_shapes_many(
     with np.errstate(invalid="ignore"):
         lo = np.floor((ax - pad - g.x0) / g.cell), np.floor((ay - pad - g.y0) / g.cell)
         hi = np.floor((ax + pad - g.x0) / g.cell), np.floor((ay + pad - g.y0) / g.cell)
-    one = (lo[0] == hi[0]) & (lo[1] == hi[1]) & np.isfinite(pad) & (np.abs(lo[0]) < 1e15) & (np.abs(lo[1]) < 1e15)
-    ci, cj = (np.where(one, v, 0.0).astype(np.int64).tolist() for v in lo)
-    get = g.buckets.get
+    few = ((hi[0] - lo[0] <= 1.0) & (hi[1] - lo[1] <= 1.0) & np.isfinite(pad) & (np.abs(lo[0]) < 1e15)
+           & (np.abs(lo[1]) < 1e15)).tolist()  # within 2 x 2 cells
+    i0, j0, i1, j1 = (np.where(few, v, 0.0).astype(np.int64).tolist() for v in (*lo, *hi))
+    get, big = g.buckets.get, g.big
     out: list[list[Shape]] = []
     for k, (x, y, q) in enumerate(zip(xs, ys, qs, strict=True)):
-        if not one[k] or g.big:
+        if not few[k]:
             out.append(near_shapes(x, y, q, obstacles))
             continue
-        out.append([s for s in (shapes[m] for m in get((ci[k], cj[k]), ()))
+        if i0[k] == i1[k] and j0[k] == j1[k] and not big:
+            ids: Iterable[int] = get((i0[k], j0[k]), ())
+        else:
+            found = set(big)
+            for key in {(i0[k], j0[k]), (i1[k], j0[k]), (i0[k], j1[k]), (i1[k], j1[k])}:
+                found.update(get(key, ()))
+            ids = sorted(found)
+        out.append([s for s in (shapes[m] for m in ids)
                     if s[1] - q <= x <= s[3] + q and s[2] - q <= y <= s[4] + q])
     return out
 

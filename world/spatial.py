@@ -23,7 +23,7 @@ import numpy as np
 
 __all__ = ["MAX_ITEM_CELLS", "BoxGrid", "box_grid", "close_pairs", "point_grid", "point_neighbours"]
 
-MAX_ITEM_CELLS = 64
+MAX_ITEM_CELLS = 1024
 """An item whose bounding box covers more cells than this is a candidate of every query."""
 MAX_QUERY_CELLS = 256
 """A query box covering more cells than this is answered by "scan everything" (None)."""
