@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -95,11 +96,11 @@ class ObstacleSet:
     segments: np.ndarray
     ray_segments: np.ndarray
     shapes: tuple[Shape, ...]
-    grids: dict[object, BoxGrid] = field(default_factory=dict, repr=False)
+    grids: dict[object, Any] = field(default_factory=dict, repr=False)
 
     def shape_grid(self) -> BoxGrid:
         """The grid of :attr:`shapes` by bounding box (cells of :data:`SHAPE_CELL_M`), built once."""
-        g = self.grids.get("shapes")
+        g: BoxGrid | None = self.grids.get("shapes")
         if g is None:
             g = self.grids["shapes"] = box_grid([s[1:5] for s in self.shapes], SHAPE_CELL_M)
         return g
