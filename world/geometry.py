@@ -11,12 +11,14 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
 from fleetmath.angles import wrap
 from schemas.messages import Box, Circle, Segment
+from world.spatial import BoxGrid, box_grid
 
 __all__ = [
     "ObstacleSet",
@@ -24,12 +26,17 @@ __all__ = [
     "clearance_near",
     "clearances",
     "near_shapes",
+    "near_shapes_many",
     "ray_cast",
     "ray_cast_xy",
     "shape_clearance",
     "wrap_angle",
 ]
 
+SHAPE_CELL_M = 1.0
+"""Cell side of the obstacle grid of the scalar queries (:func:`near_shapes`) [m]."""
+SCAN_MAX_SHAPES = 32
+"""With at most this many obstacles :func:`near_shapes` scans them all (cheaper than the grid)."""
 _CIRCLE, _BOX, _SEGMENT = 0, 1, 2
 
 Shape = tuple[int, float, float, float, float, float, float, float, float]
@@ -70,6 +77,7 @@ class ObstacleSet:
         ray_segments: (S + 4B, 4) the walls plus the four edges of every box, as (x1, y1, ex, ey)
             with (ex, ey) = (x2 - x1, y2 - y1) [m], for ray casting.
         shapes: every obstacle as a :data:`Shape` tuple, for scalar queries.
+        grids: spatial indexes built on first use (:meth:`shape_grid`, ``world.sonar``), by key.
     """
 
     circles: np.ndarray
@@ -77,6 +85,14 @@ class ObstacleSet:
     segments: np.ndarray
     ray_segments: np.ndarray
     shapes: tuple[Shape, ...]
+    grids: dict[object, Any] = field(default_factory=dict, repr=False)
+
+    def shape_grid(self) -> BoxGrid:
+        """The grid of :attr:`shapes` by bounding box (cells of :data:`SHAPE_CELL_M`), built once."""
+        g: BoxGrid | None = self.grids.get("shapes")
+        if g is None:
+            g = self.grids["shapes"] = box_grid([s[1:5] for s in self.shapes], SHAPE_CELL_M)
+        return g
 
     @classmethod
     def from_map(
@@ -265,9 +281,50 @@ def shape_clearance(s: Shape, x: float, y: float) -> float:
 def near_shapes(x: float, y: float, q: float, obstacles: ObstacleSet) -> list[Shape]:
     """The obstacles whose bounding box comes within ``q`` [m] of (x, y) [m] (per axis).
 
-    Every obstacle whose surface is closer than ``q`` is included (conservative test).
+    Every obstacle whose surface is closer than ``q`` is included (conservative test). The result
+    is the same list, in obstacle order, whether it comes from the grid or from a scan of all.
     """
-    return [s for s in obstacles.shapes if s[1] - q <= x <= s[3] + q and s[2] - q <= y <= s[4] + q]
+    shapes = obstacles.shapes
+    if len(shapes) > SCAN_MAX_SHAPES:
+        pad = 1e-9 * (1.0 + abs(x) + abs(y) + q)  # x - q <= s3 vs s1 - q <= x: rounding slack only
+        ids = obstacles.shape_grid().query(x - q - pad, y - q - pad, x + q + pad, y + q + pad)
+        if ids is not None:
+            shapes = tuple(shapes[k] for k in ids)
+    return [s for s in shapes if s[1] - q <= x <= s[3] + q and s[2] - q <= y <= s[4] + q]
+
+
+def near_shapes_many(
+    xs: list[float], ys: list[float], qs: list[float], obstacles: ObstacleSet
+) -> list[list[Shape]]:
+    """:func:`near_shapes` of many points at once (the same lists), the grid cells found in one pass."""
+    shapes = obstacles.shapes
+    if len(shapes) <= SCAN_MAX_SHAPES or len(xs) < 8:
+        return [near_shapes(x, y, q, obstacles) for x, y, q in zip(xs, ys, qs, strict=True)]
+    g = obstacles.shape_grid()
+    ax, ay, aq = (np.array(v, dtype=np.float64) for v in (xs, ys, qs))
+    pad = aq + 1e-9 * (1.0 + np.abs(ax) + np.abs(ay) + aq)
+    with np.errstate(invalid="ignore"):
+        lo = np.floor((ax - pad - g.x0) / g.cell), np.floor((ay - pad - g.y0) / g.cell)
+        hi = np.floor((ax + pad - g.x0) / g.cell), np.floor((ay + pad - g.y0) / g.cell)
+    few = ((hi[0] - lo[0] <= 1.0) & (hi[1] - lo[1] <= 1.0) & np.isfinite(pad) & (np.abs(lo[0]) < 1e15)
+           & (np.abs(lo[1]) < 1e15)).tolist()  # within 2 x 2 cells
+    i0, j0, i1, j1 = (np.where(few, v, 0.0).astype(np.int64).tolist() for v in (*lo, *hi))
+    get, big = g.buckets.get, g.big
+    out: list[list[Shape]] = []
+    for k, (x, y, q) in enumerate(zip(xs, ys, qs, strict=True)):
+        if not few[k]:
+            out.append(near_shapes(x, y, q, obstacles))
+            continue
+        if i0[k] == i1[k] and j0[k] == j1[k] and not big:
+            ids: Iterable[int] = get((i0[k], j0[k]), ())
+        else:
+            found = set(big)
+            for key in {(i0[k], j0[k]), (i1[k], j0[k]), (i0[k], j1[k]), (i1[k], j1[k])}:
+                found.update(get(key, ()))
+            ids = sorted(found)
+        out.append([s for s in (shapes[m] for m in ids)
+                    if s[1] - q <= x <= s[3] + q and s[2] - q <= y <= s[4] + q])
+    return out
 
 
 def clearance_near(x: float, y: float, q: float, obstacles: ObstacleSet) -> float:
