@@ -100,6 +100,8 @@ def bench_zenoh(msgs: list[tuple[str, bytes]]) -> dict[str, float]:
         rec = subprocess.Popen([sys.executable, "-c", RECORDER, str(Path(tmp) / "bench.mcap"), endpoint, NS],
                                cwd=ROOT, stdout=subprocess.PIPE, text=True)
         pubs = Publishers(session)
+        # the recorder stops when the world token goes
+        world = session.liveliness().declare_token(keys.alive_key(NS, "world", "world"))
         alive = Presence(session, keys.alive_key(NS, "recorder", "recorder"))
         while not alive.poll()[0]:  # wait for the recorder's subscriber and token
             time.sleep(0.05)
@@ -111,6 +113,7 @@ def bench_zenoh(msgs: list[tuple[str, bytes]]) -> dict[str, float]:
         for key, data in msgs[1:]:
             pubs.put_bytes(key, data)
         publish_s = time.perf_counter() - t0
+        world.undeclare()
         out, _ = rec.communicate(timeout=600)
         alive.close()
         pubs.close()

@@ -9,14 +9,29 @@ from __future__ import annotations
 import functools
 import json
 import struct
+import zlib
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import IO, Any
 
 import zstandard
+from mcap.data_stream import RecordBuilder
+from mcap.opcode import Opcode
 from mcap.reader import make_reader
+from mcap.records import (
+    Channel,
+    ChunkIndex,
+    DataEnd,
+    Footer,
+    Header,
+    McapRecord,
+    Metadata,
+    MetadataIndex,
+    Schema,
+    Statistics,
+    SummaryOffset,
+)
 from mcap.summary import Summary
-from mcap.writer import CompressionType, Writer
 
 from schemas import keys
 from schemas.codec import json_schema
@@ -41,14 +56,162 @@ def type_schema(typ: type) -> tuple[str, bytes]:
     return f"{RAW_SCHEMA_PREFIX}{typ.__name__}", schema_bytes(json_schema(typ))
 
 
+_MSG_HEAD = struct.Struct("<BQHIQQ")  # opcode, record length, channel id, sequence, log time, publish time
+_CHUNK_HEAD = struct.Struct("<BQQQQI")  # opcode, record length, start, end, uncompressed size, crc
+_LEN = struct.Struct("<Q")
+
+
+def _record(rec: McapRecord) -> bytes:
+    """The bytes of one (rare) record, serialised by the mcap package."""
+    b = RecordBuilder()
+    rec.write(b)
+    return b.end()
+
+
+class ChunkWriter:
+    """A lean MCAP writer giving the same bytes as ``mcap.writer.Writer`` with zstd chunks and every index.
+
+    The mcap package's writer spends most of a recording's time in per-message Python calls; here
+    a message is one struct pack appended to the chunk in progress, and its index entry one tuple.
+    Schemas, channels, metadata and the summary are still serialised by the package's record
+    classes, in the package's order, so files stay byte-identical to those it writes (and to
+    logs recorded before this writer).
+    """
+
+    def __init__(self, stream: IO[bytes], chunk_size: int, profile: str, library: str) -> None:
+        self.stream = stream
+        self.chunk_size = chunk_size
+        self._chunk = bytearray()
+        self._index: dict[int, list[tuple[int, int]]] = {}  # channel id -> (log time, offset) in this chunk
+        self._schemas: dict[int, Schema] = {}
+        self._channels: dict[int, Channel] = {}
+        self._counts: dict[int, int] = {}  # messages per channel, in order of first message
+        self._chunk_indexes: list[ChunkIndex] = []
+        self._metadata_indexes: list[MetadataIndex] = []
+        self.message_count = 0
+        self._start_time = self._end_time = 0
+        stream.write(MAGIC)
+        stream.write(_record(Header(profile, library)))
+
+    def register_schema(self, name: str, encoding: str, data: bytes) -> int:
+        sid = len(self._schemas) + 1
+        schema = self._schemas[sid] = Schema(id=sid, data=data, encoding=encoding, name=name)
+        self._chunk += _record(schema)
+        self._maybe_close()
+        return sid
+
+    def register_channel(self, topic: str, message_encoding: str, schema_id: int) -> int:
+        cid = len(self._channels) + 1
+        channel = self._channels[cid] = Channel(id=cid, topic=topic, message_encoding=message_encoding,
+                                                schema_id=schema_id, metadata={})
+        self._chunk += _record(channel)
+        self._maybe_close()
+        return cid
+
+    def add_message(self, cid: int, seq: int, log_time: int, data: bytes) -> None:
+        """Append one Message record (publish time = log time) to the chunk in progress."""
+        chunk = self._chunk
+        entries = self._index.get(cid)
+        if entries is None:
+            entries = self._index[cid] = []
+        entries.append((log_time, len(chunk)))
+        chunk += _MSG_HEAD.pack(Opcode.MESSAGE, 22 + len(data), cid, seq, log_time, log_time)
+        chunk += data
+        if len(chunk) > self.chunk_size:
+            self.close_chunk()
+
+    def _maybe_close(self) -> None:
+        if len(self._chunk) > self.chunk_size:
+            self.close_chunk()
+
+    def _chunk_times(self) -> tuple[int, int]:
+        lo = min(min(e)[0] for e in self._index.values())
+        hi = max(max(e)[0] for e in self._index.values())
+        return lo, hi
+
+    def close_chunk(self) -> None:
+        """Write the chunk in progress (if it holds a message) and its message indexes."""
+        if not self._index:
+            return
+        data = bytes(self._chunk)
+        packed = zstandard.compress(data)
+        lo, hi = self._chunk_times()
+        n = sum(len(e) for e in self._index.values())
+        self._start_time = lo if not self.message_count else min(lo, self._start_time)
+        self._end_time = max(hi, self._end_time)
+        self.message_count += n
+        head = _CHUNK_HEAD.pack(Opcode.CHUNK, 8 + 8 + 8 + 4 + 4 + 4 + 8 + len(packed), lo, hi, len(data),
+                                zlib.crc32(data))
+        record = b"".join((head, struct.pack("<I", 4), b"zstd", _LEN.pack(len(packed)), packed))
+        start = self.stream.tell()
+        self.stream.write(record)
+        offsets: dict[int, int] = {}
+        parts = []
+        at = start + len(record)
+        for cid, entries in self._index.items():
+            self._counts[cid] = self._counts.get(cid, 0) + len(entries)
+            flat = [v for entry in entries for v in entry]
+            offsets[cid] = at
+            part = struct.pack(f"<BQHI{len(flat)}Q", Opcode.MESSAGE_INDEX, 6 + 8 * len(flat), cid, 8 * len(flat), *flat)
+            parts.append(part)
+            at += len(part)
+        index_bytes = b"".join(parts)
+        self.stream.write(index_bytes)
+        self._chunk_indexes.append(ChunkIndex(
+            message_start_time=lo, message_end_time=hi, chunk_start_offset=start, chunk_length=len(record),
+            message_index_offsets=offsets, message_index_length=len(index_bytes), compression="zstd",
+            compressed_size=len(packed), uncompressed_size=len(data)))
+        self._chunk = bytearray()
+        self._index = {}
+
+    def add_metadata(self, name: str, data: dict[str, str]) -> None:
+        record = _record(Metadata(name=name, metadata=data))
+        self._metadata_indexes.append(MetadataIndex(offset=self.stream.tell(), length=len(record), name=name))
+        self.stream.write(record)
+
+    def flush(self) -> None:
+        self.close_chunk()
+        self.stream.flush()
+
+    def _statistics(self) -> Statistics:
+        return Statistics(attachment_count=0, channel_count=len(self._channels), channel_message_counts=self._counts,
+                          chunk_count=len(self._chunk_indexes), message_count=self.message_count,
+                          metadata_count=len(self._metadata_indexes), message_start_time=self._start_time,
+                          message_end_time=self._end_time, schema_count=len(self._schemas))
+
+    def finish(self) -> None:
+        """The last chunk, the data end, the summary (with offsets) and the footer."""
+        self.close_chunk()
+        self.stream.write(_record(DataEnd(0)))
+        summary_start = self.stream.tell()
+        groups = ((Opcode.SCHEMA, list(self._schemas.values())), (Opcode.CHANNEL, list(self._channels.values())),
+                  (Opcode.STATISTICS, [self._statistics()]), (Opcode.CHUNK_INDEX, self._chunk_indexes),
+                  (Opcode.ATTACHMENT_INDEX, []), (Opcode.METADATA_INDEX, self._metadata_indexes))
+        summary = bytearray()
+        offsets = []
+        for opcode, records in groups:
+            group = b"".join(_record(r) for r in records)
+            offsets.append(SummaryOffset(group_opcode=opcode, group_start=summary_start + len(summary),
+                                         group_length=len(group)))
+            summary += group
+        offset_start = summary_start + len(summary)
+        for o in offsets:
+            summary += _record(o)
+        crc = zlib.crc32(struct.pack("<BQQQ", Opcode.FOOTER, 8 + 8 + 4, summary_start, offset_start),
+                         zlib.crc32(summary))
+        self.stream.write(summary)
+        self.stream.write(_record(Footer(summary_start=summary_start, summary_offset_start=offset_start,
+                                         summary_crc=crc)))
+        self.stream.write(MAGIC)
+
+
 class LogWriter:
     """Writes keyed messages to an MCAP stream, registering schemas and channels on first use."""
 
     def __init__(self, stream: IO[bytes], ns: str = "", chunk_size: int = CHUNK_SIZE) -> None:
         self.ns = ns
         self.stream = stream
-        self._w = Writer(stream, chunk_size=chunk_size, compression=CompressionType.ZSTD)
-        self._w.start(profile=PROFILE, library=LIBRARY)
+        self._w = ChunkWriter(stream, chunk_size, PROFILE, LIBRARY)
         self._schemas: dict[tuple[str, bytes], int] = {}
         self._channels: dict[str, int] = {}
         self._seq: dict[str, int] = {}
@@ -70,9 +233,8 @@ class LogWriter:
             schema_name, schema = type_schema(typ)
         sid = self._schemas.get((schema_name, schema))
         if sid is None:
-            sid = self._schemas[(schema_name, schema)] = self._w.register_schema(
-                name=schema_name, encoding="jsonschema", data=schema)
-        cid = self._channels[topic] = self._w.register_channel(topic=topic, message_encoding="json", schema_id=sid)
+            sid = self._schemas[(schema_name, schema)] = self._w.register_schema(schema_name, "jsonschema", schema)
+        cid = self._channels[topic] = self._w.register_channel(topic, "json", sid)
         return cid
 
     def write(self, topic: str, t_ns: int, data: bytes, schema_name: str = "", schema: bytes = b"",
@@ -84,10 +246,9 @@ class LogWriter:
         cid = self._channels.get(topic)
         if cid is None:
             cid = self.channel_id(topic, schema_name, schema)
-        seq = self._seq.get(topic, 0)
-        self._seq[topic] = seq + 1
-        self._w.add_message(channel_id=cid, log_time=t_ns, data=data, publish_time=t_ns,
-                            sequence=seq if sequence < 0 else sequence)
+        seq = self._seq.get(cid, 0)
+        self._seq[cid] = seq + 1
+        self._w.add_message(cid, seq if sequence < 0 else sequence, t_ns, data)
         self.count += 1
 
     def metadata(self, name: str, data: dict[str, str]) -> None:
@@ -148,7 +309,6 @@ def read_summary(path: str | Path) -> Summary:
     return summary
 
 
-_LEN = struct.Struct("<Q")
 _MSG = struct.Struct("<HIQQ")  # channel id, sequence, log time, publish time
 _CHUNK = struct.Struct("<QQQII")  # start, end, uncompressed size, crc, compression name length
 OP_MESSAGE = 0x05
