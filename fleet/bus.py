@@ -24,8 +24,9 @@ from typing import Any
 import zenoh
 
 from schemas import keys
-from schemas.codec import decode, encode
+from schemas.codec import decode_as, encode
 from schemas.errors import FleetError, SchemaMismatch
+from schemas.keys import type_for_key
 from schemas.messages import Stamped
 
 log = logging.getLogger("fleet.bus")
@@ -33,6 +34,8 @@ log = logging.getLogger("fleet.bus")
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 CONNECT_TIMEOUT_MS = 2000
 """How long a client or peer tries to reach its endpoints before it gives up [ms]."""
+KEY_CACHE = 4096
+"""How many keys' message types an Inbox remembers."""
 _RUST_PATH = re.compile(r"\s+at\s+\S+\.rs:\d+\.?")
 
 
@@ -117,6 +120,7 @@ class Inbox:
     bad: int = 0
     subs: list[Any] = field(init=False)
     queue: SimpleQueue[zenoh.Sample] = field(init=False)
+    _types: dict[str, type[Stamped]] = field(init=False, default_factory=dict)
 
     def __post_init__(self) -> None:
         # The callback only hands the sample to a C queue (no decoding, no zenoh call, never
@@ -125,11 +129,25 @@ class Inbox:
         self.queue = SimpleQueue()
         self.subs = [self.session.declare_subscriber(k, self.queue.put) for k in self.key_exprs]
 
+    def _type(self, key: str) -> type[Stamped]:
+        """The message type of ``key`` (known keys are remembered: matching patterns costs more than decoding).
+
+        Raises:
+            SchemaMismatch: a key of no known type.
+        """
+        typ = type_for_key(self.ns, key)
+        if typ is None:
+            raise SchemaMismatch(f"no message type is known for key {key!r}")
+        if len(self._types) < KEY_CACHE:  # bounded: forged keys cannot grow it without end
+            self._types[key] = typ
+        return typ
+
     def _decode(self, sample: zenoh.Sample) -> tuple[str, Stamped, bytes] | None:
         key = str(sample.key_expr)
         data = sample.payload.to_bytes()
         try:
-            return key, decode(self.ns, key, data), data
+            typ = self._types.get(key) or self._type(key)
+            return key, decode_as(data, typ), data
         except SchemaMismatch as exc:
             self.bad += 1
             log.warning("dropped bad message #%d on %s: %s", self.bad, key, exc)

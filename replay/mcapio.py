@@ -88,6 +88,7 @@ class ChunkWriter:
         self._counts: dict[int, int] = {}  # messages per channel, in order of first message
         self._chunk_indexes: list[ChunkIndex] = []
         self._metadata_indexes: list[MetadataIndex] = []
+        self._zstd = zstandard.ZstdCompressor(level=3)
         self.message_count = 0
         self._start_time = self._end_time = 0
         stream.write(MAGIC)
@@ -134,7 +135,7 @@ class ChunkWriter:
         if not self._index:
             return
         data = bytes(self._chunk)
-        packed = zstandard.compress(data)
+        packed = self._zstd.compress(data)  # what zstandard.compress(data) does, without a new context each time
         lo, hi = self._chunk_times()
         n = sum(len(e) for e in self._index.values())
         self._start_time = lo if not self.message_count else min(lo, self._start_time)
