@@ -20,7 +20,6 @@ from mcap.opcode import Opcode
 from mcap.reader import make_reader
 from mcap.records import (
     Channel,
-    ChunkIndex,
     DataEnd,
     Footer,
     Header,
@@ -57,7 +56,15 @@ def type_schema(typ: type) -> tuple[str, bytes]:
 
 
 _MSG_HEAD = struct.Struct("<BQHIQQ")  # opcode, record length, channel id, sequence, log time, publish time
-_CHUNK_HEAD = struct.Struct("<BQQQQI")  # opcode, record length, start, end, uncompressed size, crc
+_CHUNK_HEAD = struct.Struct("<BQQQQII4sQ")  # opcode, length, start, end, size, crc, "zstd", compressed length
+_CI_HEAD = struct.Struct("<BQQQQQI")  # ChunkIndex: opcode, length, start, end, chunk offset, chunk length, map length
+_CI_TAIL = struct.Struct("<QI4sQQ")  # ChunkIndex: message index length, "zstd", compressed size, uncompressed size
+
+
+@functools.lru_cache(maxsize=1024)
+def _index_head(n: int) -> struct.Struct:
+    """A MessageIndex record of ``n`` / 2 entries: opcode, length, channel id, entries' length, entries."""
+    return struct.Struct(f"<BQHI{n}Q")
 _LEN = struct.Struct("<Q")
 
 
@@ -82,11 +89,11 @@ class ChunkWriter:
         self.stream = stream
         self.chunk_size = chunk_size
         self._chunk = bytearray()
-        self._index: dict[int, list[tuple[int, int]]] = {}  # channel id -> (log time, offset) in this chunk
+        self._index: dict[int, list[int]] = {}  # channel id -> log time, offset, log time, ... in this chunk
         self._schemas: dict[int, Schema] = {}
         self._channels: dict[int, Channel] = {}
         self._counts: dict[int, int] = {}  # messages per channel, in order of first message
-        self._chunk_indexes: list[ChunkIndex] = []
+        self._chunk_indexes: list[bytes] = []  # ChunkIndex records
         self._metadata_indexes: list[MetadataIndex] = []
         self._zstd = zstandard.ZstdCompressor(level=3)
         self.message_count = 0
@@ -115,7 +122,7 @@ class ChunkWriter:
         entries = self._index.get(cid)
         if entries is None:
             entries = self._index[cid] = []
-        entries.append((log_time, len(chunk)))
+        entries += (log_time, len(chunk))
         chunk += _MSG_HEAD.pack(Opcode.MESSAGE, 22 + len(data), cid, seq, log_time, log_time)
         chunk += data
         if len(chunk) > self.chunk_size:
@@ -126,42 +133,42 @@ class ChunkWriter:
             self.close_chunk()
 
     def _chunk_times(self) -> tuple[int, int]:
-        lo = min(min(e)[0] for e in self._index.values())
-        hi = max(max(e)[0] for e in self._index.values())
+        lo = min(min(e[0::2]) for e in self._index.values())
+        hi = max(max(e[0::2]) for e in self._index.values())
         return lo, hi
 
     def close_chunk(self) -> None:
         """Write the chunk in progress (if it holds a message) and its message indexes."""
         if not self._index:
             return
-        data = bytes(self._chunk)
+        data = self._chunk
         packed = self._zstd.compress(data)  # what zstandard.compress(data) does, without a new context each time
         lo, hi = self._chunk_times()
-        n = sum(len(e) for e in self._index.values())
         self._start_time = lo if not self.message_count else min(lo, self._start_time)
         self._end_time = max(hi, self._end_time)
-        self.message_count += n
-        head = _CHUNK_HEAD.pack(Opcode.CHUNK, 8 + 8 + 8 + 4 + 4 + 4 + 8 + len(packed), lo, hi, len(data),
-                                zlib.crc32(data))
-        record = b"".join((head, struct.pack("<I", 4), b"zstd", _LEN.pack(len(packed)), packed))
+        head = _CHUNK_HEAD.pack(Opcode.CHUNK, 44 + len(packed), lo, hi, len(data), zlib.crc32(data), 4, b"zstd",
+                                len(packed))
         start = self.stream.tell()
-        self.stream.write(record)
-        offsets: dict[int, int] = {}
+        self.stream.write(head)
+        self.stream.write(packed)
+        at = start + len(head) + len(packed)
+        offsets = []
         parts = []
-        at = start + len(record)
-        for cid, entries in self._index.items():
-            self._counts[cid] = self._counts.get(cid, 0) + len(entries)
-            flat = [v for entry in entries for v in entry]
-            offsets[cid] = at
-            part = struct.pack(f"<BQHI{len(flat)}Q", Opcode.MESSAGE_INDEX, 6 + 8 * len(flat), cid, 8 * len(flat), *flat)
+        for cid, flat in self._index.items():
+            n = len(flat)
+            self.message_count += n // 2
+            self._counts[cid] = self._counts.get(cid, 0) + n // 2
+            offsets += (cid, at)
+            part = _index_head(n).pack(Opcode.MESSAGE_INDEX, 6 + 8 * n, cid, 8 * n, *flat)
             parts.append(part)
             at += len(part)
         index_bytes = b"".join(parts)
         self.stream.write(index_bytes)
-        self._chunk_indexes.append(ChunkIndex(
-            message_start_time=lo, message_end_time=hi, chunk_start_offset=start, chunk_length=len(record),
-            message_index_offsets=offsets, message_index_length=len(index_bytes), compression="zstd",
-            compressed_size=len(packed), uncompressed_size=len(data)))
+        n = len(offsets) // 2
+        self._chunk_indexes.append(b"".join((
+            _CI_HEAD.pack(Opcode.CHUNK_INDEX, 68 + 10 * n, lo, hi, start, len(head) + len(packed), 10 * n),
+            struct.pack("<" + "HQ" * n, *offsets),
+            _CI_TAIL.pack(len(index_bytes), 4, b"zstd", len(packed), len(data)))))
         self._chunk = bytearray()
         self._index = {}
 
@@ -186,12 +193,12 @@ class ChunkWriter:
         self.stream.write(_record(DataEnd(0)))
         summary_start = self.stream.tell()
         groups = ((Opcode.SCHEMA, list(self._schemas.values())), (Opcode.CHANNEL, list(self._channels.values())),
-                  (Opcode.STATISTICS, [self._statistics()]), (Opcode.CHUNK_INDEX, self._chunk_indexes),
+                  (Opcode.STATISTICS, [self._statistics()]), (Opcode.CHUNK_INDEX, []),
                   (Opcode.ATTACHMENT_INDEX, []), (Opcode.METADATA_INDEX, self._metadata_indexes))
         summary = bytearray()
         offsets = []
         for opcode, records in groups:
-            group = b"".join(_record(r) for r in records)
+            group = b"".join(self._chunk_indexes) if opcode == Opcode.CHUNK_INDEX else b"".join(map(_record, records))
             offsets.append(SummaryOffset(group_opcode=opcode, group_start=summary_start + len(summary),
                                          group_length=len(group)))
             summary += group
