@@ -82,12 +82,14 @@ def bench_logwriter(msgs: list[tuple[str, bytes]]) -> dict[str, float]:
 
 
 RECORDER = """
-import json, sys
+import json, resource, sys
 from pathlib import Path
 from fleet.bus import BusOptions, StopFlag
 from replay.recorder import record
 s = record(Path(sys.argv[1]), BusOptions(mode="client", connect=(sys.argv[2],), ns=sys.argv[3]), StopFlag())
-print(json.dumps({"raw": s.raw, "written": s.written, "bad": s.bad, "busy_s": s.busy_s, "finish_s": s.finish_s}))
+cpu = resource.getrusage(resource.RUSAGE_SELF)
+print(json.dumps({"raw": s.raw, "written": s.written, "bad": s.bad, "busy_s": s.busy_s, "finish_s": s.finish_s,
+                  "cpu_s": cpu.ru_utime + cpu.ru_stime, "busy_cpu_s": s.busy_cpu_s}))
 """
 
 
@@ -121,7 +123,9 @@ def bench_zenoh(msgs: list[tuple[str, bytes]]) -> dict[str, float]:
     stats = json.loads(out)
     return {"published": len(msgs), "recorded": stats["raw"], "dropped": len(msgs) - stats["raw"],
             "bad": stats["bad"], "publisher_msgs_per_s": round((len(msgs) - 1) / publish_s),
-            "recorder_msgs_per_s": round(stats["raw"] / stats["busy_s"]), "rewrite_s": round(stats["finish_s"], 3)}
+            "recorder_msgs_per_s": round(stats["raw"] / stats["busy_s"]), "rewrite_s": round(stats["finish_s"], 3),
+            "recorder_cpu_s": round(stats["cpu_s"], 3),
+            "recorder_msgs_per_cpu_s": round(stats["raw"] / stats["busy_cpu_s"])}
 
 
 def main() -> int:

@@ -15,6 +15,7 @@ import re
 import signal
 import socket
 import threading
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -180,6 +181,55 @@ class Inbox:
         """Undeclare the subscribers."""
         for sub in reversed(self.subs):
             sub.undeclare()
+
+
+class BulkInbox(Inbox):
+    """An Inbox for one key expression whose samples wait in zenoh's own FIFO channel, polled.
+
+    No Python callback runs per sample (the Inbox's callback takes the GIL for every sample,
+    contending with the loop that consumes them): a recorder taking tens of thousands of
+    messages a second spends its time decoding and writing instead. The channel holds
+    ``capacity`` samples; when it is full zenoh blocks the sender rather than dropping
+    anything. ``recv`` polls every ``POLL_S`` while the channel is empty.
+    """
+
+    capacity: int = 65536
+
+    def __post_init__(self) -> None:
+        if len(self.key_exprs) != 1:
+            raise ValueError("BulkInbox takes one key expression (a channel per subscriber would not keep order)")
+        self.queue = SimpleQueue()  # unused: kept so the fields stay those of Inbox
+        handler = zenoh.handlers.FifoChannel(self.capacity)
+        self.subs = [self.session.declare_subscriber(self.key_exprs[0], handler)]
+        self._try = self.subs[0].handler.try_recv
+
+    def recv(self, timeout_s: float) -> tuple[str, Stamped, bytes] | None:
+        """Next well-formed message, or None when ``timeout_s`` passes with none."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            sample = self._try()
+            if sample is None:
+                if time.monotonic() >= deadline:
+                    return None
+                time.sleep(POLL_S)
+                continue
+            got = self._decode(sample)
+            if got is not None:
+                return got
+
+    def drain(self) -> list[tuple[str, Stamped, bytes]]:
+        """Every message already waiting, decoded, without blocking."""
+        out = []
+        take, decode_one = self._try, self._decode
+        while (sample := take()) is not None:
+            got = decode_one(sample)
+            if got is not None:
+                out.append(got)
+        return out
+
+
+POLL_S = 0.002
+"""How often a BulkInbox looks at its empty channel [s]."""
 
 
 class Publishers:

@@ -19,7 +19,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from fleet.bus import BusOptions, Inbox, Presence, StopFlag, connected, open_session, run_info
+from fleet.bus import BulkInbox, BusOptions, Presence, StopFlag, connected, open_session, run_info
 from replay.canonical import END_GRACE_S, TIME_METADATA, TickBuffer, TickWriter, run_epoch
 from replay.mcapio import LogWriter, Tee, copy_canonical
 from schemas import keys
@@ -33,7 +33,8 @@ class RecordStats:
     """What a recording did: messages written (raw and derived), bad messages dropped, wall times.
 
     ``busy_s`` runs from the first message to the end event having been taken in: the
-    sustained rate is ``raw / busy_s``.
+    sustained rate is ``raw / busy_s``; ``busy_cpu_s`` is the CPU time (every thread) the process
+    used meanwhile (on a loaded machine ``raw / busy_cpu_s`` is the rate it could sustain).
     """
 
     raw: int
@@ -42,6 +43,7 @@ class RecordStats:
     busy_s: float
     receive_s: float
     finish_s: float
+    busy_cpu_s: float = 0.0
 
 
 class _Live:
@@ -55,10 +57,16 @@ class _Live:
         self.last_flush = time.monotonic()
         self.raw = 0
         self.first = self.end = 0.0
+        self.first_cpu = self.end_cpu = 0.0
+
+    def ended(self) -> None:
+        """The run's end (event or the world gone) was seen: the busy period stops here (the first time)."""
+        if not self.end:
+            self.end, self.end_cpu = time.monotonic(), time.process_time()
 
     def take(self, key: str, msg, data: bytes) -> None:
         if not self.raw:
-            self.first = time.monotonic()
+            self.first, self.first_cpu = time.monotonic(), time.process_time()
         self.buf.add(key, msg, data)
         self.raw += 1
 
@@ -84,7 +92,7 @@ def _receive(session, bus: BusOptions, live: _Live, stop: StopFlag) -> int:
     event, or died), not on an end event alone: anyone on the bus could forge one.
     """
     ns = bus.ns
-    inbox = Inbox(session, ns, (keys.all_key(ns),))
+    inbox = BulkInbox(session, ns, (keys.all_key(ns),))
     world = Presence(session, keys.alive_key(ns, "world", "*"))
     token = session.liveliness().declare_token(keys.alive_key(ns, "recorder", "recorder"))
     end_at: float | None = None
@@ -98,12 +106,12 @@ def _receive(session, bus: BusOptions, live: _Live, stop: StopFlag) -> int:
                     _start(live, run_info(session, ns, 2.0) or {"unavailable": "world did not answer"}, msg)
                 live.take(key, msg, data)
                 if isinstance(msg, Event) and msg.kind == "end":
-                    live.end = time.monotonic()
+                    live.ended()
             if end_at is None and time.monotonic() >= next_check:
                 next_check = time.monotonic() + 0.1
                 world.poll()
                 if world.seen and (not world.alive or not connected(session, bus)):
-                    live.end = live.end or time.monotonic()
+                    live.ended()
                     end_at = time.monotonic() + END_GRACE_S
             live.write()
     finally:
@@ -133,8 +141,9 @@ def record(out: Path, bus: BusOptions, stop: StopFlag, flush_s: float = 0.5, vie
         written = copy_canonical(out, f, bus.ns)
     os.replace(tmp, out)
     busy = (live.end or t1) - live.first if live.raw else 0.0
+    busy_cpu = (live.end_cpu or time.process_time()) - live.first_cpu if live.raw else 0.0
     return RecordStats(raw=live.raw, written=written, bad=bad, busy_s=busy, receive_s=t1 - t0,
-                       finish_s=time.monotonic() - t1)
+                       finish_s=time.monotonic() - t1, busy_cpu_s=busy_cpu)
 
 
 def run_recorder(out: Path, bus: BusOptions, stop: StopFlag, flush_s: float = 0.5, foxglove: str = "") -> int:
