@@ -2,8 +2,8 @@
 
 - ``ours``: the 4-robot diamond in lockstep with the recorder on, real processes (``fleet up``:
   world, 4 agents, recorder), the goal moved 1 km away so the run lasts exactly ``--ticks``
-  ticks, 5 more posts beside the course so the scene has 10 obstacles; ticks/s of the world loop
-  from the run's summary.
+  ticks, 5 more posts beside the course so the scene has 10 obstacles, the paper's APF leader
+  (``planner = false``, see ``PURE_APF``); ticks/s of the world loop from the run's summary.
 - ``irsim``: IR-SIM (``pip install -e '.[bench]'``), a single-process Python simulator, headless
   (no figure, no plotting): 4 diff-drive robots with a 16-beam lidar each, 10 circular obstacles,
   driving to a far goal ("dash"); ``env.step()`` calls per second.
@@ -33,12 +33,15 @@ IRSIM_ROBOTS = ((0.0, 0.3), (-0.907, 3.0), (-0.907, -1.2), (-1.614, -2.8))
 """IR-SIM's robots drive straight ("dash"), so each gets a lane clear of the posts (within sonar range of them):
 a collision would stop it ("stop" mode) and make its later steps cheaper."""
 EXTRA_POSTS = "".join(f"\n[[obstacles.circles]]\nx_m = {x}\ny_m = {y}\nr_m = {r}\n" for x, y, r in OBSTACLES[5:])
+PURE_APF = "\n[leader]\nplanner = false\n"
+"""The paper's leader (APF to the goal), not the grid planner: with the goal 1 km away, the planner's
+searches over the map take most of the tick (like IR-SIM's "dash", the leader does not plan)."""
 
 
 def our_scenario(tmp: Path) -> Path:
     """diamond.toml with the goal 1 km away and the five extra posts."""
     text = (ROOT / "scenarios" / "diamond.toml").read_text().replace("x_m = 14.0", "x_m = 1000.0", 1)
-    text = text.replace('name = "diamond"', 'name = "diamond_vs_irsim"') + EXTRA_POSTS
+    text = text.replace('name = "diamond"', 'name = "diamond_vs_irsim"') + EXTRA_POSTS + PURE_APF
     path = tmp / "diamond_vs_irsim.toml"
     path.write_text(text)
     return path
