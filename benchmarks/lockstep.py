@@ -4,7 +4,9 @@ Prints JSON: ticks, world loop wall time, ticks/s, for each mode: without the re
 with it serving the live view (``--foxglove``) to nobody, and to a WebSocket client subscribed to
 every channel (what a person watching in Foxglove costs).
 Usage: python benchmarks/lockstep.py [--ticks N] [--repeat K] [--modes no_recorder,with_recorder,...]
-The goal is moved 1 km away so the run lasts exactly N ticks.
+The goal is moved 1 km away so the run lasts exactly N ticks. The leader is the paper's APF
+(``planner = false``) unless ``--planner``: with a goal 1 km away the grid planner's searches
+take most of each tick (about 30 ms), so the numbers would measure the planner alone.
 """
 
 from __future__ import annotations
@@ -86,9 +88,12 @@ def main() -> int:
     ap.add_argument("--ticks", type=int, default=3000)
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--modes", default=",".join(MODES), help="comma-separated, from: " + ", ".join(MODES))
+    ap.add_argument("--planner", action="store_true", help="keep the leader's grid planner on")
     a = ap.parse_args()
     text = (ROOT / "scenarios" / "diamond.toml").read_text().replace("x_m = 14.0", "x_m = 1000.0", 1)
-    results = {}
+    if not a.planner:
+        text += "\n[leader]\nplanner = false\n"
+    results: dict[str, object] = {"leader_planner": a.planner}
     with tempfile.TemporaryDirectory() as tmp:
         scn = Path(tmp) / "diamond_bench.toml"
         scn.write_text(text.replace('name = "diamond"', 'name = "diamond_bench"'))
