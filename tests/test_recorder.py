@@ -3,7 +3,11 @@
 from __future__ import annotations
 
 import io
+import json
 import random
+import subprocess
+import sys
+import time
 
 import pytest
 from mcap.reader import make_reader
@@ -106,3 +110,60 @@ def test_log_writer_round_trip_through_the_lean_reader(tmp_path) -> None:
         w.finish()
     got = [(m.topic, m.log_time_ns, m.sequence, m.data) for m in read_log(path)]
     assert got == [(f"/t/{i % 3}", 10 * i, i // 3, b'{"i":%d}' % i) for i in range(500)]
+
+
+RECORDER = """
+import json, sys
+from pathlib import Path
+from fleet.bus import BusOptions, StopFlag
+from replay.recorder import record
+s = record(Path(sys.argv[1]), BusOptions(mode="client", connect=(sys.argv[2],), ns=sys.argv[3]), StopFlag())
+print(json.dumps({"raw": s.raw, "bad": s.bad}))
+"""
+
+
+def test_recorder_process_takes_every_message_in_bulk_and_counts_bad_ones(tmp_path) -> None:
+    """A real recorder process fed over loopback zenoh as fast as this process publishes: all kept, in order."""
+    from fleet.bus import BusOptions, Presence, Publishers, free_port, open_session
+    from schemas import keys
+    from schemas.codec import encode
+    from schemas.messages import Event, Pose, Tick
+    from tests.conftest import ROOT, wait_listening
+
+    ns = "fleet/rectest"
+    ids = ("r0", "r1", "r2")
+    msgs = []
+    for k in range(400):
+        t = k * 100_000_000
+        msgs += [(keys.pose_key(ns, r), encode(Pose(tick=k, t_ns=t, robot_id=r, x_m=0.01 * k + i, y_m=0.0,
+                                                    theta_rad=0.0, v_mps=0.1, w_radps=0.0)))
+                 for i, r in enumerate(ids)]
+        msgs.append((keys.tick_key(ns), encode(Tick(tick=k, t_ns=t, dt_s=0.1, robots=ids))))
+    msgs.append((keys.event_key(ns), encode(Event(tick=399, t_ns=399 * 100_000_000, kind="end"))))
+    bad = [(keys.pose_key(ns, "r0"), b"{not json"), (keys.tick_key(ns), b'{"tick": "x"}')]
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    out = tmp_path / "rec.mcap"
+    with open_session(BusOptions(mode="router", listen=(endpoint,), connect=(), ns=ns)) as session:
+        wait_listening(endpoint)
+        world = session.liveliness().declare_token(keys.alive_key(ns, "world", "world"))
+        rec = subprocess.Popen([sys.executable, "-c", RECORDER, str(out), endpoint, ns], cwd=ROOT,
+                               stdout=subprocess.PIPE, text=True)
+        alive = Presence(session, keys.alive_key(ns, "recorder", "recorder"))
+        while not alive.poll()[0]:
+            time.sleep(0.05)
+        pubs = Publishers(session)
+        for i, (key, data) in enumerate(msgs):
+            pubs.put_bytes(key, data)
+            if i in (10, 700):
+                pubs.put_bytes(*bad[i > 10])
+        world.undeclare()  # the world leaves: the recording ends
+        stdout, _ = rec.communicate(timeout=300)
+        alive.close()
+        pubs.close()
+    stats = json.loads(stdout)
+    assert stats == {"raw": len(msgs), "bad": 2}
+    fleet = [(m.topic, m.data) for m in read_log(out) if not m.topic.startswith("/viz")]
+    ticks = [min(i // 4, 399) for i in range(len(msgs))]  # the end event is of the last tick
+    canonical = [m for _, _, m in sorted(zip(ticks, [k for k, _ in msgs], msgs, strict=True),
+                                          key=lambda x: (x[0], x[1]))]  # per tick, by key (stable)
+    assert fleet == canonical
