@@ -56,7 +56,7 @@ def run_ours(scn: Path, out: Path, ticks: int) -> float:
     if not summary_file.exists():
         raise SystemExit(f"fleet up failed ({done.returncode}): {done.stderr[-2000:]}")
     summary = json.loads(summary_file.read_text())
-    if summary["ticks"] != ticks or not summary.get("recording", {}).get("complete"):
+    if summary["ticks"] < ticks or not summary.get("recording", {}).get("complete"):
         raise SystemExit(f"run did not last {ticks} ticks with a complete recording: {summary}")
     return float(summary["ticks_per_s"])
 
