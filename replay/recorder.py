@@ -32,8 +32,9 @@ log = logging.getLogger("fleet.record")
 class RecordStats:
     """What a recording did: messages written (raw and derived), bad messages dropped, wall times.
 
-    ``busy_s`` runs from the first message to the end event having been taken in: the
-    sustained rate is ``raw / busy_s``; ``busy_cpu_s`` is the CPU time (every thread) the process
+    ``busy_s`` runs from the first message to the end event having been taken in and every
+    message before it written (but the last ``TickBuffer.lag`` ticks): the sustained rate is
+    ``raw / busy_s``; ``busy_cpu_s`` is the CPU time (every thread) the process
     used meanwhile (on a loaded machine ``raw / busy_cpu_s`` is the rate it could sustain).
     """
 
@@ -60,9 +61,8 @@ class _Live:
         self.first_cpu = self.end_cpu = 0.0
 
     def ended(self) -> None:
-        """The run's end (event or the world gone) was seen: the busy period stops here (the first time)."""
-        if not self.end:
-            self.end, self.end_cpu = time.monotonic(), time.process_time()
+        """The run's end (event or the world gone) was seen (the first time counts)."""
+        self.end = self.end or time.monotonic()
 
     def take(self, key: str, msg, data: bytes) -> None:
         if not self.raw:
@@ -72,6 +72,8 @@ class _Live:
 
     def write(self, everything: bool = False) -> None:
         self.ticks.write_ready(self.buf.ready(everything))
+        if self.end and not self.end_cpu:  # what came before the end is written: the busy period stops
+            self.end, self.end_cpu = time.monotonic(), time.process_time()
         if time.monotonic() - self.last_flush >= self.flush_s:
             self.writer.flush()
             self.last_flush = time.monotonic()
