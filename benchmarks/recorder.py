@@ -7,8 +7,11 @@ Two measurements:
   with the derived Foxglove channels, the final canonical rewrite).
 - ``zenoh``: a real recorder process (``replay.recorder.record``) connected over loopback zenoh to
   this process, which publishes ``--robots`` poses and a tick marker per tick as fast as it can,
-  then an end event. The recorder reports how many it wrote (zero drops: all of them) and its
-  busy time from the first message to the end event.
+  then an end event. The recorder reports how many it wrote (zero drops: all of them), its
+  busy time from the first message until everything before the end event is written
+  (``recorder_msgs_per_s``) and the CPU time it used meanwhile, every thread
+  (``recorder_msgs_per_cpu_s``: the rate it would sustain on a core of its own; on a loaded
+  machine the wall-clock rate says more about the other processes).
 
 Usage: python benchmarks/recorder.py [--robots 50] [--ticks 2000]
 """
