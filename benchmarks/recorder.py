@@ -7,8 +7,11 @@ Two measurements:
   with the derived Foxglove channels, the final canonical rewrite).
 - ``zenoh``: a real recorder process (``replay.recorder.record``) connected over loopback zenoh to
   this process, which publishes ``--robots`` poses and a tick marker per tick as fast as it can,
-  then an end event. The recorder reports how many it wrote (zero drops: all of them) and its
-  busy time from the first message to the end event.
+  then an end event. The recorder reports how many it wrote (zero drops: all of them), its
+  busy time from the first message until everything before the end event is written
+  (``recorder_msgs_per_s``) and the CPU time it used meanwhile, every thread
+  (``recorder_msgs_per_cpu_s``: the rate it would sustain on a core of its own; on a loaded
+  machine the wall-clock rate says more about the other processes).
 
 Usage: python benchmarks/recorder.py [--robots 50] [--ticks 2000]
 """
@@ -82,12 +85,14 @@ def bench_logwriter(msgs: list[tuple[str, bytes]]) -> dict[str, float]:
 
 
 RECORDER = """
-import json, sys
+import json, resource, sys
 from pathlib import Path
 from fleet.bus import BusOptions, StopFlag
 from replay.recorder import record
 s = record(Path(sys.argv[1]), BusOptions(mode="client", connect=(sys.argv[2],), ns=sys.argv[3]), StopFlag())
-print(json.dumps({"raw": s.raw, "written": s.written, "bad": s.bad, "busy_s": s.busy_s, "finish_s": s.finish_s}))
+cpu = resource.getrusage(resource.RUSAGE_SELF)
+print(json.dumps({"raw": s.raw, "written": s.written, "bad": s.bad, "busy_s": s.busy_s, "finish_s": s.finish_s,
+                  "cpu_s": cpu.ru_utime + cpu.ru_stime, "busy_cpu_s": s.busy_cpu_s}))
 """
 
 
@@ -100,6 +105,8 @@ def bench_zenoh(msgs: list[tuple[str, bytes]]) -> dict[str, float]:
         rec = subprocess.Popen([sys.executable, "-c", RECORDER, str(Path(tmp) / "bench.mcap"), endpoint, NS],
                                cwd=ROOT, stdout=subprocess.PIPE, text=True)
         pubs = Publishers(session)
+        # the recorder stops when the world token goes
+        world = session.liveliness().declare_token(keys.alive_key(NS, "world", "world"))
         alive = Presence(session, keys.alive_key(NS, "recorder", "recorder"))
         while not alive.poll()[0]:  # wait for the recorder's subscriber and token
             time.sleep(0.05)
@@ -111,6 +118,7 @@ def bench_zenoh(msgs: list[tuple[str, bytes]]) -> dict[str, float]:
         for key, data in msgs[1:]:
             pubs.put_bytes(key, data)
         publish_s = time.perf_counter() - t0
+        world.undeclare()
         out, _ = rec.communicate(timeout=600)
         alive.close()
         pubs.close()
@@ -118,7 +126,9 @@ def bench_zenoh(msgs: list[tuple[str, bytes]]) -> dict[str, float]:
     stats = json.loads(out)
     return {"published": len(msgs), "recorded": stats["raw"], "dropped": len(msgs) - stats["raw"],
             "bad": stats["bad"], "publisher_msgs_per_s": round((len(msgs) - 1) / publish_s),
-            "recorder_msgs_per_s": round(stats["raw"] / stats["busy_s"]), "rewrite_s": round(stats["finish_s"], 3)}
+            "recorder_msgs_per_s": round(stats["raw"] / stats["busy_s"]), "rewrite_s": round(stats["finish_s"], 3),
+            "recorder_cpu_s": round(stats["cpu_s"], 3),
+            "recorder_msgs_per_cpu_s": round(stats["raw"] / stats["busy_cpu_s"])}
 
 
 def main() -> int:

@@ -15,6 +15,7 @@ import re
 import signal
 import socket
 import threading
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -24,8 +25,9 @@ from typing import Any
 import zenoh
 
 from schemas import keys
-from schemas.codec import decode, encode
+from schemas.codec import decode_as, encode
 from schemas.errors import FleetError, SchemaMismatch
+from schemas.keys import type_for_key
 from schemas.messages import Stamped
 
 log = logging.getLogger("fleet.bus")
@@ -33,6 +35,8 @@ log = logging.getLogger("fleet.bus")
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 CONNECT_TIMEOUT_MS = 2000
 """How long a client or peer tries to reach its endpoints before it gives up [ms]."""
+KEY_CACHE = 4096
+"""How many keys' message types an Inbox remembers."""
 _RUST_PATH = re.compile(r"\s+at\s+\S+\.rs:\d+\.?")
 
 
@@ -117,6 +121,7 @@ class Inbox:
     bad: int = 0
     subs: list[Any] = field(init=False)
     queue: SimpleQueue[zenoh.Sample] = field(init=False)
+    _types: dict[str, type[Stamped]] = field(init=False, default_factory=dict)
 
     def __post_init__(self) -> None:
         # The callback only hands the sample to a C queue (no decoding, no zenoh call, never
@@ -125,11 +130,25 @@ class Inbox:
         self.queue = SimpleQueue()
         self.subs = [self.session.declare_subscriber(k, self.queue.put) for k in self.key_exprs]
 
+    def _type(self, key: str) -> type[Stamped]:
+        """The message type of ``key`` (known keys are remembered: matching patterns costs more than decoding).
+
+        Raises:
+            SchemaMismatch: a key of no known type.
+        """
+        typ = type_for_key(self.ns, key)
+        if typ is None:
+            raise SchemaMismatch(f"no message type is known for key {key!r}")
+        if len(self._types) < KEY_CACHE:  # bounded: forged keys cannot grow it without end
+            self._types[key] = typ
+        return typ
+
     def _decode(self, sample: zenoh.Sample) -> tuple[str, Stamped, bytes] | None:
         key = str(sample.key_expr)
         data = sample.payload.to_bytes()
         try:
-            return key, decode(self.ns, key, data), data
+            typ = self._types.get(key) or self._type(key)
+            return key, decode_as(data, typ), data
         except SchemaMismatch as exc:
             self.bad += 1
             log.warning("dropped bad message #%d on %s: %s", self.bad, key, exc)
@@ -162,6 +181,55 @@ class Inbox:
         """Undeclare the subscribers."""
         for sub in reversed(self.subs):
             sub.undeclare()
+
+
+class BulkInbox(Inbox):
+    """An Inbox for one key expression whose samples wait in zenoh's own FIFO channel, polled.
+
+    No Python callback runs per sample (the Inbox's callback takes the GIL for every sample,
+    contending with the loop that consumes them): a recorder taking tens of thousands of
+    messages a second spends its time decoding and writing instead. The channel holds
+    ``capacity`` samples; when it is full zenoh blocks the sender rather than dropping
+    anything. ``recv`` polls every ``POLL_S`` while the channel is empty.
+    """
+
+    capacity: int = 65536
+
+    def __post_init__(self) -> None:
+        if len(self.key_exprs) != 1:
+            raise ValueError("BulkInbox takes one key expression (a channel per subscriber would not keep order)")
+        self.queue = SimpleQueue()  # unused: kept so the fields stay those of Inbox
+        handler = zenoh.handlers.FifoChannel(self.capacity)
+        self.subs = [self.session.declare_subscriber(self.key_exprs[0], handler)]
+        self._try = self.subs[0].handler.try_recv
+
+    def recv(self, timeout_s: float) -> tuple[str, Stamped, bytes] | None:
+        """Next well-formed message, or None when ``timeout_s`` passes with none."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            sample = self._try()
+            if sample is None:
+                if time.monotonic() >= deadline:
+                    return None
+                time.sleep(POLL_S)
+                continue
+            got = self._decode(sample)
+            if got is not None:
+                return got
+
+    def drain(self) -> list[tuple[str, Stamped, bytes]]:
+        """Every message already waiting, decoded, without blocking."""
+        out = []
+        take, decode_one = self._try, self._decode
+        while (sample := take()) is not None:
+            got = decode_one(sample)
+            if got is not None:
+                out.append(got)
+        return out
+
+
+POLL_S = 0.002
+"""How often a BulkInbox looks at its empty channel [s]."""
 
 
 class Publishers:
