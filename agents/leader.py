@@ -19,7 +19,7 @@ import numpy as np
 from agents import mapping, planner
 from agents.apf import Cluster, attraction, cluster_nearest, force_to_command, governor, obstacle_force
 from agents.escape import History, choose_side, corridor_free, is_stuck, may_leave, update_history, wall_direction
-from agents.geometry import TWO_PI
+from agents.geometry import TWO_PI, wrap
 from agents.predict import Inflight, horizon, pending, predict_own, push
 from agents.sonar import ALL_SONAR_IDS, EMPTY_MEMORY, beam_points, update_memory
 from agents.stall import Recovery
@@ -138,19 +138,19 @@ def _planned(
     g = mapping.update(g, measured, sonar, cfg.sonar.min_range_m, cfg.sonar.max_range_m, others)
     gx, gy, _final = target
     path, plan_t, tabu = state.path, state.plan_t_s, state.tabu
-    lethal = cfg.robot_radius_m + LETHAL_MARGIN_M
+    lethal, hard = cfg.robot_radius_m + LETHAL_MARGIN_M, cfg.robot_radius_m + HARD_MARGIN_M
     fields: dict[str, object] = {}
     near, stuck = 0, False
     if path:
         cx, cy, near = planner.carrot(list(path), own.x_m, own.y_m, LOOKAHEAD_M)
-        if is_stuck(state.history, cfg.leader) and math.hypot(gx - own.x_m, gy - own.y_m) > LOOKAHEAD_M:
-            tabu, stuck = (*tabu, (cx, cy)), True  # that gap did not let us through: remember it
+        if is_stuck(state.history, cfg.leader) and math.hypot(gx - own.x_m, gy - own.y_m) > LOOKAHEAD_M and _facing(
+                own, cx, cy):
+            tabu, stuck = (*tabu[-TABU_KEEP + 1:], (cx, cy)), True  # that gap did not let us through: remember it
             fields["history"] = ((t_s, own.x_m, own.y_m),)
     stale = not path or (path[-1] != (gx, gy) and math.hypot(path[-1][0] - gx, path[-1][1] - gy) > mapping.CELL_M)
-    if stale or stuck or t_s - plan_t >= PLAN_PERIOD_S - 1e-9 or planner.blocked(
-            g, list(path), near, BLOCK_HORIZON_M, lethal):
-        found = planner.plan(g, planner.cost_map(g, lethal, tabu), (own.x_m, own.y_m), (gx, gy))
-        path, plan_t = ((*tuple(found[:-1]), (gx, gy)) if found else ()), t_s
+    must = stale or stuck or planner.blocked(g, list(path), near, BLOCK_HORIZON_M, hard)
+    if must or t_s - plan_t >= PLAN_PERIOD_S - 1e-9:
+        path, plan_t = _replan(g, planner.cost_map(g, lethal, tabu, hard), own, (gx, gy), path, must), t_s
     fields.update(grid=g, path=path, plan_t_s=plan_t, tabu=tabu)
     if not path or math.hypot(gx - own.x_m, gy - own.y_m) <= LOOKAHEAD_M:
         return fields, target
@@ -158,7 +158,41 @@ def _planned(
     return fields, (cx, cy, False)
 
 
+FACING_RAD = math.radians(60.0)
+"""Stuck means held back while facing the carrot: a leader still turning toward it (slowly, under
+the governor) has not found the way shut."""
+
+
+def _facing(own: Pose, cx: float, cy: float) -> bool:
+    return abs(wrap(trig.atan2(cy - own.y_m, cx - own.x_m) - own.theta_rad)) < FACING_RAD
+
+
+KEEP_RATIO = 0.85
+"""A periodic re-plan replaces a path that is still open only by one costing less than this times
+the rest of it (over the same, updated map): no flip-flopping between two ways round."""
+TABU_KEEP = 4
+"""The tabu points kept (the newest): an old one may have been a follower in the way."""
+
+
+def _replan(
+    g: mapping.Grid, cost: np.ndarray, own: Pose, goal: tuple[float, float],
+    path: tuple[tuple[float, float], ...], must: bool,
+) -> tuple[tuple[float, float], ...]:
+    found = planner.plan(g, cost, (own.x_m, own.y_m), goal)
+    new = (*tuple(found[:-1]), goal) if found else ()
+    if must or not new or not path:
+        return new
+    rest = planner.rest_of(list(path), own.x_m, own.y_m)
+    if planner.path_cost(g, cost, list(new)) < KEEP_RATIO * planner.path_cost(g, cost, rest):
+        return new
+    return tuple(rest)
+
+
 LETHAL_MARGIN_M = 0.08
+HARD_MARGIN_M = 0.04
+"""The planner's comfort margin (keep this much more than the body radius off remembered echoes
+when the way allows) and its hard one (a 0.9 m doorway stays open in the map: cell centres lie
+within half a cell of the surface)."""
 
 
 def _wall_command(own: Pose, mx: np.ndarray, my: np.ndarray, side: int, cfg: AgentConfig) -> tuple[float, float]:

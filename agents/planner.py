@@ -3,8 +3,11 @@
 Pure and deterministic (``heapq`` with a tie-breaking counter; scalar float arithmetic only).
 Costs: a step costs its length times (1 + ``SOFT_GAIN`` (1 - d / SOFT_M)) near obstacles, where d
 is the (approximate, ring-wise) distance from the cell to the nearest occupied cell; a cell closer
-than ``LETHAL_M`` (the body radius plus a small margin) costs ``LETHAL_COST`` per metre instead,
-so the search always finds a path but takes any real detour first. Unknown cells are free.
+than ``hard_m`` (the body radius plus a small margin) costs ``LETHAL_COST`` per metre instead,
+so the search always finds a path but takes any real detour first; a cell between ``hard_m`` and
+``lethal_m`` (a wider comfort margin) costs ``NARROW_COST`` per metre: a tight doorway or gap is
+taken when the way round it is long, never closed outright by the comfort margin. Unknown cells
+are free but cost ``UNKNOWN_GAIN`` times more.
 """
 
 from __future__ import annotations
@@ -19,6 +22,10 @@ from agents.mapping import CELL_M, Grid, cell_of, centre_of, occupied
 SOFT_M = 0.7
 SOFT_GAIN = 4.0
 LETHAL_COST = 200.0
+NARROW_COST = 5.0
+UNKNOWN_GAIN = 1.5
+"""A cell no scan has seen costs this times its distance cost: a way through the map's holes (the
+walls the sonar saw edge on) is not preferred to a known passage."""
 MAX_EXPANSIONS = 60000
 TABU_M = 0.3
 """A tabu point (where the leader got stuck) blocks the cells within this of it."""
@@ -45,9 +52,12 @@ def distance_map(occ: np.ndarray) -> np.ndarray:
     return dist
 
 
-def cost_map(g: Grid, lethal_m: float, tabu: tuple[tuple[float, float], ...] = ()) -> np.ndarray:
+def cost_map(
+    g: Grid, lethal_m: float, tabu: tuple[tuple[float, float], ...] = (), hard_m: float | None = None,
+) -> np.ndarray:
     """Per-metre cost of entering each cell; the cells within TABU_M of a ``tabu`` point (where the
-    leader got stuck) count as occupied."""
+    leader got stuck) count as occupied. ``hard_m`` (default ``lethal_m``): closer than this is
+    lethal, between it and ``lethal_m`` narrow."""
     occ = occupied(g)
     if tabu:
         occ = occ.copy()
@@ -60,7 +70,9 @@ def cost_map(g: Grid, lethal_m: float, tabu: tuple[tuple[float, float], ...] = (
                         occ[iy + dy, ix + dx] = True
     dist = distance_map(occ)
     soft = 1.0 + SOFT_GAIN * np.maximum(0.0, 1.0 - dist / SOFT_M)
-    return np.where(dist < lethal_m, LETHAL_COST, soft)
+    hard = lethal_m if hard_m is None else min(hard_m, lethal_m)
+    soft = np.where(g.logodds == 0.0, UNKNOWN_GAIN * soft, soft)
+    return np.where(dist < hard, LETHAL_COST, np.where(dist < lethal_m, NARROW_COST, soft))
 
 
 HEURISTIC_WEIGHT = 1.3
@@ -174,6 +186,30 @@ def _along(path: list[tuple[float, float]], start: int) -> list[tuple[float, flo
         n = max(1, math.ceil(d / CELL_M))
         out += [(ax + (bx - ax) * k / n, ay + (by - ay) * k / n, d / n) for k in range(1, n + 1)]
     return out
+
+
+def rest_of(path: list[tuple[float, float]], x: float, y: float) -> list[tuple[float, float]]:
+    """The path from (x, y) on: (x, y), then the vertices after the segment nearest (x, y)."""
+    best, k = math.inf, 0
+    for j in range(len(path) - 1):
+        (ax, ay), (bx, by) = path[j], path[j + 1]
+        ex, ey = bx - ax, by - ay
+        L2 = ex * ex + ey * ey
+        t = 0.0 if L2 == 0.0 else min(1.0, max(0.0, ((x - ax) * ex + (y - ay) * ey) / L2))
+        dx, dy = ax + t * ex - x, ay + t * ey - y
+        d = dx * dx + dy * dy
+        if d < best:
+            best, k = d, j
+    return [(x, y), *path[k + 1:]]
+
+
+def path_cost(g: Grid, cost: np.ndarray, path: list[tuple[float, float]]) -> float:
+    """The cost of driving along ``path`` over the per-metre ``cost`` map (sampled every CELL_M)."""
+    total = 0.0
+    for x, y, step in _along(path, 0):
+        iy, ix = cell_of(g, x, y)
+        total += step * float(cost[iy, ix])
+    return total
 
 
 def blocked(g: Grid, path: list[tuple[float, float]], start: int, horizon_m: float, lethal_m: float) -> bool:
