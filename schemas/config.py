@@ -120,7 +120,8 @@ class LeaderParams(Base, frozen=True, kw_only=True, forbid_unknown_fields=True):
         "kept as the reactive layer (agents/mapping.py, agents/planner.py); false: the paper's pure APF")] = True
     planner_rho0_m: Annotated[PosFloat, doc(
         "with the planner: the reactive layer's rho0 (the map keeps the path off obstacles; a full rho0 "
-        "would hold the leader in front of every gap the path goes through)")] = 0.3
+        "would hold the leader in front of every gap the path goes through; 0.15 lets it into a 0.9 m "
+        "doorway, issue 16)")] = 0.15
 
 
 class FollowerParams(Base, frozen=True, kw_only=True, forbid_unknown_fields=True):
