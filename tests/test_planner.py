@@ -104,6 +104,73 @@ def test_tabu_point_closes_a_gap() -> None:
     assert max(abs(y) for _, y in round_) > 3.0
 
 
+def _door_grid(free_cells: int) -> mapping.Grid:
+    """The wall of _wall_grid with an opening of ``free_cells`` cells around y = 0."""
+    g = _wall_grid()
+    lo = g.logodds.copy()
+    iy, ix = mapping.cell_of(g, 4.0, 0.0)
+    half = free_cells // 2
+    lo[iy - half:iy + half + 1, ix] = 0.0
+    lo.setflags(write=False)
+    return msgspec.structs.replace(g, logodds=lo)
+
+
+def test_a_tight_doorway_is_open_under_the_hard_margin_only() -> None:
+    """A 0.9 m doorway as the map sees it (5 free cells: wall cell centres 0.6 m apart, the cone's wing
+    evidence grows the jambs): the comfort margin alone (R + 0.08) closes it and the path goes round the
+    wall; with the hard margin (R + 0.04) under it the path goes through, never nearer an occupied cell
+    centre than the hard margin, and through the narrow band only (no lethal cell)."""
+    g = _door_grid(5)
+    comfort, hard = 0.25 + 0.08, 0.25 + 0.04
+    round_ = planner.plan(g, planner.cost_map(g, comfort), (0.0, 0.0), (8.0, 0.0))
+    assert max(abs(y) for _, y in round_) > 3.0
+    cost = planner.cost_map(g, comfort, (), hard)
+    through = planner.plan(g, cost, (0.0, 0.0), (8.0, 0.0))
+    assert max(abs(y) for _, y in through) < 0.5
+    occ = np.argwhere(mapping.occupied(g))
+    for x, y, _ in planner._along(through, 0):
+        d = min(math.hypot(x - (g.x0_m + (j + 0.5) * 0.1), y - (g.y0_m + (i + 0.5) * 0.1)) for i, j in occ)
+        assert d >= hard
+        assert cost[mapping.cell_of(g, x, y)] < planner.LETHAL_COST
+    assert planner.path_cost(g, cost, through) < planner.path_cost(g, cost, round_)
+    # The narrow band is dearer than open ground: a 1.1 m map opening (d = 0.4 m) costs less per metre.
+    wide = planner.cost_map(_door_grid(9), comfort, (), hard)
+    assert wide[mapping.cell_of(g, 4.0, 0.0)] < cost[mapping.cell_of(g, 4.0, 0.0)] == planner.NARROW_COST
+
+
+def test_unseen_cells_cost_more_than_seen_free_ones() -> None:
+    g = mapping.new_grid([(0.0, 0.0), (8.0, 0.0)])
+    lo = np.zeros((g.ny, g.nx))
+    lo[mapping.cell_of(g, 1.0, 0.0)] = -0.4
+    lo.setflags(write=False)
+    cost = planner.cost_map(msgspec.structs.replace(g, logodds=lo), 0.33)
+    assert cost[mapping.cell_of(g, 1.0, 0.0)] == 1.0
+    assert cost[mapping.cell_of(g, 2.0, 0.0)] == planner.UNKNOWN_GAIN
+
+
+def test_rest_of_a_path_starts_at_the_robot() -> None:
+    path = [(0.0, 0.0), (4.0, 0.0), (4.0, 4.0)]
+    assert planner.rest_of(path, 3.5, 0.2) == [(3.5, 0.2), (4.0, 0.0), (4.0, 4.0)]
+    assert planner.rest_of(path, 4.1, 1.0) == [(4.1, 1.0), (4.0, 4.0)]
+
+
+def test_periodic_replan_keeps_an_open_path_unless_clearly_dearer() -> None:
+    """No flip-flop between two ways round: a periodic re-plan keeps the path it has (from the robot on)
+    unless the new one costs under KEEP_RATIO of it; a forced re-plan (blocked, stuck) always takes it."""
+    from agents.leader import KEEP_RATIO, _replan
+
+    g = mapping.new_grid([(0.0, 0.0), (8.0, 0.0)])
+    cost = planner.cost_map(g, 0.33)
+    own = _pose(0.5, 0.0, 0.0)
+    bend = ((0.0, 0.0), (4.0, 0.5), (8.0, 0.0))  # 1 % longer than straight
+    assert _replan(g, cost, own, (8.0, 0.0), bend, False) == ((0.5, 0.0), (4.0, 0.5), (8.0, 0.0))
+    detour = ((0.0, 0.0), (4.0, 3.0), (8.0, 0.0))  # 25 % longer
+    assert KEEP_RATIO > 8.0 / 10.0
+    new = _replan(g, cost, own, (8.0, 0.0), detour, False)
+    assert max(abs(y) for _, y in new) < 0.2 and new[-1] == (8.0, 0.0)
+    assert _replan(g, cost, own, (8.0, 0.0), bend, True) == new
+
+
 def test_carrot_is_lookahead_along_the_path() -> None:
     path = [(0.0, 0.0), (1.0, 0.0), (1.0, 1.0)]
     x, y, i = planner.carrot(path, 0.0, 0.3, 0.5)  # 0.3 m to the first point, 0.2 m along the first leg
