@@ -1,9 +1,10 @@
 """The CI regression gate (issue 16): `fleet eval ci`, 20 generated worlds, default and paper-literal
 variants, in process on 2 workers, with fixed thresholds. Also checks what the evaluation writes.
 
-Thresholds (seed 2, measured when set: default 17/20 with 0 contacts, paper 10/20 with contacts in 7
-runs): the default must succeed in at least 16 of 20 with no contact at all, and beat the paper's
-agents on the same worlds by at least 4 net paired wins.
+Thresholds (seed 2, measured when set: default 20/20 with 0 contacts, paper 10/20 with contacts in 6
+runs; before the doorway fixes of issue 16's second round the default had 17/20): the default must
+succeed in at least 19 of 20 with no contact at all, and beat the paper's agents on the same worlds
+by at least 8 net paired wins.
 """
 
 from __future__ import annotations
@@ -17,8 +18,8 @@ from evaluate import report
 from schemas.config import load_scenario
 from tests.conftest import ROOT
 
-MIN_DEFAULT = 16
-MIN_NET_WINS = 4
+MIN_DEFAULT = 19
+MIN_NET_WINS = 8
 
 
 def test_ci_gate(tmp_path: Path) -> None:
