@@ -336,3 +336,14 @@ def test_stall_translation_is_decided_every_cycle() -> None:
     rec3, v, _ = step(rec2, 0.2, 0.0, np.zeros(0), np.zeros(0), R, 1.0)
     assert v == pytest.approx(-0.15)
     assert rec3.count == rec2.count - 1
+
+
+def test_other_squads_robots_repel_the_leader_from_their_bodies() -> None:
+    """robot_clusters: the nearest point of each other squad's body, its distance from our centre."""
+    from agents.leader import robot_clusters
+
+    own = Pose(tick=0, t_ns=0, robot_id="a0", x_m=0.0, y_m=0.0, theta_rad=0.0, v_mps=0.0, w_radps=0.0)
+    other = Pose(tick=0, t_ns=0, robot_id="b0", x_m=1.0, y_m=0.0, theta_rad=3.14, v_mps=0.3, w_radps=0.0)
+    [(x, y, d)] = robot_clusters(own, (other,), 0.25)
+    assert (x, y, d) == (0.75, 0.0, 0.75)
+    assert robot_clusters(own, (), 0.25) == []

@@ -246,11 +246,15 @@ def test_operator_requests_a_switch_while_the_fleet_runs() -> None:
     print(f"\noperator switch applied at tick {tri.tick} (t = {tri.tick * 0.1:.1f} s), ramp {tri.ramp_s:.1f} s")
 
 
-POLE = """# stall recovery: a 3 cm pole on the leader's line, thinner than the gaps between sonar rays
+POLE = """# stall recovery: a 3 cm pole on the leader's line, thinner than the gaps between sonar rays;
+# the paper's reactive leader (the planner's map would see it and go round)
 name = "stall_pole"
 duration_s = 60
 seed = 5
 formation = "line"
+
+[leader]
+planner = false
 
 [goal]
 x_m = 8.0
