@@ -23,9 +23,11 @@ SOFT_M = 0.7
 SOFT_GAIN = 4.0
 LETHAL_COST = 200.0
 NARROW_COST = 5.0
-UNKNOWN_GAIN = 1.5
-"""A cell no scan has seen costs this times its distance cost: a way through the map's holes (the
-walls the sonar saw edge on) is not preferred to a known passage."""
+UNKNOWN_GAIN = 1.0
+"""A cell no scan has seen costs this times its distance cost. 1.5 kept ways through the map's
+holes (walls the sonar saw edge on) from being preferred to a known passage, but bent paths in the
+open toward mapped cells: the leader's extra turns put the formation's turn rate at its limit
+under 0.3 s of delay (tests/test_delay.py). Off (1.0) until it can apply to holes only."""
 MAX_EXPANSIONS = 60000
 TABU_M = 0.3
 """A tabu point (where the leader got stuck) blocks the cells within this of it."""

@@ -78,13 +78,15 @@ def test_without_delay_the_compensation_changes_nothing(sweep: dict, name: str) 
 
 def test_without_compensation_the_follower_weaves(sweep: dict) -> None:
     """The same laws ignoring the delay: at 0.5 s the follower of two_robot_line weaves with its turn
-    rate pinned at the limit, and the diamond falls apart from 0.3 s; compensated they hold."""
+    rate pinned at the limit, and the diamond falls apart (at 0.5 s; at 0.3 s it already bends to
+    about 0.04 m, from 0.013 m without delay); compensated they hold."""
     weave = sweep[("two_robot_line", 0.5, False)]
     assert weave["formation_rms_m"] > 0.5
     assert weave["sat_window"] > 0.05
-    assert sweep[("diamond", 0.3, False)]["formation_rms_m"] > 0.3
+    assert sweep[("diamond", 0.5, False)]["formation_rms_m"] > 0.3
+    assert sweep[("diamond", 0.3, False)]["formation_rms_m"] > 2 * sweep[("diamond", 0.0, False)]["formation_rms_m"]
     assert sweep[("two_robot_line", 0.5, True)]["formation_rms_m"] < 0.05
-    assert sweep[("diamond", 0.3, True)]["formation_rms_m"] < 0.15
+    assert sweep[("diamond", 0.5, True)]["formation_rms_m"] < 0.05
 
 
 def _one_robot(limits: DriveLimits) -> Scenario:

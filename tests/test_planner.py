@@ -6,6 +6,7 @@ import math
 
 import msgspec
 import numpy as np
+import pytest
 
 from agents import mapping, planner
 from agents.leader import initial_leader_state, leader_step
@@ -138,14 +139,15 @@ def test_a_tight_doorway_is_open_under_the_hard_margin_only() -> None:
     assert wide[mapping.cell_of(g, 4.0, 0.0)] < cost[mapping.cell_of(g, 4.0, 0.0)] == planner.NARROW_COST
 
 
-def test_unseen_cells_cost_more_than_seen_free_ones() -> None:
+def test_unseen_cells_cost_their_gain_times_seen_free_ones(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(planner, "UNKNOWN_GAIN", 1.5)  # off by default (planner.UNKNOWN_GAIN's note)
     g = mapping.new_grid([(0.0, 0.0), (8.0, 0.0)])
     lo = np.zeros((g.ny, g.nx))
     lo[mapping.cell_of(g, 1.0, 0.0)] = -0.4
     lo.setflags(write=False)
     cost = planner.cost_map(msgspec.structs.replace(g, logodds=lo), 0.33)
     assert cost[mapping.cell_of(g, 1.0, 0.0)] == 1.0
-    assert cost[mapping.cell_of(g, 2.0, 0.0)] == planner.UNKNOWN_GAIN
+    assert cost[mapping.cell_of(g, 2.0, 0.0)] == 1.5
 
 
 def test_rest_of_a_path_starts_at_the_robot() -> None:

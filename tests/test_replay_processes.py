@@ -121,7 +121,7 @@ def test_sigkill_recorder_loses_at_most_the_last_second(tmp_path: Path) -> None:
     kept = messages(tmp_path / "fixed.mcap")
     assert f"kept {len(kept)} messages" in proc.stdout
     assert "lost: the file was cut short" in proc.stdout
-    last_kept = max(int(t) // 100_000_000 for topic, t, _ in kept if topic == keys.tick_key(NS))
+    last_kept = max(msgspec.json.decode(data, type=Tick).tick for topic, _, data in kept if topic == keys.tick_key(NS))
     spec = load_spec(tmp_path / "fixed.mcap")  # the reference: resim as far as the kept ticks, and a bit
     spec = msgspec.structs.replace(spec, scenario=msgspec.structs.replace(spec.scenario, duration_s=last_kept / 10 + 1))
     with open(tmp_path / "reference.mcap", "wb") as f:
