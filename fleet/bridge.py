@@ -107,7 +107,8 @@ class BridgeShell:
         self.token = None
         self.joining = False  # a run was under way when the bridge started
         self.tick, self.tick_at, self.held = -1, time.monotonic(), True
-        self.counters = {"ticks": 0, "published": 0, "commands": 0, "dropped": 0, "tick_holds": 0, "links_lost": 0}
+        self.counters = {"ticks": 0, "published": 0, "commands": 0, "dropped": 0, "stale": 0, "tick_holds": 0,
+                         "links_lost": 0}
         self.lost_at = -2  # the tick at which the link was last lost: the token comes back on a later tick
 
     def live(self, up: bool) -> None:
@@ -136,8 +137,10 @@ class BridgeShell:
                 self.pubs.put(self.sonar_key, scan)
                 self.counters["published"] += 1
         elif isinstance(msg, Command):
-            fresh = msg.robot_id == self.rid and self.tick - 5 <= msg.tick <= self.tick + 1
-            if fresh and math.isfinite(msg.v_mps) and math.isfinite(msg.w_radps) and self.token is not None:
+            ok = msg.robot_id == self.rid and math.isfinite(msg.v_mps) and math.isfinite(msg.w_radps)
+            if ok and msg.tick < self.tick - 5:
+                self.counters["stale"] += 1  # late (a loaded host): too old to act on, not a bad message
+            elif ok and msg.tick <= self.tick + 1 and self.token is not None:
                 self.link.command(float(msg.v_mps), float(msg.w_radps))
                 self.counters["commands"] += 1
                 self.held = False

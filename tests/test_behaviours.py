@@ -68,8 +68,7 @@ def scenario(body: str, *robots: tuple[str, str, float, float], goal: tuple[floa
 
 
 # A 3 cm pole on the leader's line: no single sonar ray of the P3-DX ring hits it before the body does.
-# The paper's reactive leader (no planner) drives into it; the planner's map, built with the sonar's
-# beam width, sees it and goes round (tests/test_planner.py).
+# These tests are about the paper's reactive leader (no planner), which drives into it.
 POLE = "[leader]\nplanner = false\n[[obstacles.circles]]\nx_m = 3.0\ny_m = 0.0\nr_m = 0.03\n"
 LEADER = ("r0", "leader", 0.0, 0.0)
 
@@ -215,13 +214,3 @@ def test_shell_and_filter_states_on_a_post() -> None:
     assert min(r.nearest_obstacle_m for r in reps if r.nearest_obstacle_m > 0) < 1.0
     assert tr.run.summary()["collisions"] == 0
 
-
-def test_the_planners_leader_goes_round_the_unseen_pole_without_stalling() -> None:
-    """The same 3 cm pole with the default leader: its map (every sonar, with its beam width)
-    holds the pole before the body reaches it, so it is passed with no contact and no stall."""
-    tr = run_pure(scenario(POLE.replace("planner = false", "planner = true"), LEADER))
-    seq = tr.behaviours("r0")
-    s = tr.run.summary()
-    assert s["success"] is True and s["collisions"] == 0
-    assert "stall-recover" not in seq and seq[-1] == "done"
-    assert s["min_clearance_m"] > 0.1

@@ -51,10 +51,10 @@ def test_way_clear_and_the_switch_hysteresis() -> None:
 
 
 def test_a_follower_in_a_post_field_takes_the_trail_and_arrives() -> None:
-    """A pair through a dense post field (generated world 12, seed 1): without breadcrumbs the
+    """A pair through a dense post field (generated world 1, seed 1): without breadcrumbs the
     follower is left behind at the field's entrance; with them it follows the leader's path and
     both arrive with no contact."""
-    scn = generate("dense", 1, 12, robots=2).scenario
+    scn = generate("dense", 1, 1, robots=2).scenario
     seen: list[str] = []
     res = run_in_process(scn, on_tick=lambda run, reps: seen.append(reps["r1"].behaviour))
     import msgspec

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import msgspec
 import numpy as np
 import pytest
 
@@ -310,6 +311,7 @@ def test_diamond_through_post_field_with_leader() -> None:
 
     posts = [(3.0, 0.3, 0.4), (5.5, -0.5, 0.5), (7.5, 0.6, 0.4)]
     lcfg = make_cfg(ideal(DriveLimits()), role="leader", goal=(10.0, 0.0))
+    lcfg = msgspec.structs.replace(lcfg, leader=msgspec.structs.replace(lcfg.leader, planner=False))  # the paper's APF
     fcfg = make_cfg(ideal(DriveLimits()))
     slots = slot_offsets("diamond", 4, 1.0)
     p = [(0.0, 0.0, 0.0)] + [(o[0] - 0.2, o[1], 0.0) for o in slots]

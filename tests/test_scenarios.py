@@ -247,7 +247,7 @@ def test_operator_requests_a_switch_while_the_fleet_runs() -> None:
 
 
 POLE = """# stall recovery: a 3 cm pole on the leader's line, thinner than the gaps between sonar rays;
-# the paper's reactive leader (the planner's map would see it and go round)
+# the paper's reactive leader, whose stall recovery this is about
 name = "stall_pole"
 duration_s = 60
 seed = 5
