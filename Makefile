@@ -25,10 +25,16 @@ demo: $(STAMP)
 
 # Three pytest workers, each test file on one worker (module fixtures are not set up twice): most
 # of the suite's time is real processes waiting on each other and on the 10 Hz realtime clock, so
-# three workers overlap well on two cores. JOBS=1 runs it in one process.
+# three workers overlap well on two cores. Tests marked serial (realtime runs whose timing is what
+# they check) run afterwards on their own. JOBS=1 runs everything in one process.
 JOBS ?= 3
 test: $(STAMP) $(VIEWER)
-	$(BIN)/python -m pytest -q $(if $(filter 1,$(JOBS)),,-n $(JOBS) --dist loadfile)
+ifeq ($(JOBS),1)
+	$(BIN)/python -m pytest -q
+else
+	$(BIN)/python -m pytest -q -n $(JOBS) --dist loadfile -m "not serial"
+	$(BIN)/python -m pytest -q -m serial
+endif
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/lockstep.py

@@ -25,6 +25,8 @@ from replay.mcapio import read_log
 from schemas.codec import decode
 from tests.conftest import ROOT, SCENARIOS, run_fleet, wait_listening
 
+pytestmark = pytest.mark.serial  # realtime bridges: their hold and rejoin timing is checked (run alone)
+
 LINE = str(SCENARIOS / "two_robot_line.toml")
 NS = "fleet/default"
 
