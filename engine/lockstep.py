@@ -25,7 +25,8 @@ from world.run import WorldRun
 __all__ = ["Fleet", "InProcessResult", "Keyed", "Script", "Step", "lockstep", "run_in_process"]
 
 Keyed = tuple[str, Stamped]
-AGENT_INPUTS = (AgentInputs, Formation, SquadFormations)
+SHARED_INPUTS = (Formation, SquadFormations)
+"""What every agent subscribes to besides its own input frame (``AgentInputs``)."""
 
 
 class Fleet:
@@ -45,7 +46,7 @@ class Fleet:
 
         ``answering``: the agents alive this tick (None: all of them); the others are not fed.
         """
-        formations = [m for _, m in messages if isinstance(m, (Formation, SquadFormations))]
+        formations = [m for _, m in messages if isinstance(m, SHARED_INPUTS)]
         frames = {m.robot_id: m for _, m in messages if isinstance(m, AgentInputs)}
         answers: list[Keyed] = []
         cmds: dict[str, VelocityCommand] = {}

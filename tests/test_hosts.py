@@ -104,6 +104,14 @@ class Fleet:
     def of(self, kind: str, robot: str = "", after: float = 0.0) -> list[dict]:
         return [x for x in self.lines if x["kind"] == kind and x["t"] >= after and (not robot or x["robot"] == robot)]
 
+    def pull_cable(self, host: str, seconds: float = 3.0) -> tuple[float, float]:
+        """Cut ``host``'s link for ``seconds``; returns (cut, reconnect) monotonic times."""
+        t_cut = time.monotonic()
+        self.net.set_link(host, up=False)
+        time.sleep(seconds)
+        self.net.set_link(host, up=True)
+        return t_cut, time.monotonic()
+
     def world_tick_at(self, t: float) -> int:
         ticks = [x["tick"] for x in self.lines if x["kind"] == "tick" and x["t"] <= t]
         return ticks[-1] if ticks else -1
@@ -113,11 +121,7 @@ def test_a_fleet_across_hosts_reaches_its_goal_and_rides_out_a_pulled_cable(net:
     f = Fleet(net, SCENARIOS / "fig8_three.toml", tmp_path)
     f.start()
     f.wait_tick(60)
-    t_cut = time.monotonic()
-    net.set_link("r1", up=False)
-    time.sleep(3.0)
-    net.set_link("r1", up=True)
-    t_up = time.monotonic()
+    t_cut, t_up = f.pull_cable("r1")
     f.wait_tick(f.world_tick_at(t_up) + 100)
     op = net.popen("op", [sys.executable, "-m", "fleet", "formation", "set", "line", "--connect", f.ep("op"),
                           "--zenoh-config", str(f.cfg)], cwd=ROOT, stdout=subprocess.PIPE,
@@ -264,11 +268,7 @@ def test_a_bridge_per_robot_host_rides_out_a_pulled_cable(net: Net, tmp_path: Pa
         f.fleet(rid, f"bridge-{rid}", "bridge", str(scn), "--robot", f"{rid}=tcp://127.0.0.1:8101",
                 "--connect", f.ep(rid))
     f.wait_tick(60)
-    t_cut = time.monotonic()
-    net.set_link("r1", up=False)
-    time.sleep(3.0)
-    net.set_link("r1", up=True)
-    t_up = time.monotonic()
+    t_cut, t_up = f.pull_cable("r1")
     s = f.finish()
     for name, p in f.procs.items():
         assert p.wait(timeout=30) == 0, (name, (tmp_path / f"{name}.log").read_text()[-2000:])
