@@ -26,7 +26,8 @@ demo: $(STAMP)
 # Three pytest workers, each test file on one worker (module fixtures are not set up twice): most
 # of the suite's time is real processes waiting on each other and on the 10 Hz realtime clock, so
 # three workers overlap well on two cores. Tests marked serial (realtime runs whose timing is what
-# they check) run afterwards on their own. JOBS=1 runs everything in one process.
+# they check: the per-robot bridges, the fleets across network namespaces) run afterwards on their
+# own. JOBS=1 runs everything in one process.
 JOBS ?= 3
 test: $(STAMP) $(VIEWER)
 ifeq ($(JOBS),1)

@@ -24,6 +24,10 @@ import pytest
 from tests.conftest import ROOT, SCENARIOS
 from tests.netns import Net
 
+# realtime fleets of six processes or more across namespaces: under the parallel part's load their 90 s
+# run fell behind its 120 s budget (CI, stop 18), so they run alone after it
+pytestmark = pytest.mark.serial
+
 PORT = 7447
 PROBE = ROOT / "tests" / "zprobe.py"
 ZENOH = {
