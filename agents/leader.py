@@ -28,6 +28,7 @@ from agents.stall import step as stall_step
 from agents.traffic import keep_clear
 from fleetmath import trig
 from fleetmath.drive import command
+from fleetmath.waypoints import passed
 from schemas.config import AgentConfig
 from schemas.messages import Behaviour, Pose, SonarScan
 
@@ -109,9 +110,8 @@ def _nearest_distance(x: float, y: float, px: np.ndarray, py: np.ndarray) -> flo
 
 def next_target(state: LeaderState, own: Pose, cfg: AgentConfig) -> tuple[Target, int]:
     """The current target and the waypoint index: waypoints within waypoint_tolerance_m are passed."""
-    wps, i, tol = cfg.waypoints, state.waypoint, cfg.leader.waypoint_tolerance_m
-    while i < len(wps) and math.hypot(wps[i].x_m - own.x_m, wps[i].y_m - own.y_m) <= tol:
-        i += 1
+    wps = cfg.waypoints
+    i = passed(wps, state.waypoint, own.x_m, own.y_m, cfg.leader.waypoint_tolerance_m)
     if i < len(wps):
         return (wps[i].x_m, wps[i].y_m, False), i
     return (cfg.goal.x_m, cfg.goal.y_m, True), i

@@ -105,7 +105,7 @@ def run(n: int, ticks: int, seed: int, warmup: int) -> dict[str, object]:
     """Time ``ticks`` ticks of one scale; returns its JSON row."""
     scn = scenario(n, seed)
     obstacles = obstacles_of(scn)
-    state = initial_state(scn)
+    state = initial_state(scn, obstacles)
     digest = hashlib.sha256()
     for _ in range(warmup):  # the 0.3 s actuation delay and the acceleration limit: up to speed first
         ranges = sense(state, scn, obstacles, seed)

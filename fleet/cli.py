@@ -112,13 +112,10 @@ def _robot_specs(a: argparse.Namespace, scn: object) -> tuple[str, ...]:
 
 
 def _clock(a: argparse.Namespace, scn: object) -> str:
-    """The clock to run: the arcos and bridges backends are realtime by nature."""
-    if a.backend in ("arcos", "bridges"):
-        if a.clock == "lockstep":
-            raise FleetError(f"the {a.backend} backend runs on the realtime clock (robots do not wait): "
-                             "drop --clock lockstep")
-        return "realtime"
-    return a.clock or scn.clock  # type: ignore[attr-defined]
+    """The clock to run (``schemas.runinfo.clock_for``: the arcos and bridges backends are realtime by nature)."""
+    from schemas.runinfo import clock_for
+
+    return clock_for(a.backend, a.clock, scn.clock)  # type: ignore[attr-defined]
 
 
 def _verdict(s: dict) -> str:

@@ -25,7 +25,9 @@ import msgspec
 if TYPE_CHECKING:  # fleetmath is the bottom layer: it reads the limits' fields, never imports schemas
     from schemas.config import DriveLimits
 
-__all__ = ["VelocityCommand", "command", "delay_ticks", "execute", "ideal", "quantise", "rate_limit", "saturate"]
+__all__ = [
+    "STOP", "VelocityCommand", "command", "delay_ticks", "execute", "ideal", "quantise", "rate_limit", "saturate",
+]
 
 
 class VelocityCommand(NamedTuple):
@@ -35,6 +37,10 @@ class VelocityCommand(NamedTuple):
 
     v_mps: float
     w_radps: float
+
+
+STOP = VelocityCommand(0.0, 0.0)
+"""Standing still: what a robot without a command this tick gets, and what fills the delay FIFO at start."""
 
 MM_PER_M = 1000.0
 """ARCOS VEL unit: 1 mm/s; a grid speed is k / MM_PER_M (the double nearest to k mm/s)."""

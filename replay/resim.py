@@ -115,7 +115,7 @@ def _shell_event(run: WorldRun, ev: Event) -> Keyed:
         run.agent_lost(ev.robot_id)
     elif ev.kind == "agent-back":
         run.agent_back(ev.robot_id)
-    return run.event(ev.kind, ev.robot_id, ev.detail)
+    return run.emit(ev.kind, ev.robot_id, ev.detail)
 
 
 class LogScript(Script):

@@ -526,16 +526,25 @@ def _check_formations(scn: Scenario) -> list[tuple[str, str]]:
     return errs
 
 
+def _start_clearance(x: float, y: float, o: Obstacles) -> float:
+    """Clearance of a start position from the scenario's obstacles (``fleetmath.shapes``, as the world)."""
+    from fleetmath.shapes import box_clearance, circle_clearance, segment_clearance  # pure math; imported late
+
+    best = math.inf
+    for c in o.circles:
+        best = min(best, circle_clearance(x, y, c.x_m, c.y_m, c.r_m))
+    for b in o.boxes:
+        best = min(best, box_clearance(x, y, b.x_min_m, b.y_min_m, b.x_max_m, b.y_max_m))
+    for sg in o.segments:
+        best = min(best, segment_clearance(x, y, sg.x1_m, sg.y1_m, sg.x2_m - sg.x1_m, sg.y2_m - sg.y1_m))
+    return best
+
+
 def _check_starts(scn: Scenario) -> list[tuple[str, str]]:
     """A robot starting inside an obstacle or another robot could never move (stall rule)."""
-    import numpy as np
-
-    from world.geometry import ObstacleSet, clearance  # pure geometry; imported late
-
-    obs = ObstacleSet.from_map(scn.obstacles.circles, scn.obstacles.boxes, scn.obstacles.segments)
     r = scn.robot_radius_m
     for i, rb in enumerate(scn.robots):
-        c = clearance(np.array([rb.x_m, rb.y_m]), obs)
+        c = _start_clearance(float(rb.x_m), float(rb.y_m), scn.obstacles)
         if c < r:
             what = f"robot {rb.id} starts {c:.3f} m from an obstacle, closer than its radius {r} m"
             return [(f"robots[{i}].x_m", what)]

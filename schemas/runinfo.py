@@ -13,9 +13,26 @@ from typing import Literal
 
 import msgspec
 
-from schemas.errors import ConfigError
+from schemas.errors import ConfigError, FleetError
 
-__all__ = ["RunInfo", "parse_run_info"]
+__all__ = ["REALTIME_BACKENDS", "RunInfo", "clock_for", "parse_run_info"]
+
+REALTIME_BACKENDS = frozenset({"arcos", "bridges"})
+"""World backends whose robots do not wait for a tick: they run on the realtime clock only."""
+
+
+def clock_for(backend: str, asked: str, scenario_clock: str) -> str:
+    """The clock a run of ``backend`` runs on: ``asked`` (``--clock``; "" when not given), else the scenario's.
+
+    Raises:
+        FleetError: ``--clock lockstep`` with a realtime-only backend (arcos, bridges).
+    """
+    if backend in REALTIME_BACKENDS:
+        if asked == "lockstep":
+            raise FleetError(f"the {backend} backend runs on the realtime clock (robots do not wait): "
+                             "drop --clock lockstep")
+        return "realtime"
+    return asked or scenario_clock
 
 
 class RunInfo(msgspec.Struct, frozen=True, kw_only=True):

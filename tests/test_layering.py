@@ -24,9 +24,7 @@ SHELLS = frozenset({
     "agents.node", "world.node", "world.arcos.cli", "replay.play", "replay.recorder", "replay.cli", "replay.live",
 })
 """Process shells that live beside the core they run: they are of the process layer."""
-KNOWN = frozenset({
-    ("schemas.config", "world.geometry"),  # the start-position check uses the world's clearance (issue 10: left)
-})
+KNOWN: frozenset[tuple[str, str]] = frozenset()
 """Imports that still run the wrong way, each with its reason: this list only shrinks."""
 
 

@@ -8,8 +8,8 @@ from replay.golden import GOLDEN, golden_path
 from replay.mcapio import read_metadata
 from replay.runinfo import run_meta
 from schemas.config import load_scenario
-from schemas.errors import ConfigError
-from schemas.runinfo import RunInfo, parse_run_info
+from schemas.errors import ConfigError, FleetError
+from schemas.runinfo import RunInfo, clock_for, parse_run_info
 from tests.conftest import SCENARIOS
 
 
@@ -50,3 +50,20 @@ def test_a_bad_field_is_named(field: str, value: str, says: str) -> None:
 def test_an_old_log_without_optional_fields_gets_defaults() -> None:
     info = parse_run_info({"scenario_toml": "name = 'x'", "seed": "4"})
     assert (info.seed, info.clock, info.ns, info.versions) == (4, "lockstep", "", {})
+
+
+@pytest.mark.parametrize(("backend", "asked", "scenario", "clock"), [
+    ("sim", "", "lockstep", "lockstep"), ("sim", "", "realtime", "realtime"),
+    ("sim", "realtime", "lockstep", "realtime"), ("sim", "lockstep", "realtime", "lockstep"),
+    ("arcos", "", "lockstep", "realtime"), ("bridges", "realtime", "lockstep", "realtime"),
+])
+def test_the_clock_is_the_asked_one_else_the_scenarios_and_realtime_for_robots(
+    backend: str, asked: str, scenario: str, clock: str
+) -> None:
+    assert clock_for(backend, asked, scenario) == clock
+
+
+@pytest.mark.parametrize("backend", ["arcos", "bridges"])
+def test_robots_do_not_run_in_lockstep(backend: str) -> None:
+    with pytest.raises(FleetError, match=f"the {backend} backend runs on the realtime clock"):
+        clock_for(backend, "lockstep", "lockstep")

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from fleetmath.angles import wrap
+from fleetmath.shapes import box_clearance, circle_clearance, segment_clearance
 from schemas.messages import Box, Circle, Segment
 from world.spatial import BoxGrid, box_grid
 
@@ -264,18 +265,13 @@ def clearances(points: np.ndarray, obstacles: ObstacleSet) -> np.ndarray:
 
 
 def shape_clearance(s: Shape, x: float, y: float) -> float:
-    """Signed distance from (x, y) [m] to one obstacle surface [m] (negative inside)."""
+    """Signed distance from (x, y) [m] to one obstacle surface [m] (negative inside; ``fleetmath.shapes``)."""
     kind = s[0]
     if kind == _CIRCLE:
-        return math.hypot(x - s[5], y - s[6]) - s[7]
+        return circle_clearance(x, y, s[5], s[6], s[7])
     if kind == _BOX:
-        qx = max(s[5] - x, x - s[7])
-        qy = max(s[6] - y, y - s[8])
-        return math.hypot(max(qx, 0.0), max(qy, 0.0)) + min(max(qx, qy), 0.0)
-    wx, wy, ex, ey = x - s[5], y - s[6], s[7], s[8]
-    len2 = ex * ex + ey * ey
-    u = min(max((wx * ex + wy * ey) / len2, 0.0), 1.0) if len2 > 0.0 else 0.0
-    return math.hypot(wx - u * ex, wy - u * ey)
+        return box_clearance(x, y, s[5], s[6], s[7], s[8])
+    return segment_clearance(x, y, s[5], s[6], s[7], s[8])
 
 
 def near_shapes(x: float, y: float, q: float, obstacles: ObstacleSet) -> list[Shape]:

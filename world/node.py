@@ -16,6 +16,7 @@ from schemas.codec import encode
 from schemas.config import Scenario, agent_config
 from schemas.errors import FleetError
 from schemas.messages import Command, FormationRequest
+from schemas.runinfo import clock_for
 from world.barrier import STALE_S, Barrier, Presence, Watchdog, admit
 from world.run import WorldRun
 
@@ -87,11 +88,11 @@ class WorldShell:
             self.watchdog.forget(rid)  # held stopped from this tick on, as the event says
             self.run.agent_lost(rid)
             log.warning("agent %s lost (liveliness token gone): robot held stopped", rid)
-            self.publish([self.run.event("agent-lost", rid, "liveliness token gone; robot held stopped")])
+            self.publish([self.run.emit("agent-lost", rid, "liveliness token gone; robot held stopped")])
         for rid in back:
             self.run.agent_back(rid)
             log.info("agent %s is back: it gets a slot again", rid)
-            self.publish([self.run.event("agent-back", rid, "liveliness token back; rejoins the formation")])
+            self.publish([self.run.emit("agent-back", rid, "liveliness token back; rejoins the formation")])
 
     def publish(self, msgs) -> None:
         for key, msg in msgs:
@@ -137,7 +138,7 @@ class WorldShell:
             if rid := self._command_of(item, tick, 0):
                 barrier.offer(rid, VelocityCommand(item[1].v_mps, item[1].w_radps))
         for rid in barrier.late():
-            self.publish([self.run.event("late-command", rid, f"no command for tick {tick}: zero command applied")])
+            self.publish([self.run.emit("late-command", rid, f"no command for tick {tick}: zero command applied")])
         return barrier.got
 
     def _command_of(self, item: tuple, tick: int, slack: int) -> str:
@@ -169,7 +170,7 @@ class WorldShell:
                 self.late_by[r] = self.late_by.get(r, 0) + 1
         out, stopped = self.watchdog.commands(tick, self.run.robot_ids)
         for rid in stopped:
-            self.publish([self.run.event("stale-command", rid, f"no fresh command for {STALE_S:g} s: stopped")])
+            self.publish([self.run.emit("stale-command", rid, f"no fresh command for {STALE_S:g} s: stopped")])
         return out
 
     def _keep_time(self, slack_s: float) -> None:
@@ -216,18 +217,14 @@ def make_run(scn: Scenario, opts: WorldOptions, ns: str, stop: StopFlag | None =
         FleetError: an unknown backend, arcos on the lockstep clock, a bad ``--robot`` spec,
             an unreachable robot, or a stop signal while connecting.
     """
+    clock_for(opts.backend, opts.clock, opts.clock)  # arcos and bridges: realtime only
     if opts.backend == "sim":
         return WorldRun(scn, opts.seed, ns)
     if opts.backend == "arcos":
-        if opts.clock != "realtime":
-            raise FleetError("the arcos backend runs on the realtime clock (robots do not wait): drop --clock lockstep")
         from world.arcos.links import start_arcos_run  # threads and sockets only when asked for
 
         return start_arcos_run(scn, opts.seed, ns, opts.robots, opts.link_timeout_s, stop=stop)
     if opts.backend == "bridges":  # one `fleet bridge` per robot, each on its robot's host
-        if opts.clock != "realtime":
-            raise FleetError("the bridges backend runs on the realtime clock (robots do not wait): "
-                             "drop --clock lockstep")
         from fleet.bridge import BusReadings
         from world.arcos.remote import BridgesRun
 

@@ -8,11 +8,13 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import NamedTuple, Protocol
 
 from fleetmath import trig
+from fleetmath.drive import VelocityCommand
 from fleetmath.formations import current_offsets
+from fleetmath.waypoints import passed
 from schemas import keys
 from schemas.config import Scenario, Squad
 from schemas.events import formation_detail, is_fault
@@ -31,7 +33,7 @@ from schemas.messages import (
 from world import metrics
 from world.formation import initial_formation, reform, switch
 from world.frames import build_frames
-from world.sim import ObstacleSet, WorldState, initial_state, sense, world_step
+from world.sim import ObstacleSet, WorldState, initial_state, obstacles_of, sense, world_step
 
 NS_PER_S = 1_000_000_000
 
@@ -106,9 +108,9 @@ class WorldRun:
         self.scn = scn
         self.seed = seed
         self.ns = ns
-        self.obstacles = ObstacleSet.from_map(scn.obstacles.circles, scn.obstacles.boxes, scn.obstacles.segments)
+        self.obstacles = obstacles_of(scn)
         self.sensors: SensorSource = sensors if sensors is not None else SimSensing(scn, self.obstacles, seed)
-        self.state: WorldState = initial_state(scn)
+        self.state: WorldState = initial_state(scn, self.obstacles)
         self.squads = [SquadRun(scn, sq) for sq in scn.squad_list]
         self.multi = scn.has_squads
         self.all_metrics = metrics.RunMetrics()  # every squad's slot errors (a world of squads)
@@ -189,9 +191,9 @@ class WorldRun:
             known = ", ".join(s.id for s in self.squads)
             self.bad_requests.append((name, f"this world has several squads: name one ({known})"))
 
-    def event(self, kind: str, robot_id: str = "", detail: str = "") -> tuple[str, Event]:
-        """Publish an event: the keyed message stamped with the current tick; a fault is counted
-        (``schemas.events`` says which kinds are)."""
+    def emit(self, kind: str, robot_id: str = "", detail: str = "") -> tuple[str, Event]:
+        """Emit an event into the run: a fault is counted in the run's summary (``schemas.events``
+        says which kinds are faults); returns the keyed message, stamped with the current tick, to publish."""
         if is_fault(kind):
             self.faults += 1
             self.faults_by_kind[kind] = self.faults_by_kind.get(kind, 0) + 1
@@ -200,11 +202,11 @@ class WorldRun:
 
     def start_event(self, clock: str) -> tuple[str, Event]:
         """The run's start event (clock mode and seed), published just before tick 0."""
-        return self.event("start", detail=json.dumps({"clock": clock, "seed": self.seed}))
+        return self.emit("start", detail=json.dumps({"clock": clock, "seed": self.seed}))
 
     def end_event(self) -> tuple[str, Event]:
         """The run's end event, carrying the summary, published after the last tick."""
-        return self.event("end", detail=json.dumps(self.summary()))
+        return self.emit("end", detail=json.dumps(self.summary()))
 
     def _apply_presence(self) -> list[tuple[str, Stamped]]:
         """Losses and returns noted since the last tick: succession, re-forming, events."""
@@ -227,7 +229,7 @@ class WorldRun:
         if succ is None:
             return []
         where = f"{sq.id}: " if sq.id else ""
-        ev = self.event("leader-succession", succ,
+        ev = self.emit("leader-succession", succ,
                         f"{where}{rid} lost: {succ} leads on from waypoint {sq.waypoints_passed}")
         return [ev, *self._regroup(sq, succ)]
 
@@ -267,9 +269,9 @@ class WorldRun:
         try:
             sq.formation = reform(sq.formation, leader, members, names, self.tick, self.t_ns, sq.waypoints_passed)
         except ValueError as exc:
-            return [self.event("formation-failed", detail=formation_detail(sq.id, str(exc)))]
+            return [self.emit("formation-failed", detail=formation_detail(sq.id, str(exc)))]
         sq.dirty = True
-        return [self.event("formation", detail=formation_detail(sq.id, sq.formation.name))]
+        return [self.emit("formation", detail=formation_detail(sq.id, sq.formation.name))]
 
     def _due(self, sq: SquadRun) -> list[str]:
         """The squad's scheduled switches due now, and its operator's request."""
@@ -293,18 +295,18 @@ class WorldRun:
     def _switches(self) -> list[tuple[str, Stamped]]:
         out: list[tuple[str, Stamped]] = []
         for name, why in self.bad_requests:
-            out.append(self.event("bad-formation-request", detail=f"{name}: {why}"))
+            out.append(self.emit("bad-formation-request", detail=f"{name}: {why}"))
         self.bad_requests = []
         for sq in self.squads:
             for name in self._due(sq):
                 try:
                     sq.formation = switch(sq.formation, name, len(sq.formation.slots) + 1, self.tick, self.t_ns)
                 except ValueError as exc:
-                    out.append(self.event("bad-formation-request", detail=formation_detail(sq.id, f"{name}: {exc}")))
+                    out.append(self.emit("bad-formation-request", detail=formation_detail(sq.id, f"{name}: {exc}")))
                     continue
                 sq.dirty = True
                 sq.intended = name
-                out.append(self.event("formation", detail=formation_detail(sq.id, name)))
+                out.append(self.emit("formation", detail=formation_detail(sq.id, name)))
         return out
 
     def tick_group(self) -> TickGroup:
@@ -379,10 +381,7 @@ class WorldRun:
                 sq.slot_ids.append(r.id)
         gd = math.hypot(lead[0] - sq.spec.goal.x_m, lead[1] - sq.spec.goal.y_m)
         wps = sq.spec.waypoints
-        while sq.waypoints_passed < len(wps) and math.hypot(
-            lead[0] - wps[sq.waypoints_passed].x_m, lead[1] - wps[sq.waypoints_passed].y_m
-        ) <= self.scn.leader.waypoint_tolerance_m:
-            sq.waypoints_passed += 1
+        sq.waypoints_passed = passed(wps, sq.waypoints_passed, lead[0], lead[1], self.scn.leader.waypoint_tolerance_m)
         # The goal only counts once the leader has passed every waypoint (a tour may end where it began).
         sq.metrics = metrics.update(
             sq.metrics, tuple(errs), gd, self.scn.leader.goal_tolerance_m, self.scn.follower.slot_tolerance_m,
@@ -416,7 +415,7 @@ class WorldRun:
         if self.squads[0].metrics.ticks == self.tick:
             self._observe()
 
-    def advance(self, commands: dict[str, tuple[float, float]]) -> None:
+    def advance(self, commands: Mapping[str, VelocityCommand]) -> None:
         """Apply this tick's commands (missing robots get (0, 0)) and step to the next tick."""
         self.state = world_step(self.state, commands, self.scn, self.obstacles)
 

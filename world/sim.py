@@ -19,11 +19,12 @@ test the all-pairs scan applies, so the results are the same bits (tests/test_sp
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 
 import msgspec
 import numpy as np
 
-from fleetmath.drive import delay_ticks, execute
+from fleetmath.drive import STOP, VelocityCommand, delay_ticks, execute
 from schemas.config import DriveLimits, Scenario
 from world.geometry import (
     ObstacleSet,
@@ -55,7 +56,7 @@ class RobotState(msgspec.Struct, frozen=True, kw_only=True):
     v_mps: float = 0.0
     w_radps: float = 0.0
     stalled: bool = False
-    queue: tuple[tuple[float, float], ...] = ()
+    queue: tuple[VelocityCommand, ...] = ()
 
 
 class WorldState(msgspec.Struct, frozen=True, kw_only=True):
@@ -125,23 +126,25 @@ def _hull_clearance(xs: list[float], ys: list[float], radius: float, bound: floa
     return best
 
 
-def initial_state(scn: Scenario) -> WorldState:
+def initial_state(scn: Scenario, obstacles: ObstacleSet | None = None) -> WorldState:
     """The world at tick 0: robots at their start poses, at rest.
 
     Args:
         scn: the scenario (start poses use theta_deg in degrees).
+        obstacles: the scenario's obstacles when the caller has built them (:func:`obstacles_of`).
 
     Returns:
         The initial world state; ``min_clearance_m`` is that of the start poses.
     """
-    queue = ((0.0, 0.0),) * delay_ticks(scn.limits, scn.dt_s)
+    queue = (STOP,) * delay_ticks(scn.limits, scn.dt_s)
     robots = tuple(
         RobotState(id=r.id, x_m=float(r.x_m), y_m=float(r.y_m), theta_rad=wrap_angle(math.radians(r.theta_deg)),
                    queue=queue)
         for r in scn.robots
     )
     clear = _hull_clearance(
-        [r.x_m for r in robots], [r.y_m for r in robots], scn.robot_radius_m, math.inf, obstacles_of(scn)
+        [r.x_m for r in robots], [r.y_m for r in robots], scn.robot_radius_m, math.inf,
+        obstacles if obstacles is not None else obstacles_of(scn),
     )
     return WorldState(tick=0, robots=robots, min_clearance_m=clear, in_contact=(False,) * len(robots))
 
@@ -202,16 +205,16 @@ def _resolve(
     return idx, blocked
 
 
-def _due(r: RobotState, cmd: tuple[float, float]) -> tuple[tuple[float, float], tuple[tuple[float, float], ...]]:
+def _due(r: RobotState, cmd: VelocityCommand) -> tuple[VelocityCommand, tuple[VelocityCommand, ...]]:
     """The command due this tick and the FIFO after it: the oldest queued one, or ``cmd`` itself."""
-    cmd = (float(cmd[0]), float(cmd[1]))
+    cmd = VelocityCommand(float(cmd[0]), float(cmd[1]))
     if not r.queue:
         return cmd, ()
     return r.queue[0], (*r.queue[1:], cmd)
 
 
-def _limited(r: RobotState, cmd: tuple[float, float], dt_s: float, limits: DriveLimits) -> tuple[float, float]:
-    """Due command -> saturation, quantisation, rate limit from the last executed (v, w)."""
+def _limited(r: RobotState, cmd: VelocityCommand, dt_s: float, limits: DriveLimits) -> tuple[float, float]:
+    """Due command -> the (v, w) executed: saturation, quantisation, rate limit from the last executed one."""
     return execute(r.v_mps, r.w_radps, cmd[0], cmd[1], dt_s, limits)
 
 
@@ -269,7 +272,7 @@ def _moved(
     pos: list[tuple[float, float]],
     blocked: list[bool],
     dt_s: float,
-    queues: list[tuple[tuple[float, float], ...]],
+    queues: list[tuple[VelocityCommand, ...]],
 ) -> tuple[RobotState, ...]:
     """The robots after the tick: new positions, rotated headings, executed (v, w), stall flags."""
     return tuple(
@@ -289,7 +292,7 @@ def _moved(
 
 def world_step(
     state: WorldState,
-    commands: dict[str, tuple[float, float]],
+    commands: Mapping[str, VelocityCommand],
     scn: Scenario,
     obstacles: ObstacleSet,
     limits: tuple[DriveLimits, ...] = (),
@@ -310,7 +313,7 @@ def world_step(
         The world after the tick, with executed (v, w), stall flags, contacts and clearance.
     """
     robots, radius = state.robots, scn.robot_radius_m
-    due = [_due(r, commands.get(r.id, (0.0, 0.0))) for r in robots]
+    due = [_due(r, commands.get(r.id, STOP)) for r in robots]
     lims = limits or (scn.limits,) * len(robots)
     vw = [_limited(r, cmd, scn.dt_s, lim) for r, (cmd, _), lim in zip(robots, due, lims, strict=True)]
     paths, near, partners = _paths(robots, vw, scn, obstacles)

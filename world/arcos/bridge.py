@@ -15,11 +15,12 @@ in the world process, a fake in tests); WorldShell drives this on the realtime c
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Protocol
 
 import msgspec
 
+from fleetmath.drive import VelocityCommand
 from schemas.config import Scenario
 from schemas.messages import Stamped
 from world.arcos.track import LinkReport, Track, fold, hull_clearance, initial_track
@@ -73,7 +74,7 @@ class ArcosRun(WorldRun):
             if report is None:
                 continue
             self.tracks[rid] = fold(self.tracks[rid], report, self.scn.sonar)
-            events += [self.event(kind, rid, detail) for kind, detail in report.events]
+            events += [self.emit(kind, rid, detail) for kind, detail in report.events]
         self.state = self._world_state()
         return events
 
@@ -97,7 +98,7 @@ class ArcosRun(WorldRun):
         events = self._fold(self.source.take())
         return events + super().outputs()
 
-    def advance(self, commands: dict[str, tuple[float, float]]) -> None:
+    def advance(self, commands: Mapping[str, VelocityCommand]) -> None:
         """Send each robot its command (a missing or non-finite one holds it stopped); next tick."""
         for rid in self.robot_ids:
             v, w = commands.get(rid, (math.nan, math.nan))

@@ -23,6 +23,7 @@ import math
 
 import msgspec
 
+from fleetmath.drive import STOP, VelocityCommand
 from schemas.config import DriveLimits, Scenario
 from world.arcos.session import NO_ECHO_MM, ServerSession
 from world.geometry import wrap_angle
@@ -42,7 +43,7 @@ class PioneerSim:
     def __init__(self, scn: Scenario, seed: int) -> None:
         self.scn, self.seed = scn, seed
         self.obstacles = obstacles_of(scn)
-        self.state: WorldState = initial_state(scn)
+        self.state: WorldState = initial_state(scn, self.obstacles)
         lim = scn.limits
         rot_acc = round(math.degrees(lim.w_accel_radps2))
         config = {"trans_vel_max": round(lim.v_max_mps * 1000), "rot_vel_max": round(math.degrees(lim.w_max_radps)),
@@ -76,11 +77,11 @@ class PioneerSim:
         session.closed = False
         session.limits, session.config_values = {}, dict(self.config)  # a new session starts from the model
 
-    def _commands(self) -> dict[str, tuple[float, float]]:
+    def _commands(self) -> dict[str, VelocityCommand]:
         out = {}
         for session, r in zip(self.sessions, self.state.robots, strict=True):
             active = session.streaming and session.motors_enabled
-            out[r.id] = session.velocity_command() if active else (0.0, 0.0)
+            out[r.id] = session.velocity_command() if active else STOP
         return out
 
     def _limits(self) -> tuple[DriveLimits, ...]:

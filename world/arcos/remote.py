@@ -21,10 +21,12 @@ Pure: ``BridgeCore`` (the bridge's state), ``BridgesRun``; the bus side is ``Bus
 from __future__ import annotations
 
 import logging
+from collections.abc import Mapping
 from typing import Protocol
 
 import msgspec
 
+from fleetmath.drive import VelocityCommand
 from schemas import keys
 from schemas.config import Scenario
 from schemas.messages import Pose, SonarScan, Stamped
@@ -128,7 +130,7 @@ class BridgesRun(ArcosRun):
                 if rid not in self.silent:
                     self.losses[rid] += 1
                     log.warning("bridge %s lost (liveliness token gone): robot held stopped", rid)
-                    out.append(self.event("link-lost", rid, "bridge gone (liveliness token): robot held stopped, "
+                    out.append(self.emit("link-lost", rid, "bridge gone (liveliness token): robot held stopped, "
                                                             "out of the formation until its bridge is back"))
                 self.silent.discard(rid)
                 self._membership(rid)
@@ -137,7 +139,7 @@ class BridgesRun(ArcosRun):
                 self.last_tick[rid] = max(self.last_tick[rid], self.tick - 1)  # its first reading is on its way
                 if rid in self.seen:
                     log.info("bridge %s is back: it rejoins", rid)
-                    out.append(self.event("link-up", rid, "bridge back (liveliness token): rejoins the formation"))
+                    out.append(self.emit("link-up", rid, "bridge back (liveliness token): rejoins the formation"))
                 self.seen.add(rid)
                 self._membership(rid)
         return out
@@ -175,7 +177,7 @@ class BridgesRun(ArcosRun):
                 if pose is None or pose.tick < self.tick - 1:
                     continue  # old readings that were queued on the way: it stays held
                 self.silent.discard(rid)
-                out.append(self.event("link-up", rid, "readings from its bridge again: rejoins the formation"))
+                out.append(self.emit("link-up", rid, "readings from its bridge again: rejoins the formation"))
                 self._membership(rid)
             t = self.tracks[rid]
             if pose is not None:
@@ -209,7 +211,7 @@ class BridgesRun(ArcosRun):
                 self.silent.add(rid)
                 self.losses[rid] += 1
                 log.warning("bridge %s silent for %d ticks: robot held", rid, prev - self.last_tick[rid])
-                out.append(self.event("link-lost", rid, f"no reading from its bridge for {self.STALE_TICKS} ticks: "
+                out.append(self.emit("link-lost", rid, f"no reading from its bridge for {self.STALE_TICKS} ticks: "
                                                         "robot held, out of the formation until it is heard again"))
                 self._membership(rid)
                 self.tracks[rid] = msgspec.structs.replace(self.tracks[rid], v_mps=0.0, w_radps=0.0, stalled=False,
@@ -224,7 +226,7 @@ class BridgesRun(ArcosRun):
         self._own.update({(m.robot_id, m.tick): m for _, m in out if isinstance(m, Pose)})
         return out
 
-    def advance(self, commands: dict[str, tuple[float, float]]) -> None:
+    def advance(self, commands: Mapping[str, VelocityCommand]) -> None:
         """Next tick: the bridges take their robots' commands from the agents themselves."""
         self.state = msgspec.structs.replace(self.state, tick=self.state.tick + 1)
 

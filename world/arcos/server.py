@@ -16,9 +16,9 @@ import time
 from collections.abc import Callable, Sequence
 
 from fleetmath import trig
+from fleetmath.angles import wrap
 from world.arcos.packet import ArcosError, PacketReader
 from world.arcos.session import NO_ECHO_MM, ServerSession
-from world.arcos.sip import wrap_pi
 from world.arcos.transport import SocketTransport, Transport
 
 __all__ = ["NO_ECHO_MM", "ArcosServer", "DiffDriveModel", "ServerSession", "StepFn"]
@@ -55,7 +55,7 @@ class DiffDriveModel:
         self.w = self._ramp(self.w, w, lim["rot_accel"], lim["rot_decel"], dt)
         self.x += self.v * trig.cos(self.th) * dt
         self.y += self.v * trig.sin(self.th) * dt
-        self.th = wrap_pi(self.th + self.w * dt)
+        self.th = wrap(self.th + self.w * dt)
         return self.x, self.y, self.th, False, [NO_ECHO_MM] * 16
 
 
@@ -150,7 +150,7 @@ class ArcosServer:
         x, y, th, stalled, sonar = self.step(*s.velocity_command(), self.cycle_s)
         x0, y0, th0 = s.true_pose or (x, y, th)
         v = ((x - x0) * trig.cos(th0) + (y - y0) * trig.sin(th0)) / self.cycle_s
-        w = wrap_pi(th - th0) / self.cycle_s
+        w = wrap(th - th0) / self.cycle_s
         s.observe((x, y, th), v, w)
         if s.streaming:
             if s.sim_stat_mode == 2:  # MobileSim: SIMSTAT just before the SIP

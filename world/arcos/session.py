@@ -24,9 +24,11 @@ from collections.abc import Callable, Sequence
 from typing import ClassVar
 
 from fleetmath import trig
+from fleetmath.angles import wrap
+from fleetmath.drive import VelocityCommand
 from world.arcos import packet as P
 from world.arcos.packet import ArcosError, decode_int_arg, decode_vel2, encode_packet
-from world.arcos.sip import ANGLE_CONV_RAD, DIFF_CONV, DIST_CONV_MM, Sip, encode_sip, wrap_pi
+from world.arcos.sip import ANGLE_CONV_RAD, DIFF_CONV, DIST_CONV_MM, Sip, encode_sip
 
 NO_ECHO_MM = 5000
 HEADING_UNITS = 4096  # SIP heading units per turn
@@ -211,9 +213,9 @@ class ServerSession:
         elif pid == P.MOVE:
             self.cmd_v, self.move_target_m, self.move_progress_m = 0.0, value / 1000.0, 0.0
         elif pid == P.HEAD:
-            self.cmd_w, self.head_target_rad = 0.0, wrap_pi(math.radians(value))
+            self.cmd_w, self.head_target_rad = 0.0, wrap(math.radians(value))
         elif pid == P.DHEAD:
-            self.cmd_w, self.head_target_rad = 0.0, wrap_pi(self.odometry()[2] + math.radians(value))
+            self.cmd_w, self.head_target_rad = 0.0, wrap(self.odometry()[2] + math.radians(value))
         else:
             left, right = (b * P.VEL2_DIVISOR_MM_S for b in decode_vel2(value))
             self.cmd_v = (left + right) / 2000.0
@@ -222,7 +224,7 @@ class ServerSession:
     def _setting(self, key: str) -> int:
         return self.config_values.get(key, CONFIG_DEFAULTS[key])
 
-    def velocity_command(self) -> tuple[float, float]:
+    def velocity_command(self) -> VelocityCommand:
         """The (v [m/s], w [rad/s]) the robot is asked for this cycle: VEL/RVEL, or MOVE/HEAD control."""
         v, w = self.cmd_v, self.cmd_w
         if self.move_target_m is not None:
@@ -232,13 +234,13 @@ class ServerSession:
             else:
                 v = math.copysign(togo * self._setting("trans_vel_max") / 1000.0, self.move_target_m)
         if self.head_target_rad is not None:
-            err = wrap_pi(self.head_target_rad - self.odometry()[2])
+            err = wrap(self.head_target_rad - self.odometry()[2])
             if abs(err) <= HEAD_DONE_RAD:
                 self.head_target_rad, w = None, 0.0
             else:
                 top = math.radians(self._setting("rot_vel_max"))
                 w = math.copysign(max(HEAD_MIN_RADPS, min(abs(err), top)), err)
-        return v, w
+        return VelocityCommand(v, w)
 
     def _accel(self, pid: int, value: int) -> None:
         if value == 0:
@@ -255,7 +257,7 @@ class ServerSession:
         """Record the true pose and actual velocities after a model step (clears E-stop once still)."""
         if self.true_pose is not None:
             self.move_progress_m += math.hypot(pose[0] - self.true_pose[0], pose[1] - self.true_pose[1])
-            self.true_heading_deg += math.degrees(wrap_pi(pose[2] - self.true_pose[2]))
+            self.true_heading_deg += math.degrees(wrap(pose[2] - self.true_pose[2]))
         else:
             self.true_heading_deg = math.degrees(pose[2])
         self.true_pose = pose
@@ -270,7 +272,7 @@ class ServerSession:
         (x, y, th), (x0, y0, th0) = self.true_pose or zero, self.origin or self.true_pose or zero
         dx, dy = x - x0, y - y0
         c, s = trig.cos(th0), trig.sin(th0)
-        return c * dx + s * dy, -s * dx + c * dy, wrap_pi(th - th0)
+        return c * dx + s * dy, -s * dx + c * dy, wrap(th - th0)
 
     def _heading_raw(self, th: float) -> int:
         """SIP heading units; MobileSim rounds to whole degrees first, then truncates."""
@@ -305,7 +307,7 @@ class ServerSession:
     def moved_to(self, pose: tuple[float, float, float]) -> None:
         """The true pose was set (SIM_SET_POSE): odometry goes on from where it was."""
         ox, oy, oth = self.odometry()
-        th0 = wrap_pi(pose[2] - oth)
+        th0 = wrap(pose[2] - oth)
         c, s = trig.cos(th0), trig.sin(th0)
         self.origin = (pose[0] - (c * ox - s * oy), pose[1] - (s * ox + c * oy), th0)
         self.true_pose = pose

@@ -11,6 +11,7 @@ from typing import Final
 
 import msgspec
 
+from fleetmath.angles import wrap
 from world.arcos.packet import SIP_STOPPED, ArcosError, encode_packet
 
 DIST_CONV_MM: Final = 0.485  # mm per position unit (P3-DX)
@@ -112,8 +113,8 @@ class Sip(msgspec.Struct, frozen=True, kw_only=True):
 
     @property
     def th_rad(self) -> float:
-        """Heading in radians, normalised to [-pi, pi)."""
-        return wrap_pi(self.th_raw * ANGLE_CONV_RAD)
+        """Heading in radians, wrapped to (-pi, pi] (fleetmath.angles.wrap)."""
+        return wrap(self.th_raw * ANGLE_CONV_RAD)
 
     @property
     def vel_mm_s(self) -> float:
@@ -129,11 +130,6 @@ class Sip(msgspec.Struct, frozen=True, kw_only=True):
     def wheel_rot_vel_dps(self) -> float:
         """Rotational velocity derived from the wheel speeds and DiffConvFactor, deg/s."""
         return math.degrees((self.right_mm_s - self.left_mm_s) * VEL_CONV / 2.0 * DIFF_CONV)
-
-
-def wrap_pi(a: float) -> float:
-    """Angle normalised to [-pi, pi)."""
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
 def signed15(raw: int) -> int:

@@ -23,9 +23,10 @@ from collections.abc import Sequence
 import msgspec
 
 from fleetmath import trig
+from fleetmath.angles import wrap
 from schemas.config import SonarParams
 from world.arcos.session import NO_ECHO_MM
-from world.arcos.sip import Sip, wrap_pi
+from world.arcos.sip import Sip
 from world.geometry import ObstacleSet, clearance_near
 
 N_SONAR = 16
@@ -76,7 +77,7 @@ class Track(msgspec.Struct, frozen=True, kw_only=True):
 
 def initial_track(x_m: float, y_m: float, theta_rad: float, max_range_m: float) -> Track:
     """A robot at its start pose, link not yet up, every sonar at max range."""
-    return Track(x_m=x_m, y_m=y_m, theta_rad=wrap_pi(theta_rad), sonar_m=(max_range_m,) * N_SONAR)
+    return Track(x_m=x_m, y_m=y_m, theta_rad=wrap(theta_rad), sonar_m=(max_range_m,) * N_SONAR)
 
 
 def compose(anchor_world: Pose3, anchor_odom: Pose3, odom: Pose3) -> Pose3:
@@ -87,7 +88,7 @@ def compose(anchor_world: Pose3, anchor_odom: Pose3, odom: Pose3) -> Pose3:
     rot = wth - ath
     c, s = trig.cos(rot), trig.sin(rot)
     dx, dy = ox - ax, oy - ay
-    return wx + c * dx - s * dy, wy + s * dx + c * dy, wrap_pi(wth + oth - ath)
+    return wx + c * dx - s * dy, wy + s * dx + c * dy, wrap(wth + oth - ath)
 
 
 def sonar_range_m(range_mm: int, params: SonarParams) -> float:
