@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import heapq
 import math
+from collections.abc import Iterator
 
 import numpy as np
 
@@ -179,15 +180,16 @@ def carrot(path: list[tuple[float, float]], x: float, y: float, lookahead_m: flo
     return path[-1][0], path[-1][1], i0
 
 
-def _along(path: list[tuple[float, float]], start: int) -> list[tuple[float, float, float]]:
-    """Points every CELL_M along the path's segments from index ``start`` on: (x, y, step [m])."""
-    out = []
+def _along(path: list[tuple[float, float]], start: int) -> Iterator[tuple[float, float, float]]:
+    """Points every CELL_M along the path's segments from index ``start`` on: (x, y, step [m]).
+
+    Lazy, so a look ``horizon_m`` ahead (:func:`blocked`) costs the horizon, not the whole path."""
     for j in range(start + 1, len(path)):
         (ax, ay), (bx, by) = path[j - 1], path[j]
         d = math.hypot(bx - ax, by - ay)
         n = max(1, math.ceil(d / CELL_M))
-        out += [(ax + (bx - ax) * k / n, ay + (by - ay) * k / n, d / n) for k in range(1, n + 1)]
-    return out
+        for k in range(1, n + 1):
+            yield ax + (bx - ax) * k / n, ay + (by - ay) * k / n, d / n
 
 
 def rest_of(path: list[tuple[float, float]], x: float, y: float) -> list[tuple[float, float]]:

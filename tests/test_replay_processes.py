@@ -164,7 +164,7 @@ def test_play_drives_a_live_agent_and_a_recorder(tmp_path: Path) -> None:
 def test_resim_replays_an_operator_formation_request(tmp_path: Path) -> None:
     """A `formation set` sent mid-run is an input from outside the fleet: resim takes it from the log."""
     log, logs = tmp_path / "run.mcap", tmp_path / "logs"
-    with recorded_line_fleet(tmp_path, "--duration", "100") as (session, ticks, recorder):
+    with recorded_line_fleet(tmp_path, "--duration", "20") as (session, ticks, recorder):
         got = None
         while got is None or got[1].tick < 100:
             got = ticks.recv(30.0)

@@ -17,8 +17,11 @@ import argparse
 import json
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from queue import Empty, SimpleQueue
+
+import zenoh
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
@@ -51,35 +54,50 @@ def main() -> int:
     p.add_argument("--seconds", type=float, default=0.0)
     p.add_argument("--watch", action="store_true")
     a = p.parse_args()
-    if a.watch:
-        return watch(a)
     try:
         with open_session(BusOptions(mode="client", connect=(a.endpoint,), config_file=a.config)) as s:
-            q: SimpleQueue = SimpleQueue()
-            subs = [s.declare_subscriber(k, q.put) for k in (keys.tick_key(NS), keys.event_key(NS))]
-            print(json.dumps({"connected": True}), flush=True)
-            seen = sent = 0
-            deadline = time.monotonic() + a.seconds
-            while time.monotonic() < deadline:
-                try:
-                    sample = q.get(timeout=0.1)
-                except Empty:
-                    continue
-                msg = decode(NS, str(sample.key_expr), sample.payload.to_bytes())
-                if isinstance(msg, Event) and msg.kind == "end":
-                    break
-                if isinstance(msg, Tick):
-                    seen += 1
-                    for key, data in forgeries(a.forge, msg.tick) if a.forge else ():
-                        s.put(key, data)
-                        sent += 1
-            for sub in subs:
-                sub.undeclare()
-            print(json.dumps({"connected": True, "ticks_seen": seen, "forged": sent}), flush=True)
+            if a.watch:
+                watch(s, a.seconds)
+            else:
+                forge(s, a.forge, a.seconds)
     except FleetError as exc:
         print(json.dumps({"connected": False, "error": str(exc)}), flush=True)
         return 1
     return 0
+
+
+def messages(s: zenoh.Session, exprs: tuple[str, ...], seconds: float, hello: dict) -> Iterator[object]:
+    """Decoded messages on ``exprs`` (``hello`` printed once subscribed) until the world's end event
+    (yielded too) or ``seconds``."""
+    q: SimpleQueue = SimpleQueue()
+    subs = [s.declare_subscriber(k, q.put) for k in exprs]
+    print(json.dumps(hello), flush=True)
+    deadline = time.monotonic() + seconds
+    try:
+        while time.monotonic() < deadline:
+            try:
+                sample = q.get(timeout=0.1)
+            except Empty:
+                continue
+            msg = decode(NS, str(sample.key_expr), sample.payload.to_bytes())
+            yield msg
+            if isinstance(msg, Event) and msg.kind == "end":
+                return
+    finally:
+        for sub in subs:
+            sub.undeclare()
+
+
+def forge(s: zenoh.Session, what: str, seconds: float) -> None:
+    """Count the world's ticks until its end or ``seconds``; with ``what``, forge messages at each."""
+    seen = sent = 0
+    for msg in messages(s, (keys.tick_key(NS), keys.event_key(NS)), seconds, {"connected": True}):
+        if isinstance(msg, Tick):
+            seen += 1
+            for key, data in forgeries(what, msg.tick) if what else ():
+                s.put(key, data)
+                sent += 1
+    print(json.dumps({"connected": True, "ticks_seen": seen, "forged": sent}), flush=True)
 
 
 def _line(msg: object, now: float) -> dict | None:
@@ -95,32 +113,13 @@ def _line(msg: object, now: float) -> dict | None:
     return None
 
 
-def watch(a: argparse.Namespace) -> int:
-    """Print a line per event, tick, command and pose until the world's end event or S seconds."""
+def watch(s: zenoh.Session, seconds: float) -> None:
+    """Print a line per event, tick, command and pose until the world's end event or ``seconds``."""
     exprs = (keys.event_key(NS), keys.tick_key(NS), keys.all_of(NS, "cmd"), keys.all_of(NS, "pose"))
-    try:
-        with open_session(BusOptions(mode="client", connect=(a.endpoint,), config_file=a.config)) as s:
-            q: SimpleQueue = SimpleQueue()
-            subs = [s.declare_subscriber(k, q.put) for k in exprs]
-            print(json.dumps({"connected": True, "t": time.monotonic()}), flush=True)
-            deadline = time.monotonic() + (a.seconds or 1e9)
-            while time.monotonic() < deadline:
-                try:
-                    sample = q.get(timeout=0.1)
-                except Empty:
-                    continue
-                msg = decode(NS, str(sample.key_expr), sample.payload.to_bytes())
-                line = _line(msg, time.monotonic())
-                if line is not None:
-                    print(json.dumps(line), flush=True)
-                if isinstance(msg, Event) and msg.kind == "end":
-                    break
-            for sub in subs:
-                sub.undeclare()
-    except FleetError as exc:
-        print(json.dumps({"connected": False, "error": str(exc)}), flush=True)
-        return 1
-    return 0
+    for msg in messages(s, exprs, seconds or 1e9, {"connected": True, "t": time.monotonic()}):
+        line = _line(msg, time.monotonic())
+        if line is not None:
+            print(json.dumps(line), flush=True)
 
 
 if __name__ == "__main__":
