@@ -208,11 +208,14 @@ def test_operator_switches_one_squad_and_bad_squads_are_refused() -> None:
     assert tr.summary["collisions"] == 0 and tr.summary["success"] is True
 
 
-def test_fleet_up_squads_crossing_in_lockstep(tmp_path: Path) -> None:
-    s = fleet_up("squads_crossing", tmp_path / "run", "--no-plot", timeout=1200)
+def test_fleet_up_squads_in_lockstep_runs_the_engines_run(tmp_path: Path) -> None:
+    """Two squads as four agent processes (squads_crossing's sixteen are tests/test_scenarios.py's, in process)."""
+    scn = tmp_path / "two_squads.toml"
+    scn.write_text(TWO)
+    s = fleet_up(str(scn), tmp_path / "run", "--no-plot")
     assert s["collisions"] == 0 and s["success"] is True and s["end_reason"] == "goal"
-    assert all(sq["success"] for sq in s["squads"].values()) and len(s["squads"]) == 4
-    engine = _Trace(load_scenario(SCENARIOS / "squads_crossing.toml")).summary
+    assert all(sq["success"] for sq in s["squads"].values()) and len(s["squads"]) == 2
+    engine = _Trace(decode_scenario(TWO)).summary
     assert s["ticks"] == engine["ticks"] and s["squads"] == engine["squads"]  # the processes ran the engine's run
 
 
