@@ -114,13 +114,18 @@ def test_roles_follow_the_formation() -> None:
     assert cfg.role == "follower" and new.role == "leader" and leader == "r1" and new.leader_id == "r1"
 
 
-def _agent_pid(out: Path, rid: str) -> int:
+def _agent_pid(out: Path, rid: str, timeout_s: float = 30.0) -> int:
+    """The pid of ``rid``'s agent process (``fleet up`` writes run.json before it starts the agents)."""
     run = json.loads((out / "run.json").read_text())
-    found = subprocess.run(["pgrep", "-f", f"agent --id {rid} --connect {run['endpoint']}"], capture_output=True,
-                           text=True, check=False)
-    pids = [int(p) for p in found.stdout.split()]
-    assert pids, f"no agent process for {rid}"
-    return pids[0]
+    deadline = time.monotonic() + timeout_s
+    while True:
+        found = subprocess.run(["pgrep", "-f", f"agent --id {rid} --connect {run['endpoint']}"], capture_output=True,
+                               text=True, check=False)
+        pids = [int(p) for p in found.stdout.split()]
+        if pids:
+            return pids[0]
+        assert time.monotonic() < deadline, f"no agent process for {rid} after {timeout_s} s"
+        time.sleep(0.05)
 
 
 @pytest.mark.parametrize("clock", ["lockstep", "realtime"])

@@ -170,6 +170,20 @@ def test_realtime_watchdog_cannot_be_fooled_by_a_far_future_command(tmp_path: Pa
     assert s["bad_messages"] >= 1 and s["faults_by_kind"].get("agent-lost") == 1
 
 
+def _wait_commanding(ep: str, robots: tuple[str, ...], timeout_s: float = 60.0) -> None:
+    """Return once every robot in ``robots`` has sent a command on the bus at ``ep``."""
+    with zenoh.open(make_config(BusOptions(mode="client", connect=(ep,)))) as session:
+        subs = {r: session.declare_subscriber(keys.cmd_key(NS, r)) for r in robots}
+        deadline = time.monotonic() + timeout_s
+        waiting = set(robots)
+        while waiting:
+            assert time.monotonic() < deadline, f"no command from {sorted(waiting)} in {timeout_s} s"
+            waiting = {r for r in waiting if subs[r].try_recv() is None}
+            time.sleep(0.05)
+        for sub in subs.values():
+            sub.undeclare()
+
+
 def test_agents_stop_when_the_world_is_killed(tmp_path: Path) -> None:
     ep = f"tcp/127.0.0.1:{free_port()}"
     world = popen_fleet("world", str(_far_goal(tmp_path, 60)), "--listen", ep, "--clock", "realtime",
@@ -177,7 +191,7 @@ def test_agents_stop_when_the_world_is_killed(tmp_path: Path) -> None:
     wait_listening(ep)
     agents = [popen_fleet("agent", "--id", r, "--connect", ep) for r in ("r0", "r1")]
     try:
-        time.sleep(4.0)
+        _wait_commanding(ep, ("r0", "r1"))  # both agents up and driving (under load they take seconds to start)
         world.send_signal(signal.SIGKILL)
         t0 = time.monotonic()
         for a in agents:
