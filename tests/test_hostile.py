@@ -148,7 +148,7 @@ def test_realtime_watchdog_cannot_be_fooled_by_a_far_future_command(tmp_path: Pa
         with zenoh.open(make_config(BusOptions(mode="client", connect=(ep,)))) as session:
             sub = session.declare_subscriber(keys.pose_key(NS, "r1"),
                                              lambda s: poses.append(decode_as(s.payload.to_bytes(), Pose)))
-            time.sleep(4.0)
+            _wait_commanding(ep, ("r0", "r1"))
             agents["r1"].send_signal(signal.SIGKILL)
             time.sleep(2.5)  # held stopped by now
             session.put(keys.cmd_key(NS, "r1"), encode(Command(tick=10**12, t_ns=0, robot_id="r1", v_mps=0.5,
