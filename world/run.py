@@ -230,7 +230,7 @@ class WorldRun:
             return []
         where = f"{sq.id}: " if sq.id else ""
         ev = self.emit("leader-succession", succ,
-                        f"{where}{rid} lost: {succ} leads on from waypoint {sq.waypoints_passed}")
+                       f"{where}{rid} lost: {succ} leads on from waypoint {sq.waypoints_passed}")
         return [ev, *self._regroup(sq, succ)]
 
     def _successor(self, sq: SquadRun, lost: str) -> str | None:

@@ -131,7 +131,7 @@ class BridgesRun(ArcosRun):
                     self.losses[rid] += 1
                     log.warning("bridge %s lost (liveliness token gone): robot held stopped", rid)
                     out.append(self.emit("link-lost", rid, "bridge gone (liveliness token): robot held stopped, "
-                                                            "out of the formation until its bridge is back"))
+                                                           "out of the formation until its bridge is back"))
                 self.silent.discard(rid)
                 self._membership(rid)
             elif key in came and rid in self.down:
@@ -212,7 +212,7 @@ class BridgesRun(ArcosRun):
                 self.losses[rid] += 1
                 log.warning("bridge %s silent for %d ticks: robot held", rid, prev - self.last_tick[rid])
                 out.append(self.emit("link-lost", rid, f"no reading from its bridge for {self.STALE_TICKS} ticks: "
-                                                        "robot held, out of the formation until it is heard again"))
+                                                       "robot held, out of the formation until it is heard again"))
                 self._membership(rid)
                 self.tracks[rid] = msgspec.structs.replace(self.tracks[rid], v_mps=0.0, w_radps=0.0, stalled=False,
                                                            up=False)
