@@ -24,7 +24,7 @@ from replay.compare import first_difference
 from replay.mcapio import raw_topics, read_log, read_summary
 from replay.spec import RunSpec, load_spec
 from schemas import keys
-from schemas.codec import encode
+from schemas.codec import decoder, encode
 from schemas.config import AgentConfig, agent_config
 from schemas.errors import FleetError
 from schemas.messages import (
@@ -40,9 +40,8 @@ from schemas.messages import (
     Tick,
 )
 
-_HEAD = msgspec.json.Decoder(Stamped)  # reads tick and t_ns, skips the rest
-_DECODERS: dict[type, Any] = {t: msgspec.json.Decoder(t)
-                              for t in (Pose, SonarScan, Tick, Formation, SquadFormations, AgentInputs)}
+_HEAD = decoder(Stamped)  # reads tick and t_ns, skips the rest
+_DECODERS: dict[type, Any] = {t: decoder(t) for t in (Pose, SonarScan, Tick, Formation, SquadFormations, AgentInputs)}
 Key = tuple[int, str, str]  # (tick, robot id, channel)
 PARALLEL_MIN_TICKS = 3000  # below this, starting workers costs more than it saves
 
@@ -108,7 +107,7 @@ class _Agent:
 
 
 SKIP, INPUT, OUTPUT, EVENT, UNKNOWN = 0, 1, 2, 3, 4
-_EVENT = msgspec.json.Decoder(Event)
+_EVENT = decoder(Event)
 
 
 class Checker:

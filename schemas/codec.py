@@ -28,15 +28,22 @@ def encode(msg: msgspec.Struct) -> bytes:
     return _ENCODER.encode(msg)
 
 
+def decoder(typ: type[T]) -> msgspec.json.Decoder[T]:
+    """The one shared msgspec Decoder of ``typ`` (built once): for hot loops that handle msgspec's
+    own errors (``replay check``); everything else calls :func:`decode_as`."""
+    dec = _DECODERS.get(typ)
+    if dec is None:
+        dec = _DECODERS.setdefault(typ, msgspec.json.Decoder(typ))
+    return dec
+
+
 def decode_as(data: bytes, typ: type[T]) -> T:
     """Decode ``data`` as message type ``typ``.
 
     Raises:
         SchemaMismatch: the bytes are not a valid ``typ``.
     """
-    dec = _DECODERS.get(typ)
-    if dec is None:
-        dec = _DECODERS.setdefault(typ, msgspec.json.Decoder(typ))
+    dec = decoder(typ)
     try:
         return dec.decode(data)
     except (msgspec.ValidationError, msgspec.DecodeError) as exc:
