@@ -184,7 +184,8 @@ def _replan(
     if must or not new or not path:
         return new
     rest = planner.rest_of(list(path), own.x_m, own.y_m)
-    if planner.path_cost(g, cost, list(new)) < KEEP_RATIO * planner.path_cost(g, cost, rest):
+    limit = planner.PLAN_WINDOW_M if planner.far_goal(g, (own.x_m, own.y_m), goal) else math.inf
+    if planner.path_cost(g, cost, list(new), limit) < KEEP_RATIO * planner.path_cost(g, cost, rest, limit):
         return new
     return tuple(rest)
 

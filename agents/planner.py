@@ -82,16 +82,44 @@ HEURISTIC_WEIGHT = 1.3
 """Weighted A*: the heuristic (straight-line distance) times this; paths within 30 % of the cheapest."""
 
 
+PLAN_WINDOW_M = 30.0
+"""A goal farther than this from the leader along either axis is planned for within the square of
+this half-side around the leader: the search stops at the first cell it takes off the square's edge
+and the path goes on straight to the goal (what lies beyond is unseen, so free at unit cost). The
+search then costs the square, not the way to the goal (a goal 500 m ahead: 94 ms a re-plan before).
+Every shipped scenario and evaluation world has its goals within it, so they plan as before."""
+
+
+def _window(g: Grid, s: tuple[int, int], t: tuple[int, int]) -> tuple[int, int, int, int] | None:
+    """(y0, y1, x0, x1): the cells around start cell ``s`` to search when goal cell ``t`` is far; None if near."""
+    k = math.ceil(PLAN_WINDOW_M / CELL_M - 1e-9)
+    if abs(t[0] - s[0]) <= k and abs(t[1] - s[1]) <= k:
+        return None
+    return max(0, s[0] - k), min(g.ny, s[0] + k + 1), max(0, s[1] - k), min(g.nx, s[1] + k + 1)
+
+
+def far_goal(g: Grid, start: tuple[float, float], goal: tuple[float, float]) -> bool:
+    """Whether :func:`plan` plans for ``goal`` only within the window around ``start`` (PLAN_WINDOW_M)."""
+    return _window(g, cell_of(g, *start), cell_of(g, *goal)) is not None
+
+
 def plan(g: Grid, cost: np.ndarray, start: tuple[float, float], goal: tuple[float, float]) -> list[tuple[float, float]]:
     """Cell-centre waypoints from ``start`` to ``goal`` [m] (weighted A*, 8-connected); [] if none
-    within the expansion budget. The first point is ``start`` itself."""
+    within the expansion budget. The first point is ``start`` itself, the last the goal's cell centre;
+    for a far goal (:func:`far_goal`) the one before it is where the path leaves the search window."""
     s, t = cell_of(g, *start), cell_of(g, *goal)
-    w = g.nx + 2  # a padded flat grid: the border cells are never entered
-    padded = np.full((g.ny + 2, w), -1.0)
-    padded[1:-1, 1:-1] = cost * CELL_M
+    win = _window(g, s, t)
+    y0, y1, x0, x1 = win if win is not None else (0, g.ny, 0, g.nx)
+    w = x1 - x0 + 2  # a padded flat grid: the border cells are never entered
+    padded = np.full((y1 - y0 + 2, w), -1.0)
+    padded[1:-1, 1:-1] = cost[y0:y1, x0:x1] * CELL_M
     cl = padded.reshape(-1).tolist()
-    src, dst = (s[0] + 1) * w + s[1] + 1, (t[0] + 1) * w + t[1] + 1
-    ty, tx = divmod(dst, w)
+    src = (s[0] - y0 + 1) * w + s[1] - x0 + 1
+    ty, tx = t[0] - y0 + 1, t[1] - x0 + 1  # the goal in padded cells (outside them when far)
+    dst = ty * w + tx if win is None else -1
+    # a far goal: the window's edges that are not the grid's own (padded rows and columns)
+    edge_rows = {r for r, inner in ((1, y0 > 0), (y1 - y0, y1 < g.ny)) if inner} if win is not None else set()
+    edge_cols = {q for q, inner in ((1, x0 > 0), (x1 - x0, x1 < g.nx)) if inner} if win is not None else set()
     steps = tuple((dy * w + dx, d) for dy, dx, d in _STEPS)
     best = [math.inf] * len(cl)
     came = [-1] * len(cl)
@@ -102,7 +130,9 @@ def plan(g: Grid, cost: np.ndarray, start: tuple[float, float], goal: tuple[floa
     while heap and expanded < MAX_EXPANSIONS:
         _, _, c = heapq.heappop(heap)
         if c == dst:
-            return _trace(g, came, c, w, start, cl)
+            return _trace(g, came, c, w, start, cl, (y0, x0))
+        if win is not None and (c // w in edge_rows or c % w in edge_cols):
+            return [*_trace(g, came, c, w, start, cl, (y0, x0)), centre_of(g, *t)]
         gc = best[c]
         expanded += 1
         for off, d in steps:
@@ -121,13 +151,14 @@ def plan(g: Grid, cost: np.ndarray, start: tuple[float, float], goal: tuple[floa
 
 
 def _trace(
-    g: Grid, came: list[int], c: int, w: int, start: tuple[float, float], cl: list[float]
+    g: Grid, came: list[int], c: int, w: int, start: tuple[float, float], cl: list[float], origin: tuple[int, int],
 ) -> list[tuple[float, float]]:
     cells = [c]
     while came[cells[-1]] >= 0:
         cells.append(came[cells[-1]])
     cells.reverse()
-    return [start] + [centre_of(g, f // w - 1, f % w - 1) for f in _shortcut(cells, w, cl)[1:]]
+    y0, x0 = origin
+    return [start] + [centre_of(g, f // w - 1 + y0, f % w - 1 + x0) for f in _shortcut(cells, w, cl)[1:]]
 
 
 SHORTCUT_CELLS = 40
@@ -207,12 +238,16 @@ def rest_of(path: list[tuple[float, float]], x: float, y: float) -> list[tuple[f
     return [(x, y), *path[k + 1:]]
 
 
-def path_cost(g: Grid, cost: np.ndarray, path: list[tuple[float, float]]) -> float:
-    """The cost of driving along ``path`` over the per-metre ``cost`` map (sampled every CELL_M)."""
-    total = 0.0
+def path_cost(g: Grid, cost: np.ndarray, path: list[tuple[float, float]], limit_m: float = math.inf) -> float:
+    """The cost of driving along ``path`` over the per-metre ``cost`` map (sampled every CELL_M);
+    past ``limit_m`` of it, the straight distance from there to the path's end (unit cost)."""
+    total = run = 0.0
     for x, y, step in _along(path, 0):
+        if run >= limit_m:
+            return total + math.hypot(path[-1][0] - x, path[-1][1] - y)
         iy, ix = cell_of(g, x, y)
         total += step * float(cost[iy, ix])
+        run += step
     return total
 
 

@@ -211,3 +211,37 @@ def test_planning_leader_leaves_the_u_trap_without_boundary_following() -> None:
     assert "escape" not in seen
     assert ref.summary["success"] is True
     assert float(res.summary["sim_s"]) < float(ref.summary["sim_s"])
+
+
+def test_a_far_goal_is_planned_for_within_the_window_and_straight_on_beyond() -> None:
+    """Goal 500 m ahead, a remembered wall across the way 10 m ahead: the search goes round the wall
+    and stops where it leaves the 30 m window (never looking farther); the path ends at the goal cell."""
+    g = mapping.new_grid([(0.0, 0.0), (500.0, 0.0)])
+    logodds = np.array(g.logodds)
+    for y in np.arange(-3.0, 3.0, mapping.CELL_M):
+        logodds[mapping.cell_of(g, 10.0, float(y))] = 3.0
+    g = msgspec.structs.replace(g, logodds=logodds)
+    cost = planner.cost_map(g, 0.28)
+    assert planner.far_goal(g, (0.0, 0.0), (500.0, 0.0))
+    assert not planner.far_goal(g, (0.0, 0.0), (29.9, 0.0))
+    path = planner.plan(g, cost, (0.0, 0.0), (500.0, 0.0))
+    assert path[0] == (0.0, 0.0)
+    assert math.hypot(path[-1][0] - 500.0, path[-1][1]) < mapping.CELL_M
+    exit_x = path[-2][0]
+    assert 29.5 < exit_x < 30.5  # left the window on its far edge
+    assert all(abs(x) <= 30.5 for x, _ in path[:-1])
+    assert max(abs(y) for _, y in path[:-1]) > 3.0  # round an end of the wall
+    # the far comparison of two paths counts the part beyond the window at unit cost per metre
+    straight = [(0.0, 0.0), (500.0, 0.0)]
+    far = planner.path_cost(g, cost, straight, planner.PLAN_WINDOW_M)
+    assert abs(far - planner.path_cost(g, cost, straight)) < 0.5  # beyond the window all is unseen: unit cost
+    assert abs(far - planner.path_cost(g, cost, [(0.0, 0.0), (30.0, 0.0)]) - 470.0) < 0.2
+
+
+def test_a_leader_with_a_goal_500_m_ahead_drives_for_it() -> None:
+    scn = load_scenario(f"{SCENARIOS}/leader_alone.toml")
+    scn = msgspec.structs.replace(scn, goal=msgspec.structs.replace(scn.goal, x_m=500.0, y_m=0.0), duration_s=20.0,
+                                  obstacles=msgspec.structs.replace(scn.obstacles, circles=(), boxes=(), segments=()))
+    s = run_in_process(scn).summary
+    assert s["collisions"] == 0
+    assert s["goal_distance_m"] < 500.0 - 6.0  # 20 s at up to 0.4 m/s, straight at it
