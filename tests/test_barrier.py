@@ -53,7 +53,12 @@ def test_admission_of_commands() -> None:
     assert admit("r9", _cmd("r9", 5), ROBOTS, 5, 0) == "foreign"  # a robot the run lacks
     assert admit("r1", _cmd("r1", 10**12), ROBOTS, 5, 5) == "foreign"  # far future: never fresh
     assert admit("r1", _cmd("r1", 2), ROBOTS, 5, 5) == "use"  # realtime: within the staleness window
-    assert admit("r1", _cmd("r1", -1), ROBOTS, 5, 5) == "foreign"
+    assert admit("r1", _cmd("r1", -1), ROBOTS, 5, 5) == "foreign"  # no tick is negative
+    assert admit("r1", _cmd("r1", -1), ROBOTS, 5, 0) == "foreign"
+    assert admit("r1", _cmd("r1", 3), ROBOTS, 5, 0) == "stale"  # its own answer, two ticks late: not a forgery
+    assert admit("r1", _cmd("r1", 0), ROBOTS, 6, 5) == "stale"  # realtime: older than the staleness window
+    assert admit("r9", _cmd("r9", 4), ROBOTS, 5, 0) == "foreign"  # a robot the run lacks is never a straggler
+    assert admit("r1", _cmd("r0", 3), ROBOTS, 5, 0) == "foreign"
 
 
 def test_stale_ticks_come_from_dt() -> None:

@@ -30,7 +30,7 @@ STALE_S = 0.5
 POLL_S = 0.05
 """Lockstep: the longest the shell blocks on its inbox before it services queries and presence [s]."""
 
-Verdict = Literal["use", "straggler", "foreign"]
+Verdict = Literal["use", "straggler", "stale", "foreign"]
 
 
 def stale_ticks(dt_s: float, stale_s: float = STALE_S) -> int:
@@ -43,14 +43,17 @@ def admit(key_robot: str, msg: Command, robots: tuple[str, ...], tick: int, slac
 
     ``use``: its body names the robot of its key, a robot of the run, and a tick from ``slack``
     ticks behind ``tick`` up to ``tick``. ``straggler``: the lockstep answer to the last tick,
-    normal when the barrier timed out. ``foreign``: anything else (forged, broken, far off): dropped
-    and counted.
+    normal when the barrier timed out. ``stale``: that robot's own answer to a tick older than
+    that, too late to act on (a slow agent, not a forgery). ``foreign``: anything else (forged,
+    broken, a future or negative tick): dropped and counted as bad.
     """
-    if msg.robot_id == key_robot and key_robot in robots and tick - slack <= msg.tick <= tick:
+    if msg.robot_id != key_robot or key_robot not in robots:
+        return "foreign"
+    if tick - slack <= msg.tick <= tick:
         return "use"
-    if msg.tick == tick - 1 and msg.robot_id == key_robot:
+    if msg.tick == tick - 1:
         return "straggler"
-    return "foreign"
+    return "stale" if 0 <= msg.tick < tick else "foreign"
 
 
 @dataclass

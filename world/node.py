@@ -55,7 +55,8 @@ class WorldShell:
         self.agents = Presence(ns, run.robot_ids)  # whose agent is gone
         self._announced: set[str] = set()
         self.watchdog = Watchdog.for_dt(run.scn.dt_s)  # realtime: the latest command of each robot
-        self.foreign = 0  # commands whose body names another robot than their key, or a tick far off
+        self.foreign = 0  # commands whose body names another robot than their key, or a future tick
+        self.stale = 0  # a robot's own commands too old to act on (admit: "stale")
         self.late_commands = 0  # realtime: robot-ticks whose command for the tick had not come by its end
         self.late_by: dict[str, int] = {}
         self.missed_ticks = 0  # realtime: ticks the world itself started past their due time
@@ -153,6 +154,9 @@ class WorldShell:
             self.foreign += 1
             log.warning("dropped command #%d on %s: robot %r, tick %d (now %d)", self.foreign, key,
                         msg.robot_id, msg.tick, tick)
+        elif verdict == "stale":
+            self.stale += 1
+            log.debug("stale command on %s: tick %d (now %d), too late to act on", key, msg.tick, tick)
         return rid if verdict == "use" else ""
 
     def collect_realtime(self, tick: int) -> dict[str, VelocityCommand]:
@@ -264,6 +268,7 @@ def _run_world(run: WorldRun, bus: BusOptions, opts: WorldOptions, stop: StopFla
             shell.close()
     out = run.summary()
     out["bad_messages"] = shell.cmds.bad + shell.requests.bad + shell.foreign
+    out["stale_commands"] = shell.stale  # a robot's own answers too old to act on: late, not bad
     out["clock"] = opts.clock
     if opts.clock == "realtime":
         out["realtime"] = {"late_commands": shell.late_commands, "missed_ticks": shell.missed_ticks,
