@@ -291,7 +291,11 @@ class Presence:
         self.seen: set[str] = set()  # every key that was alive at some point
 
     def poll(self) -> tuple[set[str], set[str]]:
-        """Apply pending changes; returns (keys that appeared, keys that vanished)."""
+        """Apply pending changes; returns (keys that appeared, keys that vanished).
+
+        A token withdrawn and declared again since the last poll (a bridge's link lost and back
+        within one tick) is in both: handle ``went`` before ``came``. One that appeared and went is
+        in ``went`` only."""
         came: set[str] = set()
         went: set[str] = set()
         while True:
@@ -304,7 +308,6 @@ class Presence:
                 self.alive.add(key)
                 self.seen.add(key)
                 came.add(key)
-                went.discard(key)
             else:
                 self.alive.discard(key)
                 went.add(key)

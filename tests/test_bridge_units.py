@@ -117,6 +117,18 @@ def test_a_lost_bridge_is_a_fault_its_robot_held_and_out_of_the_formation_until_
     assert s["backend"] == "bridges" and s["links"]["r1"]["bridge_losses"] == 1 and s["faults"] == 1
 
 
+def test_a_bridge_lost_and_back_within_one_poll_is_a_fault_and_rejoins() -> None:
+    """Its token withdrawn and declared again between two polls (fleet.bus.Presence reports it in both
+    sets): link-lost then link-up, in that order, and the robot is back in the formation."""
+    run, src = _bridges_run()
+    src.next = {"r0": _reading("r0", 0, 0.5), "r1": _reading("r1", 0, -0.7)}
+    run.outputs()
+    run.advance({})
+    events = [ev for _, ev in run.on_presence({ALIVE["r1"]}, {ALIVE["r1"]})]
+    assert [(e.kind, e.robot_id) for e in events] == [("link-lost", "r1"), ("link-up", "r1")]
+    assert run.faults == 1 and "r1" not in run.down
+
+
 def test_an_agent_back_while_its_bridge_is_down_stays_out() -> None:
     run, _ = _bridges_run()
     run.outputs()

@@ -121,7 +121,10 @@ class BridgesRun(ArcosRun):
             attach(session)
 
     def on_presence(self, came: set[str], went: set[str]) -> list[tuple[str, Stamped]]:
-        """Bridges that came or went (liveliness keys): events, and the robot out of or back in the formation."""
+        """Bridges that came or went (liveliness keys): events, and the robot out of or back in the formation.
+
+        A bridge in both went and came since the last poll (its link lost and back within one tick)
+        was lost and is back: both events, in that order."""
         out: list[tuple[str, Stamped]] = []
         for rid in self.robot_ids:
             key = keys.alive_key(self.ns, "bridge", rid)
@@ -134,7 +137,7 @@ class BridgesRun(ArcosRun):
                                                            "out of the formation until its bridge is back"))
                 self.silent.discard(rid)
                 self._membership(rid)
-            elif key in came and rid in self.down:
+            if key in came and rid in self.down:
                 self.down.discard(rid)
                 self.last_tick[rid] = max(self.last_tick[rid], self.tick - 1)  # its first reading is on its way
                 if rid in self.seen:

@@ -1,0 +1,73 @@
+"""fleet.bus: liveliness presence over real zenoh sessions on loopback (a router here, a client process)."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+
+from fleet.bus import BusOptions, Presence, free_port, open_session
+from schemas import keys
+from tests.conftest import ROOT, wait_listening
+
+NS = "fleet/presence"
+KEY = keys.alive_key(NS, "bridge", "r1")
+CHILD = """
+import sys
+from fleet.bus import BusOptions, open_session
+from schemas import keys
+with open_session(BusOptions(mode="client", connect=(sys.argv[1],))) as s:
+    key = keys.alive_key(sys.argv[2], "bridge", "r1")
+    token = s.liveliness().declare_token(key)
+    print("up", flush=True)
+    for line in sys.stdin:  # each line: withdraw the token and declare it again at once
+        token.undeclare()
+        token = s.liveliness().declare_token(key)
+        print("blipped", flush=True)
+    token.undeclare()
+"""
+
+
+def _poll_until(p: Presence, cond, timeout_s: float = 30.0) -> tuple[set[str], set[str]]:
+    came: set[str] = set()
+    went: set[str] = set()
+    deadline = time.monotonic() + timeout_s
+    while not cond(came, went):
+        assert time.monotonic() < deadline, (came, went)
+        c, w = p.poll()
+        came |= c
+        went |= w
+        time.sleep(0.05)
+    return came, went
+
+
+def test_a_token_withdrawn_and_declared_again_between_polls_is_in_both_sets() -> None:
+    """A bridge's link lost and back within one tick must not vanish from the world's view."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    with open_session(BusOptions(mode="router", listen=(endpoint,), connect=(), ns=NS)) as session:
+        wait_listening(endpoint)
+        pres = Presence(session, keys.alive_key(NS, "bridge", "*"))
+        child = subprocess.Popen([sys.executable, "-c", CHILD, endpoint, NS], cwd=ROOT, stdin=subprocess.PIPE,
+                                 stdout=subprocess.PIPE, text=True)
+        try:
+            assert child.stdout.readline().strip() == "up"  # type: ignore[union-attr]
+            came, went = _poll_until(pres, lambda c, w: bool(c))
+            assert came == {KEY} and not went
+            child.stdin.write("blip\n")  # type: ignore[union-attr]
+            child.stdin.flush()  # type: ignore[union-attr]
+            assert child.stdout.readline().strip() == "blipped"  # type: ignore[union-attr]
+            time.sleep(1.0)  # both changes have arrived before the next poll
+            came, went = pres.poll()
+            assert went == {KEY} and came == {KEY} and KEY in pres.alive
+            child.stdin.close()  # type: ignore[union-attr]
+            assert child.wait(timeout=30) == 0
+            came, went = _poll_until(pres, lambda c, w: bool(w))
+            assert went == {KEY} and not came and KEY not in pres.alive
+        finally:
+            if child.poll() is None:
+                child.kill()
+            for pipe in (child.stdin, child.stdout):
+                if pipe is not None and not pipe.closed:
+                    pipe.close()
+            child.wait(timeout=30)
+            pres.close()
