@@ -5,35 +5,15 @@ from __future__ import annotations
 import numpy as np
 
 from fleetmath.shapes import box_clearance, circle_clearance, segment_clearance
-from schemas.config import _start_clearance, decode_scenario
-from world.geometry import clearance
-from world.sim import obstacles_of
+from schemas.config import Obstacles, _start_clearance
+from schemas.messages import Box, Circle, Segment
+from world.geometry import ObstacleSet, clearance
 
-SCN = """
-name = "shapes"
-[goal]
-x_m = 9.0
-y_m = 0.0
-[[robots]]
-id = "r0"
-role = "leader"
-x_m = 0.0
-y_m = 0.0
-[[obstacles.circles]]
-x_m = 2.0
-y_m = 1.0
-r_m = 0.4
-[[obstacles.boxes]]
-x_min_m = 3.0
-y_min_m = -1.0
-x_max_m = 4.0
-y_max_m = -0.2
-[[obstacles.segments]]
-x1_m = -1.0
-y1_m = 2.0
-x2_m = 5.0
-y2_m = 2.5
-"""
+OBSTACLES = Obstacles(
+    circles=(Circle(x_m=2.0, y_m=1.0, r_m=0.4),),
+    boxes=(Box(x_min_m=3.0, y_min_m=-1.0, x_max_m=4.0, y_max_m=-0.2),),
+    segments=(Segment(x1_m=-1.0, y1_m=2.0, x2_m=5.0, y2_m=2.5),),
+)
 
 
 def test_each_shape_is_signed_distance() -> None:
@@ -48,8 +28,7 @@ def test_each_shape_is_signed_distance() -> None:
 
 
 def test_the_start_check_sees_what_the_world_sees_to_the_last_bit() -> None:
-    scn = decode_scenario(SCN)
-    obs = obstacles_of(scn)
+    obs = ObstacleSet.from_map(OBSTACLES.circles, OBSTACLES.boxes, OBSTACLES.segments)
     rng = np.random.default_rng(3)
     for x, y in rng.uniform(-2.0, 6.0, size=(2000, 2)).tolist():
-        assert _start_clearance(x, y, scn.obstacles) == clearance((x, y), obs)
+        assert _start_clearance(x, y, OBSTACLES) == clearance((x, y), obs)
