@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import datetime as dt
 import json
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -74,7 +75,7 @@ def test_live_run_shows_in_the_viewer(tmp_path: Path) -> None:
     out.mkdir()
     with open(tmp_path / "up.log", "w") as log:
         proc = subprocess.Popen([sys.executable, "-m", "fleet", "up", str(SCN_DIR / "diamond.toml"), "--out", str(out),
-                                 "--clock", "realtime", "--duration", "25", "--no-plot", "--foxglove",
+                                 "--clock", "realtime", "--no-plot", "--foxglove",
                                  f"127.0.0.1:{port}"], cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
     try:
         layout = tmp_path / "layout.json"
@@ -82,6 +83,9 @@ def test_live_run_shows_in_the_viewer(tmp_path: Path) -> None:
         (result,) = open_in_viewer([{"name": "live", "ws": f"ws://127.0.0.1:{port}", "layout": str(layout),
                                      "wait_s": 12}], tmp_path / "shots")
     finally:
+        # the run (41 s of realtime to its goal, after a few seconds of start-up) outlasts the viewer's
+        # start and its 12 s wait even on a loaded machine; stopped once the screenshots are taken
+        proc.send_signal(signal.SIGINT)
         finish(proc)
     assert result["problems"] == []
     px = scene_pixels(Path(result["panel_png"]), 4)
