@@ -7,6 +7,9 @@ the robot's pose and sonar (``robot/<id>/pose``, ``robot/<id>/sonar``) stamped w
 drives the robot with the agent's commands (``robot/<id>/cmd``). Safety: the robot is held stopped
 when no fresh command came for ``hold_s`` (RobotLink's watchdog) or no tick for ``hold_s`` (the
 world is gone); a lost link E-STOPs, withdraws the token (the world counts a fault) and reconnects.
+A token declared while the world holds the robot (a restart, a link back) serves readings from the
+tick of the world's ``link-up`` for it: until then the world publishes the robot's held pose, and
+one robot has one pose per tick.
 The bridge ends when the world it served leaves (like an agent), or on Ctrl-C.
 
 ``BusReadings`` (in the world process, ``--backend bridges``): the bridges' readings for
@@ -27,7 +30,7 @@ from fleet.bus import Presence as BusPresence
 from schemas import keys
 from schemas.config import Scenario
 from schemas.errors import FleetError
-from schemas.messages import Command, Pose, SonarScan, Tick
+from schemas.messages import Command, Event, Pose, SonarScan, Tick
 from world.arcos.address import RobotAddress, parse_robot_url
 from world.arcos.remote import BridgeCore, Reading
 
@@ -35,6 +38,11 @@ log = logging.getLogger("fleet.bridge")
 HOLD_S = 0.5  # no command, or no tick, for this long: the robot is held stopped
 WORLD_CHECK_S = 0.25
 JOIN_LOOK_S = 0.5  # a run under way shows a tick within this: then the bridge anchors before it serves
+ACK_WAIT_TICKS = 2
+"""A token declared while the world held the robot: the bridge publishes readings once the world's
+``link-up`` for it arrives (from that event's tick: before it, the world published the held pose), or
+after this many ticks without one (a world that never saw the token go sends none; its silence rule
+waits 5 ticks, ``BridgesRun.STALE_TICKS``, filling the gap meanwhile)."""
 
 
 class BusReadings:
@@ -101,21 +109,28 @@ class BridgeShell:
         self.core = BridgeCore(scn, rid)
         self.pose_key, self.sonar_key, self.token_key = (keys.pose_key(ns, rid), keys.sonar_key(ns, rid),
                                                          keys.alive_key(ns, "bridge", rid))
-        self.inbox = Inbox(session, ns, (keys.tick_key(ns), keys.cmd_key(ns, rid), self.pose_key))
+        self.inbox = Inbox(session, ns, (keys.tick_key(ns), keys.cmd_key(ns, rid), self.pose_key,
+                                         keys.event_key(ns)))
         self.world = BusPresence(session, keys.alive_key(ns, "world", "*"))
         self.pubs = Publishers(session)
         self.token = None
         self.joining = False  # a run was under way when the bridge started
         self.tick, self.tick_at, self.held = -1, time.monotonic(), True
         self.counters = {"ticks": 0, "published": 0, "commands": 0, "dropped": 0, "stale": 0, "tick_holds": 0,
-                         "links_lost": 0}
+                         "links_lost": 0, "deferred": 0}
         self.lost_at = -2  # the tick at which the link was last lost: the token comes back on a later tick
+        self.declared_at = -1  # the last tick handled when the token was declared
+        self.serve_from: int | None = None  # first tick this bridge publishes readings for (None: not yet known)
 
     def live(self, up: bool) -> None:
         """Hold the token while the link is up. Joining a run under way (ticks flow), only once the
         world's held pose of the robot anchored the track; before any run, after a short look."""
         if up and self.token is None and (not self.joining or self.core.adopted) and self.tick > self.lost_at:
             self.token = self.session.liveliness().declare_token(self.token_key)
+            self.declared_at = self.tick
+            # Before any run the world waits for every token before its first tick: nothing to wait for.
+            first = not self.joining and self.counters["links_lost"] == 0
+            self.serve_from = 0 if first else None
             log.info("bridge %s: link up, serving (token %s)", self.rid, self.token_key)
         elif not up and self.token is not None:
             self.token.undeclare()
@@ -127,27 +142,44 @@ class BridgeShell:
 
     def handle(self, msg: object) -> None:
         if isinstance(msg, Tick):
-            if msg.tick <= self.tick:
-                return
-            self.tick, self.tick_at = msg.tick, time.monotonic()
-            self.counters["ticks"] += 1
-            if self.token is not None:
-                pose, scan = self.core.readings(msg.tick, msg.t_ns)
-                self.pubs.put(self.pose_key, pose)
-                self.pubs.put(self.sonar_key, scan)
-                self.counters["published"] += 1
+            self._on_tick(msg)
         elif isinstance(msg, Command):
-            ok = msg.robot_id == self.rid and math.isfinite(msg.v_mps) and math.isfinite(msg.w_radps)
-            if ok and msg.tick < self.tick - 5:
-                self.counters["stale"] += 1  # late (a loaded host): too old to act on, not a bad message
-            elif ok and msg.tick <= self.tick + 1 and self.token is not None:
-                self.link.command(float(msg.v_mps), float(msg.w_radps))
-                self.counters["commands"] += 1
-                self.held = False
-            else:
-                self.counters["dropped"] += 1
+            self._on_command(msg)
         elif isinstance(msg, Pose) and self.token is None and msg.robot_id == self.rid:
             self.core.adopt(msg)  # the world's held pose while this robot had no bridge
+        elif (isinstance(msg, Event) and msg.kind == "link-up" and msg.robot_id == self.rid
+              and self.token is not None and self.serve_from is None and msg.tick > self.declared_at):
+            # The world saw the token at this tick: it held the robot (published its pose) until the
+            # tick before. Zenoh keeps no order across keys: this may come after that tick's marker.
+            self.serve_from = msg.tick
+
+    def _on_tick(self, msg: Tick) -> None:
+        if msg.tick <= self.tick:
+            return
+        self.tick, self.tick_at = msg.tick, time.monotonic()
+        self.counters["ticks"] += 1
+        if self.token is None:
+            return
+        if self.serve_from is None and msg.tick > self.declared_at + ACK_WAIT_TICKS:
+            self.serve_from = msg.tick  # no link-up came: the world never held the robot
+        if self.serve_from is None or msg.tick < self.serve_from:
+            self.counters["deferred"] += 1  # one pose per robot per tick: this tick's is the world's
+            return
+        pose, scan = self.core.readings(msg.tick, msg.t_ns)
+        self.pubs.put(self.pose_key, pose)
+        self.pubs.put(self.sonar_key, scan)
+        self.counters["published"] += 1
+
+    def _on_command(self, msg: Command) -> None:
+        ok = msg.robot_id == self.rid and math.isfinite(msg.v_mps) and math.isfinite(msg.w_radps)
+        if ok and msg.tick < self.tick - 5:
+            self.counters["stale"] += 1  # late (a loaded host): too old to act on, not a bad message
+        elif ok and msg.tick <= self.tick + 1 and self.token is not None:
+            self.link.command(float(msg.v_mps), float(msg.w_radps))
+            self.counters["commands"] += 1
+            self.held = False
+        else:
+            self.counters["dropped"] += 1
 
     def step(self, timeout_s: float) -> None:
         item = self.inbox.recv(timeout_s)

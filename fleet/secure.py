@@ -72,7 +72,8 @@ def grants(scn: Scenario) -> dict[str, Grant]:
         # fleet bridge (world --backend bridges): publishes its robot's readings, drives it with its
         # agent's commands, anchors a restart on the world's held pose (fleet/bridge.py)
         out[f"bridge-{rid}"] = Grant(put=(f"robot/{rid}/pose", f"robot/{rid}/sonar"),
-                                     subscribe=("world/tick", f"robot/{rid}/cmd", f"robot/{rid}/pose", "alive/**"),
+                                     subscribe=("world/tick", f"robot/{rid}/cmd", f"robot/{rid}/pose", "event",
+                                                "alive/**"),
                                      token=(f"alive/bridge/{rid}",))
     return out
 

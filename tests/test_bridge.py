@@ -188,7 +188,10 @@ def test_a_killed_bridge_holds_its_robot_the_others_go_on_and_it_rejoins(
     kinds = [(e.kind, e.robot_id) for e in log[f"{NS}/event"]]
     assert ("link-lost", "r1") in kinds and ("link-up", "r1") in kinds  # recorded
     r1 = {p.tick: p for p in log[f"{NS}/robot/r1/pose"]}
-    held = [r1[t] for t in range(lost.tick + 1, back.tick)]  # the world's held pose while r1 had no bridge
+    held = [p for p in log[f"{NS}/robot/r1/pose"] if lost.tick < p.tick < back.tick]
+    # the world's held pose while r1 had no bridge: one per tick (a restarted bridge publishes nothing
+    # for a tick the world still held it in)
+    assert [p.tick for p in held] == list(range(lost.tick + 1, back.tick))
     assert held and all(p.v_mps == 0.0 and p.x_m == held[0].x_m for p in held)
     before = r1[tick_kill]
     assert before.v_mps > 0.1 and abs(held[0].x_m - before.x_m) < 0.3  # it was moving; held near where it was

@@ -1,10 +1,13 @@
-"""One bridge per robot, the pure parts: the sensor-source seam, BridgesRun's bridge presence, BridgeCore."""
+"""One bridge per robot, the pure parts: the sensor-source seam, BridgesRun's bridge presence, BridgeCore;
+and BridgeShell's rule of one pose per robot per tick, driven by hand over a real zenoh session."""
 
 from __future__ import annotations
 
 import pytest
 
 import world.run
+from fleet.bridge import ACK_WAIT_TICKS, BridgeShell
+from fleet.bus import BusOptions, free_port, open_session
 from schemas.config import load_scenario
 from schemas.events import is_fault
 from schemas.messages import AgentInputs, Event, Pose, SonarScan, Tick
@@ -199,3 +202,56 @@ def test_a_silent_bridge_is_filled_in_then_held_and_heard_again() -> None:
     assert [m.kind for _, m in msgs if isinstance(m, Event)] == ["link-up", "formation"]
     assert "r1" not in run.lost and run.state.robots[1].x_m == -0.6
     assert run.summary()["links"]["r1"]["bridge_losses"] == 1
+
+
+
+def test_a_bridge_that_came_back_serves_from_the_worlds_link_up_and_leaves_it_the_ticks_before() -> None:
+    """One pose per robot per tick: a bridge whose token came while the world held its robot
+    publishes nothing for the ticks whose held pose the world published, i.e. until the tick of the
+    world's link-up for it (which zenoh may deliver after that tick's marker), or for ACK_WAIT_TICKS
+    ticks when none comes. Once serving it keeps publishing (a silent bridge must be heard again
+    while the world holds its robot). A real zenoh session; messages handed in as the bus would."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    bus = BusOptions(mode="router", listen=(endpoint,), connect=(), ns=NS)
+    with open_session(bus) as session:
+        shell = BridgeShell(session, SCN, "r1", NoLinks(), bus, 0.5)
+        c = shell.counters
+
+        def tick(n: int, world_holds: bool) -> None:
+            if world_holds:
+                shell.handle(Pose(tick=n, t_ns=n * 100_000_000, robot_id="r1", x_m=2.0, y_m=0.0,
+                                  theta_rad=0.0, v_mps=0.0, w_radps=0.0))
+            shell.handle(Tick(tick=n, t_ns=n * 100_000_000, dt_s=0.1, robots=("r0", "r1")))
+
+        def link_up(n: int) -> None:
+            shell.handle(Event(tick=n, t_ns=n * 100_000_000, kind="link-up", robot_id="r1"))
+
+        try:
+            shell.joining = True  # a run under way: the world holds r1
+            tick(40, True)
+            assert shell.core.adopted and c["published"] == 0
+            shell.live(True)
+            tick(41, True)  # the world has not seen the token yet
+            tick(42, False)  # it saw it at 42, but its link-up comes after the tick marker
+            assert (c["published"], c["deferred"]) == (0, 2)
+            link_up(42)
+            tick(43, False)
+            tick(44, True)  # held again (silent): the bridge goes on publishing, so it is heard again
+            assert (c["published"], c["deferred"]) == (2, 2)
+            shell.live(False)  # the link lost at tick 44 ...
+            tick(45, True)
+            shell.live(True)  # ... and back
+            link_up(44)  # an old event (before the token): not an answer to it
+            link_up(46)
+            tick(46, False)
+            assert (c["published"], c["deferred"], c["links_lost"]) == (3, 2, 1)
+            shell.live(False)
+            tick(47, True)
+            shell.live(True)  # a world that never saw the token go sends no link-up
+            for n in range(48, 48 + ACK_WAIT_TICKS):
+                tick(n, False)
+            assert (c["published"], c["deferred"]) == (3, 2 + ACK_WAIT_TICKS)
+            tick(48 + ACK_WAIT_TICKS, False)  # served anyway, within the world's 5 ticks of silence
+            assert c["published"] == 4 and ACK_WAIT_TICKS < BridgesRun.STALE_TICKS
+        finally:
+            shell.close()
