@@ -193,7 +193,7 @@ def test_a_killed_bridge_holds_its_robot_the_others_go_on_and_it_rejoins(
     # for a tick the world still held it in)
     assert [p.tick for p in held] == list(range(lost.tick + 1, back.tick))
     assert held and all(p.v_mps == 0.0 and p.x_m == held[0].x_m for p in held)
-    before = r1[tick_kill]
+    before = r1[tick_kill - 1]  # the bridge's reading (of the kill's tick, it may not have sent one)
     assert before.v_mps > 0.1 and abs(held[0].x_m - before.x_m) < 0.3  # it was moving; held near where it was
     # The new bridge's first reading, anchored at pioneer-sim's true pose (SIMSTAT): the robot stood still.
     # Its lost session stopped it (MobileSim's rule; a real P3-DX: E-STOP, or its 2 s watchdog), after the
@@ -225,7 +225,9 @@ def test_a_bridge_whose_robot_link_drops_withdraws_its_token_and_comes_back(
     events = [(e.kind, e.robot_id, e.tick) for e in _log(tmp_path)[f"{NS}/event"]]
     lost = [t for k, r, t in events if (k, r) == ("link-lost", "r1")]
     back = [t for k, r, t in events if (k, r) == ("link-up", "r1")]
-    assert len(lost) == 1 and len(back) == 1 and lost[0] < back[0], events
+    # back on a later tick, or within one presence poll: then both on one tick, link-lost first
+    assert len(lost) == 1 and len(back) == 1 and lost[0] <= back[0], events
+    assert events.index(("link-lost", "r1", lost[0])) < events.index(("link-up", "r1", back[0])), events
     print("\nbridge link drop:", json.dumps({"held_ticks": back[0] - lost[0], "sim_s": s["sim_s"],
                                              "formation_rms_m": s["formation_rms_m"]}))
 

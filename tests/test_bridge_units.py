@@ -120,6 +120,28 @@ def test_a_lost_bridge_is_a_fault_its_robot_held_and_out_of_the_formation_until_
     assert s["backend"] == "bridges" and s["links"]["r1"]["bridge_losses"] == 1 and s["faults"] == 1
 
 
+
+def test_a_bridge_gone_before_its_reading_leaves_no_tick_without_a_pose() -> None:
+    """r1's bridge dies after tick 1's marker, before its reading of tick 1: the world holds r1 from
+    tick 2 and fills tick 1 with r1's last known pose, so every tick of r1 has a pose, one."""
+    run, src = _bridges_run()
+    run.outputs()
+    run.advance({})
+    src.next = {"r0": _reading("r0", 0, 0.5), "r1": _reading("r1", 0, -0.7)}
+    run.outputs()
+    run.advance({})
+    src.next = {"r0": _reading("r0", 1, 0.55)}
+    [(_, ev)] = run.on_presence(set(), {ALIVE["r1"]})
+    msgs = run.outputs()
+    assert ev.kind == "link-lost"
+    assert [(p.robot_id, p.tick, p.x_m, p.v_mps) for _, p in msgs if isinstance(p, Pose)] == [
+        ("r1", 1, -0.7, 0.0), ("r1", 2, -0.7, 0.0)]
+    run.advance({})
+    src.next = {"r0": _reading("r0", 2, 0.6)}
+    msgs = run.outputs()  # held: its own pose of tick 2 stands, nothing filled
+    assert [(p.robot_id, p.tick) for _, p in msgs if isinstance(p, Pose)] == [("r1", 3)]
+    assert run.summary()["links"]["r1"]["filled"] == 1
+
 def test_a_bridge_lost_and_back_within_one_poll_is_a_fault_and_rejoins() -> None:
     """Its token withdrawn and declared again between two polls (fleet.bus.Presence reports it in both
     sets): link-lost then link-up, in that order, and the robot is back in the formation."""

@@ -196,21 +196,23 @@ class BridgesRun(ArcosRun):
         return out
 
     def _fill(self) -> list[tuple[str, Stamped]]:
-        """The previous tick's pose of every robot whose bridge did not deliver it (last known pose);
-        a bridge silent for STALE_TICKS: a fault, and the world holds its robot."""
+        """The previous tick's pose of every robot that has none (last known pose): its bridge did not
+        deliver it, and the world did not publish one itself (a robot it held then). A bridge gone
+        before its reading of the previous tick leaves that tick to be filled too, though its robot is
+        held from this tick. A bridge silent for STALE_TICKS: a fault, and the world holds its robot."""
         out: list[tuple[str, Stamped]] = []
         prev = self.tick - 1
         if prev < 0:
             return out
         for r in self.state.robots:
             rid = r.id
-            if rid in self.held or self.last_tick[rid] >= prev:
+            if self.last_tick[rid] >= prev or (rid, prev) in self._own:
                 continue
             self.fills[rid] += 1
             out.append((keys.pose_key(self.ns, rid), Pose(
                 tick=prev, t_ns=prev * self.dt_ns, robot_id=rid, x_m=r.x_m, y_m=r.y_m, theta_rad=r.theta_rad,
                 v_mps=r.v_mps, w_radps=r.w_radps, stalled=r.stalled)))
-            if prev - self.last_tick[rid] >= self.STALE_TICKS:
+            if rid not in self.held and prev - self.last_tick[rid] >= self.STALE_TICKS:
                 self.silent.add(rid)
                 self.losses[rid] += 1
                 log.warning("bridge %s silent for %d ticks: robot held", rid, prev - self.last_tick[rid])
