@@ -184,7 +184,8 @@ def run_once(n: int, duration_s: float, planner: bool = True) -> dict[str, objec
         return {
             "n": n, "duration_s": duration_s, "leader_planner": planner, "ticks": ticks,
             "end_reason": s.get("end_reason"),
-            "late_commands": late, "late_by_robot": rt.get("late_by_robot"), "missed_ticks": missed,
+            "late_commands": late, "late_by_robot": rt.get("late_by_robot"),
+            "late_by_second": rt.get("late_by_second"), "missed_ticks": missed,
             "max_overrun_s": rt.get("max_overrun_s"),
             "dropped": dropped, "dropped_total": total_drops,
             "holds": late == 0 and missed == 0 and total_drops == 0,

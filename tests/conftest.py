@@ -7,7 +7,9 @@ import socket
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import TypeVar
 
 import pytest
 
@@ -35,12 +37,22 @@ def popen_fleet(*args: str, cwd: Path = ROOT) -> subprocess.Popen[str]:
                             stderr=subprocess.PIPE, text=True)
 
 
+T = TypeVar("T")
+
+
+def wait_until(pred: Callable[[], T], timeout_s: float, what: str | Callable[[], str]) -> T:
+    """Call ``pred`` every 50 ms until it returns something true, and return that; fail the test
+    after ``timeout_s`` with ``what`` (a message, or a function giving one: what was seen)."""
+    deadline = time.monotonic() + timeout_s
+    while not (got := pred()):
+        assert time.monotonic() < deadline, f"after {timeout_s:g} s: {what() if callable(what) else what}"
+        time.sleep(0.05)
+    return got
+
+
 def wait_for_file(path: Path, timeout_s: float) -> None:
     """Block until ``path`` exists (a process wrote it); fail the test after ``timeout_s``."""
-    deadline = time.monotonic() + timeout_s
-    while not path.exists():
-        assert time.monotonic() < deadline, f"{path} never appeared"
-        time.sleep(0.05)
+    wait_until(path.exists, timeout_s, f"{path} never appeared")
 
 
 def run_fleet(*args: str, timeout: float = 300.0, cwd: Path = ROOT) -> subprocess.CompletedProcess[str]:

@@ -21,7 +21,7 @@ import zenoh
 from mcap.reader import make_reader
 
 from fleet.bus import free_port
-from tests.conftest import ROOT, SCENARIOS, run_fleet, wait_listening
+from tests.conftest import ROOT, SCENARIOS, run_fleet, wait_listening, wait_until
 
 LINE = str(SCENARIOS / "two_robot_line.toml")
 
@@ -130,7 +130,8 @@ def test_robot_stops_when_its_agent_is_killed(tmp_path: Path, procs: list[subpro
     try:
         agents = {r: _popen("agent", "--id", r, "--connect", ep) for r in ("r0", "r1")}
         procs += agents.values()
-        assert watch and _wait(lambda: any(p["v_mps"] > 0.1 for p in watch.poses), 25), "r1 never moved"
+        assert watch
+        wait_until(lambda: any(p["v_mps"] > 0.1 for p in watch.poses), 25, "r1 never moved")
         agents["r1"].send_signal(signal.SIGKILL)
         killed_at = watch.poses[-1]["tick"]
         world.wait(timeout=30)
@@ -146,15 +147,6 @@ def test_robot_stops_when_its_agent_is_killed(tmp_path: Path, procs: list[subpro
     assert ("agent-lost", "r1") in kinds or ("stale-command", "r1") in kinds
     s = json.loads((tmp_path / "w.json").read_text())
     assert s["faults"] >= 1 and s["sim_s"] == pytest.approx(7.0)
-
-
-def _wait(pred, timeout_s: float) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while not pred():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.05)
-    return True
 
 
 def test_fleet_up_on_pioneer_sim_survives_a_dropped_link(tmp_path: Path, procs: list[subprocess.Popen[str]]) -> None:

@@ -8,7 +8,7 @@ import time
 
 from fleet.bus import BusOptions, Presence, free_port, open_session
 from schemas import keys
-from tests.conftest import ROOT, wait_listening
+from tests.conftest import ROOT, wait_listening, wait_until
 
 NS = "fleet/presence"
 KEY = keys.alive_key(NS, "bridge", "r1")
@@ -29,15 +29,17 @@ with open_session(BusOptions(mode="client", connect=(sys.argv[1],))) as s:
 
 
 def _poll_until(p: Presence, cond, timeout_s: float = 30.0) -> tuple[set[str], set[str]]:
+    """Poll ``p`` until ``cond(came, went)`` holds for what the polls reported in all."""
     came: set[str] = set()
     went: set[str] = set()
-    deadline = time.monotonic() + timeout_s
-    while not cond(came, went):
-        assert time.monotonic() < deadline, (came, went)
+
+    def polled() -> bool:
         c, w = p.poll()
-        came |= c
-        went |= w
-        time.sleep(0.05)
+        came.update(c)
+        went.update(w)
+        return cond(came, went)
+
+    wait_until(polled, timeout_s, lambda: f"came {sorted(came)}, went {sorted(went)}")
     return came, went
 
 

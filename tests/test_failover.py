@@ -21,7 +21,7 @@ from schemas.codec import decode_as
 from schemas.config import Scenario, agent_config, decode_scenario, load_scenario
 from schemas.keys import DEFAULT_NS as NS
 from schemas.messages import Event, Formation, Pose
-from tests.conftest import ROOT, SCENARIOS, wait_listening
+from tests.conftest import ROOT, SCENARIOS, wait_listening, wait_until
 from world.run import WorldRun
 
 FAILOVER = SCENARIOS / "leader_failover.toml"
@@ -117,15 +117,13 @@ def test_roles_follow_the_formation() -> None:
 def _agent_pid(out: Path, rid: str, timeout_s: float = 30.0) -> int:
     """The pid of ``rid``'s agent process (``fleet up`` writes run.json before it starts the agents)."""
     run = json.loads((out / "run.json").read_text())
-    deadline = time.monotonic() + timeout_s
-    while True:
+
+    def pid() -> int | None:
         found = subprocess.run(["pgrep", "-f", f"agent --id {rid} --connect {run['endpoint']}"], capture_output=True,
                                text=True, check=False)
-        pids = [int(p) for p in found.stdout.split()]
-        if pids:
-            return pids[0]
-        assert time.monotonic() < deadline, f"no agent process for {rid} after {timeout_s} s"
-        time.sleep(0.05)
+        return next((int(p) for p in found.stdout.split()), None)
+
+    return wait_until(pid, timeout_s, f"no agent process for {rid}")
 
 
 @pytest.mark.parametrize("clock", ["lockstep", "realtime"])

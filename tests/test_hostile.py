@@ -22,7 +22,7 @@ from schemas import keys
 from schemas.codec import decode_as, encode
 from schemas.keys import DEFAULT_NS as NS
 from schemas.messages import AgentInputs, Command, Event, Formation, Pose, SonarScan, Tick
-from tests.conftest import ROOT, SCENARIOS, popen_fleet, run_fleet, wait_listening
+from tests.conftest import ROOT, SCENARIOS, popen_fleet, run_fleet, wait_listening, wait_until
 
 LINE = SCENARIOS / "two_robot_line.toml"
 
@@ -174,12 +174,13 @@ def _wait_commanding(ep: str, robots: tuple[str, ...], timeout_s: float = 60.0) 
     """Return once every robot in ``robots`` has sent a command on the bus at ``ep``."""
     with zenoh.open(make_config(BusOptions(mode="client", connect=(ep,)))) as session:
         subs = {r: session.declare_subscriber(keys.cmd_key(NS, r)) for r in robots}
-        deadline = time.monotonic() + timeout_s
         waiting = set(robots)
-        while waiting:
-            assert time.monotonic() < deadline, f"no command from {sorted(waiting)} in {timeout_s} s"
-            waiting = {r for r in waiting if subs[r].try_recv() is None}
-            time.sleep(0.05)
+
+        def all_heard() -> bool:
+            waiting.difference_update({r for r in waiting if subs[r].try_recv() is not None})
+            return not waiting
+
+        wait_until(all_heard, timeout_s, lambda: f"no command from {sorted(waiting)}")
         for sub in subs.values():
             sub.undeclare()
 

@@ -102,7 +102,8 @@ def test_malformed_messages_are_counted_and_dropped(tmp_path: Path) -> None:
     s = json.loads((tmp_path / "summary.json").read_text())
     assert s["ticks"] == 51 and s["collisions"] == 0 and not s["interrupted"]
     rt = s["realtime"]  # the realtime world's timing counters (benchmarks/scale_realtime.py reads them)
-    assert rt["late_commands"] == sum(rt["late_by_robot"].values()) and rt["missed_ticks"] >= 0
+    assert rt["late_commands"] == sum(rt["late_by_robot"].values()) == sum(rt["late_by_second"].values())
+    assert rt["missed_ticks"] >= 0 and all(0 <= int(sec) <= s["sim_s"] for sec in rt["late_by_second"])
     assert all(rc == 0 for rc in s["exit_codes"].values())  # every process kept running to the end
     world_log = (tmp_path / "logs" / "world.log").read_text()
     agent_log = (tmp_path / "logs" / "r1.log").read_text()

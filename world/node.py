@@ -59,6 +59,7 @@ class WorldShell:
         self.stale = 0  # a robot's own commands too old to act on (admit: "stale")
         self.late_commands = 0  # realtime: robot-ticks whose command for the tick had not come by its end
         self.late_by: dict[str, int] = {}
+        self.late_at: dict[int, int] = {}  # late commands by whole second of sim time (when in the run)
         self.missed_ticks = 0  # realtime: ticks the world itself started past their due time
         self.max_overrun_s = 0.0
 
@@ -172,6 +173,8 @@ class WorldShell:
             if r not in fresh and r not in self.agents.lost:
                 self.late_commands += 1
                 self.late_by[r] = self.late_by.get(r, 0) + 1
+                sec = int(tick * self.run.scn.dt_s)
+                self.late_at[sec] = self.late_at.get(sec, 0) + 1
         out, stopped = self.watchdog.commands(tick, self.run.robot_ids)
         for rid in stopped:
             self.publish([self.run.emit("stale-command", rid, f"no fresh command for {STALE_S:g} s: stopped")])
@@ -272,7 +275,8 @@ def _run_world(run: WorldRun, bus: BusOptions, opts: WorldOptions, stop: StopFla
     out["clock"] = opts.clock
     if opts.clock == "realtime":
         out["realtime"] = {"late_commands": shell.late_commands, "missed_ticks": shell.missed_ticks,
-                           "max_overrun_s": round(shell.max_overrun_s, 4), "late_by_robot": shell.late_by}
+                           "max_overrun_s": round(shell.max_overrun_s, 4), "late_by_robot": shell.late_by,
+                           "late_by_second": {str(k): v for k, v in sorted(shell.late_at.items())}}
     out["loop_wall_s"] = round(loop_s, 4)
     out["ticks_per_s"] = round(run.tick / loop_s, 1) if loop_s > 0 else 0.0
     out["interrupted"] = bool(stop)
