@@ -55,9 +55,10 @@ def run_agent(robot_id: str, bus: BusOptions, stop: StopFlag, config_timeout_s: 
         inbox = Inbox(session, ns, (keys.inputs_key(ns, robot_id), keys.formation_key(ns), keys.squads_key(ns)))
         world = Presence(session, keys.alive_key(ns, "world", "*"))
         pubs = Publishers(session)
+        agent = AgentRunner(cfg, ns)
+        pubs.declare(agent.cmd_key, agent.state_key)  # ready before the token says so
         token = session.liveliness().declare_token(keys.alive_key(ns, "agent", robot_id))
         log.info("agent %s up as %s", robot_id, cfg.role)
-        agent = AgentRunner(cfg, ns)
         # The agent runs until the world's liveliness token goes away (the world leaves after its
         # final tick, or dies), not on a final flag in a message: anyone on the bus could forge that.
         served, foreign, next_check = 0, 0, 0.0

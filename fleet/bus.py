@@ -254,6 +254,16 @@ class Publishers:
             )
         pub.put(data)
 
+    def declare(self, *keys: str) -> None:
+        """Declare the publishers of ``keys`` now, before the first put: a process that says it is
+        ready (its liveliness token) has no declarations left to make on its first tick, when every
+        process of the fleet would make theirs at once."""
+        for key in keys:
+            if key not in self._pubs:
+                self._pubs[key] = self._session.declare_publisher(
+                    key, congestion_control=zenoh.CongestionControl.BLOCK, express=False
+                )
+
     def close(self) -> None:
         """Undeclare every publisher."""
         for pub in reversed(list(self._pubs.values())):

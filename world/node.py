@@ -47,6 +47,9 @@ class WorldShell:
         ns = run.ns
         self.run, self.opts, self.stop, self.ns = run, opts, stop, ns
         self.pubs = Publishers(session)
+        # Every key a tick publishes, declared before the agents are waited for (not all at tick 0).
+        self.pubs.declare(keys.tick_key(ns), keys.map_key(ns), keys.formation_key(ns), keys.event_key(ns),
+                          *(k(ns, r) for r in run.robot_ids for k in (keys.inputs_key, keys.pose_key, keys.sonar_key)))
         self.cmds = Inbox(session, ns, (keys.all_of(ns, "cmd"),))
         self.requests = Inbox(session, ns, (keys.formation_request_key(ns),))
         self.configs = Server(session, keys.world_queryables(ns))
