@@ -151,7 +151,8 @@ def _planned(
     stale = not path or (path[-1] != (gx, gy) and math.hypot(path[-1][0] - gx, path[-1][1] - gy) > mapping.CELL_M)
     must = stale or stuck or planner.blocked(g, list(path), near, BLOCK_HORIZON_M, hard)
     if must or t_s - plan_t >= PLAN_PERIOD_S - 1e-9:
-        path, plan_t = _replan(g, planner.cost_map(g, lethal, tabu, hard), own, (gx, gy), path, must), t_s
+        region = planner.search_region(g, (own.x_m, own.y_m), (gx, gy))  # a far goal: the window's cells only
+        path, plan_t = _replan(g, planner.cost_map(g, lethal, tabu, hard, region), own, (gx, gy), path, must), t_s
     fields.update(grid=g, path=path, plan_t_s=plan_t, tabu=tabu)
     if not path or math.hypot(gx - own.x_m, gy - own.y_m) <= LOOKAHEAD_M:
         return fields, target

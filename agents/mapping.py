@@ -146,16 +146,23 @@ def update(g: Grid, own: Pose, scan: SonarScan, min_r: float, max_r: float, othe
     """The grid after one scan from pose ``own`` (each cell updated at most once per scan)."""
     fx, fy, ox, oy, oi = _samples(own, scan, min_r, max_r, others)
     lo = g.logodds.copy().reshape(-1)
-    delta = np.zeros(lo.size)
-    if fx:
-        idx, _ = _flat(g, own, fx, fy)
-        delta[np.unique(idx)] = L_FREE
+    # Only the cells the scan touched change (an untouched cell's clip(lo + 0) is lo): a grid sized
+    # for a far goal costs one copy a scan, not a pass per step over every cell.
+    cells = np.unique(_flat(g, own, fx, fy)[0]) if fx else np.zeros(0, dtype=np.int64)
+    delta = np.full(cells.size, L_FREE)
     if ox:
         idx, inside = _flat(g, own, ox, oy)
-        occ = np.zeros(lo.size)
-        np.maximum.at(occ, idx, np.concatenate(oi)[inside])  # order-free: the core increment wins over a wing one
-        delta = np.where(occ > 0.0, occ, delta)
-    lo = np.clip(lo + delta, L_MIN, L_MAX).reshape(g.ny, g.nx)
+        hit = np.unique(idx)
+        occ = np.zeros(hit.size)
+        np.maximum.at(occ, np.searchsorted(hit, idx), np.concatenate(oi)[inside])  # order-free: core beats wing
+        free = cells
+        cells = np.union1d(free, hit)
+        delta = np.zeros(cells.size)
+        delta[np.searchsorted(cells, free)] = L_FREE
+        at = np.searchsorted(cells, hit)
+        delta[at] = np.where(occ > 0.0, occ, delta[at])
+    lo[cells] = np.clip(lo[cells] + delta, L_MIN, L_MAX)
+    lo = lo.reshape(g.ny, g.nx)
     lo.setflags(write=False)
     return msgspec.structs.replace(g, logodds=lo)
 

@@ -18,7 +18,7 @@ from collections.abc import Iterator
 
 import numpy as np
 
-from agents.mapping import CELL_M, Grid, cell_of, centre_of, occupied
+from agents.mapping import CELL_M, OCCUPIED, Grid, cell_of, centre_of, occupied
 
 SOFT_M = 0.7
 SOFT_GAIN = 4.0
@@ -57,11 +57,20 @@ def distance_map(occ: np.ndarray) -> np.ndarray:
 
 def cost_map(
     g: Grid, lethal_m: float, tabu: tuple[tuple[float, float], ...] = (), hard_m: float | None = None,
+    region: tuple[int, int, int, int] | None = None,
 ) -> np.ndarray:
     """Per-metre cost of entering each cell; the cells within TABU_M of a ``tabu`` point (where the
     leader got stuck) count as occupied. ``hard_m`` (default ``lethal_m``): closer than this is
-    lethal, between it and ``lethal_m`` narrow."""
-    occ = occupied(g)
+    lethal, between it and ``lethal_m`` narrow. ``region`` (y0, y1, x0, x1), e.g. a far goal's
+    :func:`search_region`: only its cells are computed (exactly as over the whole grid: a cell's
+    cost depends on the occupancy within SOFT_M of it), the others are LETHAL_COST."""
+    if region is None:
+        y0, y1, x0, x1 = 0, g.ny, 0, g.nx
+    else:  # the region, and the ring of cells its distances see
+        y0, y1, x0, x1 = max(0, region[0] - _RING), min(g.ny, region[1] + _RING), max(0, region[2] - _RING), \
+            min(g.nx, region[3] + _RING)
+    lo = g.logodds[y0:y1, x0:x1]
+    occ = lo > OCCUPIED if region is not None else occupied(g)
     if tabu:
         occ = occ.copy()
         k = int(TABU_M / CELL_M)
@@ -69,13 +78,19 @@ def cost_map(
             iy, ix = cell_of(g, x, y)
             for dy in range(-k, k + 1):
                 for dx in range(-k, k + 1):
-                    if dy * dy + dx * dx <= k * k and 0 <= iy + dy < g.ny and 0 <= ix + dx < g.nx:
-                        occ[iy + dy, ix + dx] = True
+                    if dy * dy + dx * dx <= k * k and y0 <= iy + dy < y1 and x0 <= ix + dx < x1:
+                        occ[iy + dy - y0, ix + dx - x0] = True
     dist = distance_map(occ)
     soft = 1.0 + SOFT_GAIN * np.maximum(0.0, 1.0 - dist / SOFT_M)
     hard = lethal_m if hard_m is None else min(hard_m, lethal_m)
-    soft = np.where(g.logodds == 0.0, UNKNOWN_GAIN * soft, soft)
-    return np.where(dist < hard, LETHAL_COST, np.where(dist < lethal_m, NARROW_COST, soft))
+    soft = np.where(lo == 0.0, UNKNOWN_GAIN * soft, soft)
+    cost = np.where(dist < hard, LETHAL_COST, np.where(dist < lethal_m, NARROW_COST, soft))
+    if region is None:
+        return cost
+    out = np.full((g.ny, g.nx), LETHAL_COST)
+    ry0, ry1, rx0, rx1 = region
+    out[ry0:ry1, rx0:rx1] = cost[ry0 - y0:ry1 - y0, rx0 - x0:rx1 - x0]
+    return out
 
 
 HEURISTIC_WEIGHT = 1.3
@@ -86,7 +101,8 @@ PLAN_WINDOW_M = 30.0
 """A goal farther than this from the leader along either axis is planned for within the square of
 this half-side around the leader: the search stops at the first cell it takes off the square's edge
 and the path goes on straight to the goal (what lies beyond is unseen, so free at unit cost). The
-search then costs the square, not the way to the goal (a goal 500 m ahead: 94 ms a re-plan before).
+search then costs the square, not the way to the goal (a goal 500 m ahead: 94 ms a re-plan before),
+and so does the cost map the leader builds for it (:func:`search_region`, ``cost_map(region=...)``).
 Every shipped scenario and evaluation world has its goals within it, so they plan as before."""
 
 
@@ -101,6 +117,23 @@ def _window(g: Grid, s: tuple[int, int], t: tuple[int, int]) -> tuple[int, int, 
 def far_goal(g: Grid, start: tuple[float, float], goal: tuple[float, float]) -> bool:
     """Whether :func:`plan` plans for ``goal`` only within the window around ``start`` (PLAN_WINDOW_M)."""
     return _window(g, cell_of(g, *start), cell_of(g, *goal)) is not None
+
+
+REGION_PAD = 3
+"""Cells beyond the window that :func:`search_region` adds: :func:`path_cost` with a limit of
+PLAN_WINDOW_M samples up to one step (CELL_M) past it."""
+
+
+def search_region(g: Grid, start: tuple[float, float], goal: tuple[float, float]) -> tuple[int, int, int, int] | None:
+    """(y0, y1, x0, x1): the cells whose cost :func:`plan` from ``start`` and :func:`path_cost` of
+    paths from ``start`` with ``limit_m = PLAN_WINDOW_M`` read, for a far goal; None when the goal is
+    near (then the whole grid is read)."""
+    win = _window(g, cell_of(g, *start), cell_of(g, *goal))
+    if win is None:
+        return None
+    y0, y1, x0, x1 = win
+    p = REGION_PAD
+    return max(0, y0 - p), min(g.ny, y1 + p), max(0, x0 - p), min(g.nx, x1 + p)
 
 
 def plan(g: Grid, cost: np.ndarray, start: tuple[float, float], goal: tuple[float, float]) -> list[tuple[float, float]]:
@@ -254,7 +287,6 @@ def path_cost(g: Grid, cost: np.ndarray, path: list[tuple[float, float]], limit_
 def blocked(g: Grid, path: list[tuple[float, float]], start: int, horizon_m: float, lethal_m: float) -> bool:
     """Whether the path from index ``start`` on, within ``horizon_m`` of it, passes closer than
     ``lethal_m`` to an occupied cell (centre to centre)."""
-    occ = occupied(g)
     k = math.ceil(lethal_m / CELL_M)
     run = 0.0
     for x, y, step in _along(path, max(0, start)):
@@ -262,7 +294,7 @@ def blocked(g: Grid, path: list[tuple[float, float]], start: int, horizon_m: flo
         if run > horizon_m:
             return False
         iy, ix = cell_of(g, x, y)
-        win = occ[max(0, iy - k):iy + k + 1, max(0, ix - k):ix + k + 1]
+        win = g.logodds[max(0, iy - k):iy + k + 1, max(0, ix - k):ix + k + 1] > OCCUPIED  # occupied(), locally
         if win.any():
             ys, xs = win.nonzero()
             dy, dx = ys + max(0, iy - k) - iy, xs + max(0, ix - k) - ix

@@ -10,9 +10,11 @@ import pytest
 
 from agents import mapping, planner
 from agents.leader import initial_leader_state, leader_step
-from engine.lockstep import run_in_process
+from engine.lockstep import Fleet, lockstep, run_in_process
+from schemas.codec import encode
 from schemas.config import load_scenario
 from schemas.messages import Pose, SonarScan
+from world.run import WorldRun
 
 SCENARIOS = "scenarios"
 
@@ -245,3 +247,90 @@ def test_a_leader_with_a_goal_500_m_ahead_drives_for_it() -> None:
     s = run_in_process(scn).summary
     assert s["collisions"] == 0
     assert s["goal_distance_m"] < 500.0 - 6.0  # 20 s at up to 0.4 m/s, straight at it
+
+
+def _reference_update(g: mapping.Grid, own: Pose, scan: SonarScan, min_r: float, max_r: float) -> np.ndarray:
+    """The scan update as it was, over every cell of the grid: the sparse one must equal it bit for bit."""
+    fx, fy, ox, oy, oi = mapping._samples(own, scan, min_r, max_r, ())
+    lo = g.logodds.copy().reshape(-1)
+    delta = np.zeros(lo.size)
+    if fx:
+        idx, _ = mapping._flat(g, own, fx, fy)
+        delta[np.unique(idx)] = mapping.L_FREE
+    if ox:
+        idx, inside = mapping._flat(g, own, ox, oy)
+        occ = np.zeros(lo.size)
+        np.maximum.at(occ, idx, np.concatenate(oi)[inside])
+        delta = np.where(occ > 0.0, occ, delta)
+    return np.clip(lo + delta, mapping.L_MIN, mapping.L_MAX).reshape(g.ny, g.nx)
+
+
+def _random_map(seed: int, scans: int = 120) -> tuple[mapping.Grid, list[tuple[float, float]]]:
+    """A 40 m x 12 m grid after ``scans`` random scans from random poses (some near its edges), each
+    update checked against the full-grid reference; the poses it was scanned from."""
+    rng = np.random.default_rng(seed)
+    g = mapping.new_grid([(0.0, 0.0), (30.0, 2.0)])
+    poses = []
+    for _ in range(scans):
+        x, y = float(rng.uniform(-6.0, 36.0)), float(rng.uniform(-6.0, 8.0))
+        own = _pose(x, y, float(rng.uniform(-math.pi, math.pi)))
+        scan = SonarScan(tick=0, t_ns=0, robot_id="l", ranges_m=tuple(float(r) for r in rng.uniform(0.05, 5.5, 16)))
+        ref = _reference_update(g, own, scan, 0.1, 5.0)
+        g = mapping.update(g, own, scan, 0.1, 5.0)
+        assert np.array_equal(g.logodds, ref) and not g.logodds.flags.writeable
+        poses.append((x, y))
+    return g, poses
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_the_sparse_scan_update_equals_the_full_grid_one(seed: int) -> None:
+    g, _ = _random_map(seed)
+    assert (g.logodds > mapping.OCCUPIED).sum() > 100 and (g.logodds < 0.0).sum() > 1000  # a real map was built
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_a_far_goals_cost_map_over_its_region_equals_the_whole_grids_there(
+        seed: int, monkeypatch: pytest.MonkeyPatch) -> None:
+    """With a 6 m window (so this small map has far goals), the region's costs equal the full map's
+    bit for bit (tabu points too); plan and path_cost read nothing outside it: same path, same costs."""
+    monkeypatch.setattr(planner, "PLAN_WINDOW_M", 6.0)
+    g, poses = _random_map(seed)
+    tabu = ((poses[0][0], poses[0][1]), (12.0, 1.0))
+    full = planner.cost_map(g, 0.33, tabu, 0.29)
+    compared = 0
+    for start in poses[1:40]:
+        goal = (35.0, 3.0) if start[0] < 15.0 else (-5.0, -1.0)
+        region = planner.search_region(g, start, goal)
+        if region is None:
+            continue
+        y0, y1, x0, x1 = region
+        part = planner.cost_map(g, 0.33, tabu, 0.29, region)
+        assert np.array_equal(part[y0:y1, x0:x1], full[y0:y1, x0:x1])
+        path = planner.plan(g, part, start, goal)
+        assert path == planner.plan(g, full, start, goal)
+        if path:
+            for p in (path, planner.rest_of(path, start[0] + 0.3, start[1] - 0.2)):
+                p = [start, *p[1:]]
+                assert planner.path_cost(g, part, p, planner.PLAN_WINDOW_M) == planner.path_cost(
+                    g, full, p, planner.PLAN_WINDOW_M)
+        compared += 1
+    assert compared >= 20
+
+
+def test_a_far_goals_leader_drives_the_same_with_the_cost_map_over_its_region(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """The leader among posts with its goal 500 m ahead: every command and state byte for byte the same
+    as with the cost map computed over the whole grid."""
+    scn = load_scenario(f"{SCENARIOS}/diamond.toml")
+    scn = msgspec.structs.replace(scn, goal=msgspec.structs.replace(scn.goal, x_m=500.0, y_m=0.0), duration_s=25.0)
+
+    def recorded() -> list[tuple[str, bytes]]:
+        run = WorldRun(scn, scn.seed, "fleet/t")
+        out = [(k, encode(m)) for step in lockstep(run, Fleet(scn, "fleet/t", run.robot_ids)) for k, m in step.messages]
+        assert run.summary()["collisions"] == 0 and run.tick == 250
+        return out
+
+    region_run = recorded()
+    monkeypatch.setattr(planner, "search_region", lambda *a: None)
+    assert region_run == recorded()
+    assert sum(k.endswith("/cmd") for k, _ in region_run) == 4 * 251
