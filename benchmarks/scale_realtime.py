@@ -156,7 +156,7 @@ def _agent_drops(logs: Path) -> int:
     return n
 
 
-def run_once(n: int, duration_s: float, planner: bool = True) -> dict[str, object]:
+def run_once(n: int, duration_s: float, planner: bool = True, record: bool = True) -> dict[str, object]:
     """One realtime run of N robots; its figures."""
     with tempfile.TemporaryDirectory() as tmp:
         scn = Path(tmp) / f"scale{n}.toml"
@@ -166,12 +166,13 @@ def run_once(n: int, duration_s: float, planner: bool = True) -> dict[str, objec
         zconf = Path(tmp) / "zenoh.json5"
         zconf.write_text(json.dumps({"connect": {"timeout_ms": round(CONNECT_TIMEOUT_S * 1000)}}))
         cmd = [sys.executable, "-m", "fleet", "up", str(scn), "--clock", "realtime", "--out", str(out),
-               "--no-plot", "--force", "--duration", str(duration_s), "--zenoh-config", str(zconf)]
+               "--no-plot", "--force", "--duration", str(duration_s), "--zenoh-config", str(zconf),
+               *(() if record else ("--no-record",))]
         procs = _run_sampled(cmd)
         s = json.loads((out / "summary.json").read_text())
         rt = s.get("realtime", {})
         ticks = int(s["ticks"])
-        gaps = _recording_gaps(out / "run.mcap", "fleet/default", n, ticks)
+        gaps = _recording_gaps(out / "run.mcap", "fleet/default", n, ticks) if record else {}
         agents = [v for k, v in procs.items() if k.startswith("agent:")]
         # world_bad: malformed or mislabelled commands, and (realtime) commands more than 0.5 s late
         dropped = {"world_bad": int(s.get("bad_messages", 0)), "agents": _agent_drops(out / "logs"),
@@ -182,7 +183,7 @@ def run_once(n: int, duration_s: float, planner: bool = True) -> dict[str, objec
         total_drops = dropped["world_bad"] + dropped["agents"] + dropped["recorder_bad"] + sum(gaps.values())
         late, missed = rt.get("late_commands", -1), rt.get("missed_ticks", -1)
         return {
-            "n": n, "duration_s": duration_s, "leader_planner": planner, "ticks": ticks,
+            "n": n, "duration_s": duration_s, "leader_planner": planner, "recorder": record, "ticks": ticks,
             "end_reason": s.get("end_reason"),
             "late_commands": late, "late_by_robot": rt.get("late_by_robot"),
             "late_by_second": rt.get("late_by_second"), "missed_ticks": missed,
@@ -202,13 +203,13 @@ def run_once(n: int, duration_s: float, planner: bool = True) -> dict[str, objec
         }
 
 
-def _run_tries(n: int, duration_s: float, planner: bool, tries: int) -> dict[str, object]:
+def _run_tries(n: int, duration_s: float, planner: bool, tries: int, record: bool = True) -> dict[str, object]:
     """``run_once``, again (up to ``tries`` times) when the run did not start or end (e.g. a process that
     could not connect within its timeout on a loaded machine)."""
     errors = []
     for _ in range(max(1, tries)):
         try:
-            r = run_once(n, duration_s, planner=planner)
+            r = run_once(n, duration_s, planner=planner, record=record)
             return {**r, "failed_starts": errors} if errors else r
         except RuntimeError as exc:
             errors.append(str(exc)[-600:])
@@ -222,13 +223,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--sweep", default="", help="comma-separated N to run, smallest first; reports the largest N "
                     "that holds with every smaller one")
     ap.add_argument("--no-planner", action="store_true", help="the leader without its occupancy-grid planner")
+    ap.add_argument("--no-record", action="store_true", help="without the recorder (to see what it costs the fleet)")
     ap.add_argument("--tries", type=int, default=2, help="runs of one N when a run fails to start (default 2)")
     ap.add_argument("--per-process", action="store_true", help="print every process's CPU and PSS")
     a = ap.parse_args(argv)
     ns = sorted(int(x) for x in a.sweep.split(",")) if a.sweep else [a.n]
     runs, largest = [], 0
     for n in ns:
-        r = _run_tries(n, a.duration, not a.no_planner, a.tries)
+        r = _run_tries(n, a.duration, not a.no_planner, a.tries, record=not a.no_record)
         if not a.per_process:
             r.pop("per_process")
         runs.append(r)
