@@ -152,15 +152,13 @@ def update(g: Grid, own: Pose, scan: SonarScan, min_r: float, max_r: float, othe
     delta = np.full(cells.size, L_FREE)
     if ox:
         idx, inside = _flat(g, own, ox, oy)
-        hit = np.unique(idx)
-        occ = np.zeros(hit.size)
-        np.maximum.at(occ, np.searchsorted(hit, idx), np.concatenate(oi)[inside])  # order-free: core beats wing
-        free = cells
-        cells = np.union1d(free, hit)
+        n_free = cells.size
+        cells, at = np.unique(np.concatenate((cells, idx)), return_inverse=True)
         delta = np.zeros(cells.size)
-        delta[np.searchsorted(cells, free)] = L_FREE
-        at = np.searchsorted(cells, hit)
-        delta[at] = np.where(occ > 0.0, occ, delta[at])
+        delta[at[:n_free]] = L_FREE
+        occ = np.zeros(cells.size)
+        np.maximum.at(occ, at[n_free:], np.concatenate(oi)[inside])  # order-free: the core increment beats a wing one
+        delta = np.where(occ > 0.0, occ, delta)
     lo[cells] = np.clip(lo[cells] + delta, L_MIN, L_MAX)
     lo = lo.reshape(g.ny, g.nx)
     lo.setflags(write=False)
