@@ -18,7 +18,7 @@ from collections.abc import Iterator
 
 import numpy as np
 
-from agents.mapping import CELL_M, OCCUPIED, Grid, cell_of, centre_of, occupied
+from agents.mapping import CELL_M, OCCUPIED, Grid, cell_of, centre_of
 
 SOFT_M = 0.7
 SOFT_GAIN = 4.0
@@ -70,9 +70,8 @@ def cost_map(
         y0, y1, x0, x1 = max(0, region[0] - _RING), min(g.ny, region[1] + _RING), max(0, region[2] - _RING), \
             min(g.nx, region[3] + _RING)
     lo = g.logodds[y0:y1, x0:x1]
-    occ = lo > OCCUPIED if region is not None else occupied(g)
+    occ = lo > OCCUPIED  # mapping.occupied() over the cells computed
     if tabu:
-        occ = occ.copy()
         k = int(TABU_M / CELL_M)
         for x, y in tabu:
             iy, ix = cell_of(g, x, y)

@@ -249,15 +249,14 @@ class Publishers:
         """Publish raw bytes on ``key``."""
         pub = self._pubs.get(key)
         if pub is None:
-            pub = self._pubs[key] = self._session.declare_publisher(
-                key, congestion_control=zenoh.CongestionControl.BLOCK, express=False
-            )
+            self.declare(key)
+            pub = self._pubs[key]
         pub.put(data)
 
     def declare(self, *keys: str) -> None:
-        """Declare the publishers of ``keys`` now, before the first put: a process that says it is
-        ready (its liveliness token) has no declarations left to make on its first tick, when every
-        process of the fleet would make theirs at once."""
+        """Declare the publishers of ``keys`` now (``put`` declares on first use): a process that says
+        it is ready (its liveliness token) has no declarations left to make on its first tick, when
+        every process of the fleet would make theirs at once."""
         for key in keys:
             if key not in self._pubs:
                 self._pubs[key] = self._session.declare_publisher(
