@@ -53,6 +53,7 @@ class ArcosRun(WorldRun):
     """One run of a scenario on ARCOS robots (real P3-DX, MobileSim or ``fleet pioneer-sim``)."""
 
     backend = "arcos"
+    simulated_odometry = False  # a robot's pose is its own odometry's, errors and all
 
     def __init__(self, scn: Scenario, seed: int, ns: str, source: LinkSource) -> None:
         tracks: dict[str, Track] = {}

@@ -181,6 +181,28 @@ def _security(a: argparse.Namespace, scn: Scenario, ns: str, out: Path) -> tuple
     return str(d), d
 
 
+def _truth_line(truth: dict) -> str:
+    """summary.json's truth block (odometry that errs) in one line."""
+    worst = max(truth["odometry_error_max_m"].values(), default=0.0)
+    return (f"  (believed; in truth: goal {'reached' if truth['goal_reached'] else 'missed'} at "
+            f"{truth['goal_distance_m']} m, min clearance {truth['min_clearance_m']} m, formation RMS "
+            f"{truth['formation_rms_m']} m (whole run {truth['formation_rms_run_m']} m); odometry error at "
+            f"worst {worst} m)")
+
+
+def _print_up(name: str, s: dict, out: Path) -> None:
+    """A run's outcome in a line (and the truth's when odometry erred), then where its files are."""
+    faults = s.get("faults_by_kind") or {}
+    print(f"{name}: {_verdict(s)} in {s['sim_s']} s sim ({s['wall_s']} s wall, "
+          f"{s['ticks']} ticks), collisions {s['collisions']}, min clearance {s['min_clearance_m']} m, "
+          f"formation RMS {s['formation_rms_m']} m (last 10 s; whole run {s.get('formation_rms_run_m')} m), "
+          f"faults {s['faults']}" + (f" ({', '.join(f'{k} {v}' for k, v in faults.items())})" if faults else ""))
+    if truth := s.get("truth"):  # odometry that errs: the figures above are the fleet's belief
+        print(_truth_line(truth))
+    print(f"summary: {out / 'summary.json'}" + (f"  plot: {s['plot']}" if s.get("plot") else "")
+          + (f"  log: {s['log']}" if s.get("log") else ""))
+
+
 def cmd_up(a: argparse.Namespace) -> int:
     from fleet.launch import Launch, check_capacity, up
     from fleet.rundir import claim, default_out, point_latest
@@ -228,13 +250,7 @@ def cmd_up(a: argparse.Namespace) -> int:
         if per_run is not None:
             shutil.rmtree(per_run, ignore_errors=True)  # the run's credentials live as long as the run
         lock.release()
-    faults = s.get("faults_by_kind") or {}
-    print(f"{scn.name}: {_verdict(s)} in {s['sim_s']} s sim ({s['wall_s']} s wall, "
-          f"{s['ticks']} ticks), collisions {s['collisions']}, min clearance {s['min_clearance_m']} m, "
-          f"formation RMS {s['formation_rms_m']} m (last 10 s; whole run {s.get('formation_rms_run_m')} m), "
-          f"faults {s['faults']}" + (f" ({', '.join(f'{k} {v}' for k, v in faults.items())})" if faults else ""))
-    print(f"summary: {out / 'summary.json'}" + (f"  plot: {s['plot']}" if s.get("plot") else "")
-          + (f"  log: {s['log']}" if s.get("log") else ""))
+    _print_up(scn.name, s, out)
     rec = s.get("recording") or {}
     if rec.get("complete") is False:  # data lost: the run fails whatever the robots did
         print(f"recording incomplete: the recorder {rec.get('recorder')}; {rec.get('recovered_messages')} messages "

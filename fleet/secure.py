@@ -59,8 +59,8 @@ def grants(scn: Scenario) -> dict[str, Grant]:
     robots = [r.id for r in scn.robots]
     squads = ("squads",) if scn.has_squads else ()  # every squad's formation, a world of squads only
     out = {
-        "world": Grant(put=("world/tick", "world/map", "robot/*/pose", "robot/*/sonar", "robot/*/inputs",
-                            "formation", *squads, "event"),
+        "world": Grant(put=("world/tick", "world/map", "robot/*/pose", "robot/*/sonar", "robot/*/truth",
+                            "robot/*/inputs", "formation", *squads, "event"),
                        queryable=("world/**",), token=("alive/world/world",)),
         "recorder": Grant(query=("world/run",), token=("alive/recorder/recorder",)),
         "operator": Grant(put=("formation/request",), subscribe=("event",)),

@@ -15,6 +15,9 @@
 - ``/viz/path/<id>`` (PosesInFrame, every second of sim time and on the last tick): the last
   90 s of trajectory, one pose a second;
 - ``/viz/formation_error/<id>`` (every tick a follower reports): its slot error;
+- ``/viz/scene/truth`` (SceneUpdate, every tick of a run whose odometry errs): each robot's true
+  pose as a ghost (a translucent disc in its colour with a heading arrow and a "true" label) in
+  the world frame, beside its body drawn solid where it believes it is;
 - ``/viz/log`` (``foxglove.Log``, one per Event): start, formation switches, faults, the end
   (with "goal reached" when the run succeeded).
 
@@ -33,7 +36,18 @@ import msgspec
 from agents.formations import current_offsets
 from fleetmath import trig
 from replay import foxglove as fg
-from schemas.messages import AgentState, Event, Formation, Pose, SonarScan, SquadFormations, Stamped, Tick, WorldMap
+from schemas.messages import (
+    AgentState,
+    Event,
+    Formation,
+    Pose,
+    SonarScan,
+    SquadFormations,
+    Stamped,
+    Tick,
+    TruePose,
+    WorldMap,
+)
 from world.sonar import P3DX_SONAR
 
 MAP_TOPIC = "/viz/scene/map"
@@ -42,6 +56,9 @@ SONAR_TOPIC = "/viz/scene/sonar"
 SLOTS_TOPIC = "/viz/scene/slots"
 """Not ending in /formation: tools that pick the fleet's Formation channel by its suffix must not take it."""
 LOG_TOPIC = "/viz/log"
+TRUTH_TOPIC = "/viz/scene/truth"
+TRUTH_ALPHA = 0.35
+"""Alpha of a true-pose ghost (the body where the robot believes it is is drawn at 0.95)."""
 WORLD_FRAME = "world"
 PALETTE = ("#e6194b", "#4363d8", "#3cb44b", "#f58231", "#911eb4", "#42d4f4", "#f032e6", "#9a6324")
 OBSTACLE = fg.color("#6e6e6e", 0.95)
@@ -85,6 +102,8 @@ class DeriveState(msgspec.Struct, frozen=True, kw_only=True):
     formation: Formation | None = None
     squads: tuple[tuple[str, Formation], ...] = ()
     """A world of squads: each squad's formation in force (squad id, formation)."""
+    robot_radius_m: float = 0.26
+    """The map's robot radius (true-pose ghosts are drawn at it)."""
 
 
 def robot_hex(robots: tuple[str, ...], robot_id: str) -> str:
@@ -154,6 +173,22 @@ def map_scene(t_ns: int, state: DeriveState, world: WorldMap) -> fg.SceneUpdate:
     t = fg.stamp(state.epoch_ns + t_ns)
     bodies = tuple(_body(t, state, r, world.robot_radius_m) for r in state.robots)
     return fg.SceneUpdate(entities=(_obstacles(t, world), _goal(t, world), _waypoints(t, world), *bodies))
+
+
+def truth_scene(t_ns: int, state: DeriveState, truths: list[TruePose], radius_m: float) -> fg.SceneUpdate:
+    """Each robot's true pose as a ghost in the world frame: translucent disc, heading arrow, label."""
+    t = fg.stamp(state.epoch_ns + t_ns)
+    ents = []
+    for p in truths:
+        col = robot_color(state, p.robot_id, TRUTH_ALPHA)
+        disc = fg.CylinderPrimitive(pose=fg.pose(p.x_m, p.y_m, BODY_HEIGHT_M / 2), size=fg.vec(
+            2 * radius_m, 2 * radius_m, BODY_HEIGHT_M), bottom_scale=1.0, top_scale=1.0, color=col)
+        arrow = fg.ArrowPrimitive(pose=fg.pose(p.x_m, p.y_m, BODY_HEIGHT_M + 0.02, p.theta_rad), shaft_length=radius_m,
+                                  shaft_diameter=0.06, head_length=0.18, head_diameter=0.16, color=col)
+        label = _label(p.x_m + radius_m + 0.3, p.y_m, 0.05, f"{p.robot_id} true", col, 11.0)
+        ents.append(_entity(t, WORLD_FRAME, f"truth/{p.robot_id}", False, cylinders=(disc,), arrows=(arrow,),
+                            texts=(label,)))
+    return fg.SceneUpdate(entities=tuple(ents))
 
 
 def transforms(t_ns: int, poses: list[Pose], epoch_ns: int = 0) -> fg.FrameTransforms:
@@ -279,10 +314,14 @@ def derive_tick(state: DeriveState, t_ns: int, msgs: list[Stamped]) -> tuple[Der
     scans: list[SonarScan] = by_type.get(SonarScan, [])
     epoch = state.epoch_ns
     out: list[tuple[str, object]] = [(MAP_TOPIC, map_scene(t_ns, state, w)) for w in by_type.get(WorldMap, [])]
+    for w in by_type.get(WorldMap, []):
+        state = msgspec.structs.replace(state, robot_radius_m=w.robot_radius_m)
     if poses:
         out.append((TF_TOPIC, transforms(t_ns, poses, epoch)))
     if scans:
         out.append((SONAR_TOPIC, sonar_scene(t_ns, scans, epoch)))
+    if truths := by_type.get(TruePose, []):
+        out.append((TRUTH_TOPIC, truth_scene(t_ns, state, truths, state.robot_radius_m)))
     state, formation = _formation(state, t_ns, by_type.get(Formation, []))
     out += formation
     state, squads = _squads(state, t_ns, by_type.get(SquadFormations, []))

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from replay.derive import LOG_TOPIC, WORLD_FRAME, error_topic, path_topic, robot_hex
+from replay.derive import LOG_TOPIC, TRUTH_TOPIC, WORLD_FRAME, error_topic, path_topic, robot_hex
 from replay.mcapio import log_ns, read_log, read_metadata, read_summary
 from schemas import keys
 from schemas.codec import decode_as
@@ -51,6 +51,8 @@ class LayoutInput:
     y_max: float
     reports: tuple[tuple[str, tuple[str, ...]], ...] = ()
     """Robots whose controller reports values, with the values' names (a log's first report of each)."""
+    truth: bool = False
+    """Whether the log has true poses beside the believed ones (odometry that errs): the 3D panel shows their ghosts."""
 
 
 def _extent(points: list[tuple[float, float]]) -> tuple[float, float, float, float]:
@@ -123,7 +125,9 @@ def layout_for_log(path: str | Path) -> dict[str, Any]:
         first = next(iter(read_log(path, [keys.report_key(ns, rid)])), None)
         if first is not None:
             reports.append((rid, tuple(v.name for v in decode_as(first.data, ControllerReport).values)))
-    return build_layout(LayoutInput(ns, tick.robots, leader or tick.robots[0], *_extent(pts), reports=tuple(reports)))
+    truth = any(ch.topic == TRUTH_TOPIC for ch in summary.channels.values()) if summary else False
+    return build_layout(LayoutInput(ns, tick.robots, leader or tick.robots[0], *_extent(pts), reports=tuple(reports),
+                                    truth=truth))
 
 
 def _camera(inp: LayoutInput) -> dict[str, Any]:
@@ -147,6 +151,8 @@ def three_d(inp: LayoutInput) -> dict[str, Any]:
     """The 3D panel's config: scene channels, trajectories in each robot's colour, fitted camera."""
     topics: dict[str, Any] = {t: {"visible": True} for t in
                               ("/viz/scene/map", "/viz/scene/sonar", "/viz/scene/slots")}
+    if inp.truth:
+        topics[TRUTH_TOPIC] = {"visible": True}
     for r in inp.robots:
         hex_rgb = robot_hex(inp.robots, r)
         topics[path_topic(r)] = {"visible": True, "type": "line", "lineWidth": 0.05,

@@ -25,7 +25,7 @@ from matplotlib.patches import Rectangle
 from replay.mcapio import read_log, read_metadata
 from schemas.codec import decode_as
 from schemas.errors import FleetError
-from schemas.messages import AgentState, Event, Pose, WorldMap
+from schemas.messages import AgentState, Event, Pose, TruePose, WorldMap
 
 COLORS = ("tab:red", "tab:blue", "tab:green", "tab:orange", "tab:purple", "tab:brown", "tab:pink", "tab:olive")
 FORMATS = (".png", ".svg", ".pdf")
@@ -44,6 +44,8 @@ class RunData:
     events: list[Event] = field(default_factory=list)
     recoveries: list[tuple[str, int]] = field(default_factory=list)
     """(robot id, tick) of every entry into the stall-recover behaviour."""
+    truth: dict[str, list[TruePose]] = field(default_factory=dict)
+    """Each robot's true poses, when its odometry erred (``tracks`` are then what it believed)."""
 
     @property
     def roles(self) -> dict[str, str]:
@@ -102,7 +104,8 @@ def load_run(log: Path) -> RunData:
 
     summary = read_summary(log)
     topics = [ch.topic for ch in summary.channels.values()
-              if ch.topic.endswith(("/world/map", "/pose", "/event", "/state"))]
+              if ch.topic.endswith(("/world/map", "/pose", "/event", "/state"))
+              or (ch.topic.endswith("/truth") and not ch.topic.startswith("/viz/"))]
     data = RunData(meta=read_metadata(log).get("run", {}))
     recovering: dict[str, bool] = {}
     for m in read_log(log, topics, summary):
@@ -117,6 +120,9 @@ def load_run(log: Path) -> RunData:
             recovering[s.robot_id] = now
         elif m.topic.endswith("/event"):
             data.events.append(decode_as(m.data, Event))
+        elif m.topic.endswith("/truth"):
+            t = decode_as(m.data, TruePose)
+            data.truth.setdefault(t.robot_id, []).append(t)
         else:
             data.world = decode_as(m.data, WorldMap)
     return data
@@ -240,6 +246,10 @@ def _draw_tracks(ax: plt.Axes, data: RunData, every_s: float, radius: float) -> 
                                 bbox={"boxstyle": "round,pad=0.15", "fc": "white", "ec": "none", "alpha": 0.75})
         draw_robot(ax, poses[-1], radius, color, 1.0)
         ax.plot(poses[0].x_m, poses[0].y_m, "o", color=color, ms=4)
+        if true := data.truth.get(rid):  # where it truly went: dotted, its true end a ghost
+            ax.plot([p.x_m for p in true], [p.y_m for p in true], color=color, lw=1.0, ls=":")
+            ax.add_patch(CirclePatch((true[-1].x_m, true[-1].y_m), radius, fc="none", ec=color, lw=1.2, ls=":",
+                                     zorder=5))
 
 
 def _draw_marks(ax: plt.Axes, data: RunData) -> None:
@@ -269,7 +279,10 @@ def _legend_handles(data: RunData, ax: plt.Axes) -> tuple[list, list[str]]:
     extra = [("formation switch", Line2D([], [], ls="", marker="s", mfc="none", mec="tab:purple", mew=2)),
              ("fault event", Line2D([], [], ls="", marker="X", color="crimson", mec="k")),
              ("stall recovery", Line2D([], [], ls="", marker="v", color="tab:orange", mec="k"))]
-    present = {"formation switch": any(e.kind == "formation" for e in data.events),
+    if data.truth:
+        extra.insert(0, ("true path (odometry errs;\nsolid: believed)", Line2D([], [], ls=":", color="0.3")))
+    present = {"true path (odometry errs;\nsolid: believed)": bool(data.truth),
+               "formation switch": any(e.kind == "formation" for e in data.events),
                "fault event": any(e.kind not in QUIET for e in data.events), "stall recovery": bool(data.recoveries)}
     for label, h in extra:
         if present[label]:

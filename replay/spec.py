@@ -19,7 +19,7 @@ from mcap.summary import Summary
 
 from replay.mcapio import log_ns, read_metadata, read_summary
 from replay.runinfo import run_meta
-from schemas.config import Scenario, decode_scenario, load_scenario
+from schemas.config import OdometryModel, Scenario, decode_scenario, load_scenario
 from schemas.errors import ConfigError, FleetError
 from schemas.runinfo import parse_run_info
 
@@ -138,6 +138,23 @@ _CONTROLLER_KEY = re.compile(r"^(?P<table>leader|follower|robots\[\d+\])\.(?P<fi
 (``follower.controller_params.k=2``): fields absent from a scenario until set, so set here."""
 
 
+_ODOMETRY_KEY = re.compile(r"^(?P<table>robots\[\d+\]\.|)odometry\.[A-Za-z_]\w*$")
+"""A field of an odometry error model (``odometry.mode=constant``, ``robots[1].odometry.x_error=0.02``):
+a table absent from a scenario until set, so made here with its defaults."""
+
+
+def _odometry_table(data: dict[str, Any], m: re.Match[str]) -> None:
+    """Make the odometry table ``m`` names (with the model's defaults) if the scenario has none."""
+    node: Any = data
+    for s in _STEP_RE.finditer(m.group("table")):
+        step = s.group(1) or int(s.group(2))
+        if not _has(node, step):
+            return  # _locate names the unknown parameter
+        node = node[step]
+    if isinstance(node, dict) and "odometry" not in node:
+        node["odometry"] = msgspec.to_builtins(OdometryModel())
+
+
 def _controller_slot(data: dict[str, Any], key: str, m: re.Match[str]) -> tuple[dict[str, Any], str]:
     """The table holding a controller field of ``key``, created if need be, and the field's name."""
     steps = [s.group(1) or int(s.group(2)) for s in _STEP_RE.finditer(m.group("table"))]
@@ -198,6 +215,8 @@ def apply_sets(scn: Scenario, sets: Sequence[str]) -> Scenario:
             node, last = _controller_slot(data, key, ctrl)
             node[last] = _value(raw, "" if last == "controller" else None)
         else:
+            if (odo := _ODOMETRY_KEY.fullmatch(key)) is not None:
+                _odometry_table(data, odo)
             node, last = _locate(data, key)
             node[last] = _value(raw, node[last])
         try:

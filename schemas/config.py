@@ -172,6 +172,27 @@ class FollowerParams(Base, frozen=True, kw_only=True, forbid_unknown_fields=True
         "the parameters of a controller that is not built in, checked against its Params")] = UNSET
 
 
+class OdometryModel(Base, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """How a simulated robot's odometry errs, after MobileSim's odometry error modes.
+
+    The robot knows its pose only by integrating its own wheel motion; each error is a proportion of
+    the motion of one axis that the odometry gets wrong: ``x_error`` of the distance driven forward
+    [m/m], ``y_error`` of the sideways motion (what little a differential drive has over one arc),
+    ``theta_error`` of the turn [rad/rad]. MobileSim's default is random_each_update with 0.0075 on
+    each axis. The sonar and the collisions stay on the true pose; the agents see only the odometry.
+    """
+
+    mode: Annotated[Literal["none", "random_init", "random_each_update", "constant"], doc(
+        "none: perfect odometry; random_init: each error drawn once per robot, uniformly within its bound; "
+        "random_each_update: drawn anew every tick; constant: each error at its bound")] = "none"
+    x_error: Annotated[Annotated[float, Meta(ge=0, le=0.5)], doc(
+        "bound of the forward distance error (proportion, m/m)")] = 0.0075
+    y_error: Annotated[Annotated[float, Meta(ge=0, le=0.5)], doc(
+        "bound of the sideways motion error (proportion, m/m)")] = 0.0075
+    theta_error: Annotated[Annotated[float, Meta(ge=0, le=0.5)], doc(
+        "bound of the turn error (proportion, rad/rad)")] = 0.0075
+
+
 class RobotSpec(Base, frozen=True, kw_only=True, forbid_unknown_fields=True):
     """One robot of the scenario: id, role and start pose of its axle centre."""
 
@@ -186,6 +207,8 @@ class RobotSpec(Base, frozen=True, kw_only=True, forbid_unknown_fields=True):
         "say; absent: its role's)")] = UNSET
     controller_params: Annotated[dict[str, Any] | UnsetType, doc(
         "the parameters of this robot's controller")] = UNSET
+    odometry: Annotated[OdometryModel | UnsetType, doc(
+        "this robot's odometry error model (absent: the scenario's [odometry])")] = UNSET
 
 
 class Goal(Base, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -290,6 +313,21 @@ class Scenario(Base, frozen=True, kw_only=True, forbid_unknown_fields=True):
         "several formations in one world, [[squads]] tables: each robot in exactly one squad, each squad "
         "with its own leader, goal and formation (the top-level goal, waypoints, formation, spacing_m and "
         "schedule are then not used); absent: one squad of every robot, as the top level says")] = UNSET
+    odometry: Annotated[OdometryModel | UnsetType, doc(
+        "the robots' odometry error model in simulation, [odometry] (absent: perfect odometry); a robot's "
+        "own odometry table replaces it for that robot")] = UNSET
+
+    def odometry_of(self, index: int) -> OdometryModel:
+        """The odometry error model of robot ``index`` (scenario order): its own, the scenario's, or none."""
+        own = self.robots[index].odometry
+        if not isinstance(own, UnsetType):
+            return own
+        return self.odometry if not isinstance(self.odometry, UnsetType) else OdometryModel(mode="none")
+
+    @property
+    def odometry_errs(self) -> bool:
+        """Whether any robot's odometry errs (then the world records each robot's true pose beside it)."""
+        return any(self.odometry_of(i).mode != "none" for i in range(len(self.robots)))
 
     @property
     def has_squads(self) -> bool:

@@ -18,6 +18,7 @@ from schemas.messages import (
     SquadFormations,
     Stamped,
     Tick,
+    TruePose,
     WorldMap,
 )
 
@@ -59,6 +60,11 @@ def run_key(ns: str) -> str:
 def pose_key(ns: str, robot_id: str) -> str:
     """Key of one robot's pose."""
     return f"{ns}/robot/{robot_id}/pose"
+
+
+def truth_key(ns: str, robot_id: str) -> str:
+    """Key of one robot's true pose (recorded beside its odometric pose when its odometry errs)."""
+    return f"{ns}/robot/{robot_id}/truth"
 
 
 def sonar_key(ns: str, robot_id: str) -> str:
@@ -147,6 +153,7 @@ KEY_TYPES: dict[str, type[Stamped]] = {
     "world/map": WorldMap,
     "robot/*/pose": Pose,
     "robot/*/sonar": SonarScan,
+    "robot/*/truth": TruePose,
     "robot/*/inputs": AgentInputs,
     "robot/*/cmd": Command,
     "robot/*/state": AgentState,

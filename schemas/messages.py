@@ -64,6 +64,19 @@ class Pose(Stamped, frozen=True, kw_only=True, tag="pose"):
     stalled: bool = False
 
 
+class TruePose(Stamped, frozen=True, kw_only=True, tag="truth"):
+    """Where a robot truly is (axle centre, world frame), beside the ``Pose`` its odometry reports.
+
+    Published only for robots whose odometry errs (a scenario's ``[odometry]``), by the world of the
+    ``sim`` backend; no agent reads it: it is there for metrics, viewers and the log.
+    """
+
+    robot_id: str
+    x_m: float
+    y_m: float
+    theta_rad: float
+
+
 class SonarScan(Stamped, frozen=True, kw_only=True, tag="sonar"):
     """The 16 P3-DX sonar ranges, indexed by transducer id (0-7 front, 8-15 rear).
 
@@ -272,4 +285,5 @@ MESSAGE_TYPES: tuple[type[Stamped], ...] = (
     AgentInputs,
     SquadFormations,
     ControllerReport,
+    TruePose,
 )

@@ -58,6 +58,8 @@ ROLES: dict[str, tuple[str, str, str]] = {
                  "(`robot/*/pose`); the robot's own bridge. Agents read poses from their frame instead"),
     "sonar_key": ("message", "as the pose", f"{RECORDER}; {VIEW}; the bridges backend's world (`robot/*/sonar`). "
                   "Agents read their sonar from their frame instead"),
+    "truth_key": ("message", f"{WORLD} (backend `sim`), for each robot whose odometry errs, after its pose",
+                  f"{RECORDER}; {VIEW}; metrics. Never agents: a robot knows only its odometry"),
     "inputs_key": ("message", f"{WORLD}: one frame per robot per tick", f"**that robot's agent**; {RECORDER}"),
     "cmd_key": ("message", "**that robot's agent**: one per tick, answering its frame",
                 f"{WORLD} (`robot/*/cmd`, the barrier); the robot's `fleet bridge`; {RECORDER}"),
@@ -88,8 +90,8 @@ ROLES: dict[str, tuple[str, str, str]] = {
 PARSERS = ("check_ns", "type_for_key", "robot_of", "is_tick_key", "ns_of_tick_key")
 """The functions of schemas/keys.py that check or parse keys rather than build them."""
 
-TICK_ORDER = (("WorldMap",), ("Event",), ("Formation", "SquadFormations"), ("AgentInputs",), ("Pose", "SonarScan"),
-              ("Tick",))
+TICK_ORDER = (("WorldMap",), ("Event",), ("Formation", "SquadFormations"), ("AgentInputs",),
+              ("Pose", "SonarScan", "TruePose"), ("Tick",))
 """The order of the message types in one tick's group, as the world publishes it, in ranks (a rank's types
 may interleave: each robot's Pose then its SonarScan); tests/test_protocol.py checks it against
 world.run.WorldRun."""

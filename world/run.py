@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import NamedTuple, Protocol
 
 from fleetmath import trig
@@ -28,12 +28,13 @@ from schemas.messages import (
     SquadFormations,
     Stamped,
     Tick,
+    TruePose,
     WorldMap,
 )
-from world import metrics
+from world import metrics, odometry
 from world.formation import initial_formation, reform, switch
 from world.frames import build_frames
-from world.sim import ObstacleSet, WorldState, initial_state, obstacles_of, sense, world_step
+from world.sim import ObstacleSet, WorldState, _hull_clearance, initial_state, obstacles_of, sense, world_step
 
 NS_PER_S = 1_000_000_000
 
@@ -69,6 +70,7 @@ class SquadRun:
         self.members = (spec.leader, *spec.followers)
         self.formation: Formation = initial_formation(scn, squad=spec)
         self.metrics = metrics.RunMetrics()
+        self.true_metrics = metrics.RunMetrics()  # the same, from the true poses (odometry that errs)
         self.pending_switch = ""
         self.schedule_done: set[int] = set()
         self.dirty = True
@@ -102,7 +104,16 @@ class SimSensing:
 
 
 class WorldRun:
-    """One run of a scenario, tick by tick; readings from ``sensors`` (default: simulated sensing)."""
+    """One run of a scenario, tick by tick; readings from ``sensors`` (default: simulated sensing).
+
+    Poses are what the robots believe: with a scenario's ``odometry`` model (``world.odometry``)
+    each robot's believed pose drifts from its true one; everything the fleet is told and the
+    run's own metrics use the belief, as a real fleet's would, while sensing, contacts and the
+    summary's ``truth`` block use the truth (published as ``robot/<id>/truth`` for the record).
+    """
+
+    simulated_odometry = True
+    """Whether the run models odometry error itself (not on ARCOS robots: theirs is their own)."""
 
     def __init__(self, scn: Scenario, seed: int, ns: str, sensors: SensorSource | None = None) -> None:
         self.scn = scn
@@ -125,6 +136,12 @@ class WorldRun:
         self.end_reason = ""
         self.lost: set[str] = set()  # robots whose agent is gone: held stopped, out of the formation
         self._presence: list[tuple[str, bool]] = []  # (robot, alive) changes to apply at the next tick
+        n = len(self.state.robots)
+        self.odometry = odometry.initial(scn, self.state.robots, seed) if self.simulated_odometry else (None,) * n
+        self.records_truth = any(o is not None for o in self.odometry)
+        self.max_odometry_error_m = [0.0] * n  # per robot, the largest |belief - truth| seen
+        self.true_all_metrics = metrics.RunMetrics()
+        self.believed_min_clearance_m = self.state.min_clearance_m  # the clearance of the believed poses
 
     @property
     def tick(self) -> int:
@@ -250,6 +267,12 @@ class WorldRun:
         return min(alive, key=rank)
 
     def _pose_of(self, rid: str) -> tuple[float, float, float]:
+        """The robot's pose as it believes it (its odometry's; the truth when that is perfect)."""
+        i = self.robot_ids.index(rid)
+        return odometry.believed(self.odometry[i], self.state.robots[i])[:3]
+
+    def true_pose_of(self, rid: str) -> tuple[float, float, float]:
+        """The robot's true pose."""
         r = self.state.robots[self.robot_ids.index(rid)]
         return r.x_m, r.y_m, r.theta_rad
 
@@ -347,8 +370,11 @@ class WorldRun:
         out += self._switches()
         out += self._formation_messages()
         ranges = self.sensors.ranges(self.state)
-        poses = [Pose(tick=tick, t_ns=t_ns, robot_id=r.id, x_m=r.x_m, y_m=r.y_m, theta_rad=r.theta_rad,
-                      v_mps=r.v_mps, w_radps=r.w_radps, stalled=r.stalled) for r in self.state.robots]
+        poses = []
+        for r, odo in zip(self.state.robots, self.odometry, strict=True):
+            x, y, th, v, w = odometry.believed(odo, r)
+            poses.append(Pose(tick=tick, t_ns=t_ns, robot_id=r.id, x_m=x, y_m=y, theta_rad=th, v_mps=v, w_radps=w,
+                              stalled=r.stalled))
         scans = [SonarScan(tick=tick, t_ns=t_ns, robot_id=r.id, ranges_m=tuple(rng),
                            max_range_m=self.scn.sonar.max_range_m) for r, rng in zip(self.state.robots, ranges,
                                                                                      strict=True)]
@@ -358,9 +384,12 @@ class WorldRun:
         # Each agent's frame first (what it waits for), then every robot's pose and scan (recorded, viewers).
         out += [(keys.inputs_key(self.ns, f.robot_id), f) for f in build_frames(
             poses, scans, leaders, ftick, self.scn.dt_s, final, self.scn.sonar.max_range_m)]
-        for p, scan in zip(poses, scans, strict=True):
+        for p, scan, r in zip(poses, scans, self.state.robots, strict=True):
             if self.publishes_readings(p.robot_id):
                 out += [(keys.pose_key(self.ns, p.robot_id), p), (keys.sonar_key(self.ns, p.robot_id), scan)]
+            if self.records_truth:
+                out.append((keys.truth_key(self.ns, r.id), TruePose(tick=tick, t_ns=t_ns, robot_id=r.id, x_m=r.x_m,
+                                                                    y_m=r.y_m, theta_rad=r.theta_rad)))
         out.append((keys.tick_key(self.ns), Tick(tick=tick, t_ns=t_ns, dt_s=self.scn.dt_s, robots=self.robot_ids,
                                                  formation_tick=ftick, final=final)))
         return out
@@ -369,16 +398,22 @@ class WorldRun:
         """Ground truth for viewers and metrics."""
         return scenario_map(self.scn, self.tick, self.t_ns)
 
-    def _observe_squad(self, sq: SquadRun) -> tuple[float, ...]:
-        """Fold the current tick's ground truth into one squad's metrics; its slot errors."""
-        lead = self._pose_of(sq.formation.leader_id)
+    def _slot_errors(self, sq: SquadRun, pose_of: Callable[[str], tuple[float, float, float]]) -> list[float]:
+        """The squad's followers' slot errors with poses from ``pose_of``; sets ``sq.slot_ids``."""
+        lead = pose_of(sq.formation.leader_id)
         offs = current_offsets(sq.formation, self.t_ns)
         errs, sq.slot_ids = [], []
         for r in self.state.robots:
             if r.id in offs and r.id not in self.lost:  # a kept hole is not an error
-                own = (r.x_m, r.y_m, r.theta_rad)
-                errs.append(metrics.slot_error_m(own, lead, offs[r.id], self.scn.follower.offset_m))
+                errs.append(metrics.slot_error_m(pose_of(r.id), lead, offs[r.id], self.scn.follower.offset_m))
                 sq.slot_ids.append(r.id)
+        return errs
+
+    def _observe_squad(self, sq: SquadRun) -> tuple[float, ...]:
+        """Fold the current tick into one squad's metrics (and, with odometry that errs, the true
+        poses into its true metrics); its slot errors as the robots believe them."""
+        lead = self._pose_of(sq.formation.leader_id)
+        errs = self._slot_errors(sq, self._pose_of)
         gd = math.hypot(lead[0] - sq.spec.goal.x_m, lead[1] - sq.spec.goal.y_m)
         wps = sq.spec.waypoints
         sq.waypoints_passed = passed(wps, sq.waypoints_passed, lead[0], lead[1], self.scn.leader.waypoint_tolerance_m)
@@ -387,17 +422,35 @@ class WorldRun:
             sq.metrics, tuple(errs), gd, self.scn.leader.goal_tolerance_m, self.scn.follower.slot_tolerance_m,
             self.window_ticks, goal_open=sq.waypoints_passed == len(wps),
         )
+        if self.records_truth:
+            true_errs = self._slot_errors(sq, self.true_pose_of)
+            tl = self.true_pose_of(sq.formation.leader_id)
+            sq.true_metrics = metrics.update(
+                sq.true_metrics, tuple(true_errs), math.hypot(tl[0] - sq.spec.goal.x_m, tl[1] - sq.spec.goal.y_m),
+                self.scn.leader.goal_tolerance_m, self.scn.follower.slot_tolerance_m, self.window_ticks,
+                goal_open=sq.waypoints_passed == len(wps),
+            )
         if sq.done_tick < 0 and sq.metrics.settled_ticks >= self.settle_ticks:
             sq.done_tick = self.tick
         return tuple(errs)
 
     def _observe(self) -> None:
-        """Fold the current tick's ground truth into the metrics."""
+        """Fold the current tick into the metrics."""
         errs = [e for sq in self.squads for e in self._observe_squad(sq)]
         if self.multi:
             gd = max(sq.metrics.goal_distance_m for sq in self.squads)
             self.all_metrics = metrics.update(self.all_metrics, tuple(errs), gd, 0.0, 0.0, self.window_ticks,
                                               goal_open=False)
+        if self.records_truth:
+            for i, (o, r) in enumerate(zip(self.odometry, self.state.robots, strict=True)):
+                if o is not None:
+                    self.max_odometry_error_m[i] = max(self.max_odometry_error_m[i], math.hypot(o.x_m - r.x_m,
+                                                                                              o.y_m - r.y_m))
+            if self.multi:
+                true_errs = [e for sq in self.squads for e in sq.true_metrics.final_slot_errors_m]
+                gd = max(sq.true_metrics.goal_distance_m for sq in self.squads)
+                self.true_all_metrics = metrics.update(self.true_all_metrics, tuple(true_errs), gd, 0.0, 0.0,
+                                                       self.window_ticks, goal_open=False)
 
     def _close_tick(self) -> bool:
         """Fold the current tick into the metrics (once) and decide whether it is the run's last
@@ -417,7 +470,19 @@ class WorldRun:
 
     def advance(self, commands: Mapping[str, VelocityCommand]) -> None:
         """Apply this tick's commands (missing robots get (0, 0)) and step to the next tick."""
+        before = self.state
         self.state = world_step(self.state, commands, self.scn, self.obstacles)
+        self._step_odometry(before)
+
+    def _step_odometry(self, before: WorldState) -> None:
+        """Integrate each robot's odometry over the tick just stepped from ``before``."""
+        if self.records_truth:
+            self.odometry = odometry.step_all(self.odometry, before.robots, self.state.robots, self.scn, self.seed,
+                                              before.tick)
+            bel = [odometry.believed(o, r) for o, r in zip(self.odometry, self.state.robots, strict=True)]
+            clear = _hull_clearance([b[0] for b in bel], [b[1] for b in bel], self.scn.robot_radius_m,
+                                    self.believed_min_clearance_m, self.obstacles)
+            self.believed_min_clearance_m = min(self.believed_min_clearance_m, clear)
 
     def _squad_summary(self, sq: SquadRun) -> dict[str, object]:
         m = sq.metrics
@@ -452,7 +517,8 @@ class WorldRun:
             "leader": one.formation.leader_id,
             "lost": sorted(self.lost),
             "collisions": self.state.contacts,
-            "min_clearance_m": round(self.state.min_clearance_m, 4),
+            "min_clearance_m": round(self.believed_min_clearance_m if self.records_truth
+                                     else self.state.min_clearance_m, 4),
             "formation_rms_m": round(metrics.formation_rms_m(m), 4),
             "formation_rms_window_s": round(self.window_ticks * self.scn.dt_s, 6),
             "formation_rms_run_m": round(metrics.formation_rms_run_m(m), 4),
@@ -461,4 +527,37 @@ class WorldRun:
         }
         if self.multi:
             out["squads"] = {sq.id: self._squad_summary(sq) for sq in self.squads}
+        if self.records_truth:
+            out["truth"] = self._truth_summary()
+        return out
+
+    def _truth_summary(self) -> dict[str, object]:
+        """What truly happened under odometry that errs: the formation and goal from the true poses,
+        and how far each robot's belief was from the truth (at the end, and at worst)."""
+        one = self.squads[0]
+        m = self.true_all_metrics if self.multi else one.true_metrics
+        slot_ids = [r for sq in self.squads for r in sq.slot_ids]
+        tol = self.scn.leader.goal_tolerance_m
+        err = {}
+        for r, o in zip(self.state.robots, self.odometry, strict=True):
+            if o is not None:
+                err[r.id] = round(math.hypot(o.x_m - r.x_m, o.y_m - r.y_m), 4)
+        out: dict[str, object] = {
+            "goal_distance_m": round(m.goal_distance_m, 4),
+            "goal_reached": all(0.0 <= sq.true_metrics.goal_distance_m <= tol for sq in self.squads),
+            "final_slot_errors_m": dict(zip(slot_ids, (round(e, 4) for e in m.final_slot_errors_m), strict=False)),
+            "formation_rms_m": round(metrics.formation_rms_m(m), 4),
+            "formation_rms_run_m": round(metrics.formation_rms_run_m(m), 4),
+            "min_clearance_m": round(self.state.min_clearance_m, 4),
+            "collisions": self.state.contacts,
+            "odometry_error_m": err,
+            "odometry_error_max_m": {rid: round(e, 4) for rid, e, o in zip(
+                self.robot_ids, self.max_odometry_error_m, self.odometry, strict=True) if o is not None},
+        }
+        if self.multi:
+            out["squads"] = {sq.id: {
+                "goal_distance_m": round(sq.true_metrics.goal_distance_m, 4),
+                "formation_rms_m": round(metrics.formation_rms_m(sq.true_metrics), 4),
+                "formation_rms_run_m": round(metrics.formation_rms_run_m(sq.true_metrics), 4),
+            } for sq in self.squads}
         return out
