@@ -26,6 +26,7 @@ from agents import breadcrumbs
 from agents.geometry import wrap
 from agents.predict import Inflight, extrapolate, horizon, pending, predict_own, push
 from agents.safety import cbf_filter, nearest_point, shell_shift
+from agents.sighting import Fixes, shifted, sight_others
 from agents.sonar import ALL_SONAR_IDS, EMPTY_MEMORY, beam_points, update_memory
 from fleetmath import trig
 from fleetmath.drive import command
@@ -54,6 +55,8 @@ class FollowerState(msgspec.Struct, frozen=True, kw_only=True, eq=False):
         crumb_i: the follower's progress along them (index of its nearest crumb).
         trail: following the crumbs instead of heading for the slot; trail_timer_s: its hysteresis [s].
         filtered: the safety filter acted on the previous cycle.
+        fixes: the offsets of the other robots' broadcast positions by the sonar (follower.sonar_fix,
+            agents/sighting.py).
     """
 
     v_prev_mps: float = 0.0
@@ -70,6 +73,7 @@ class FollowerState(msgspec.Struct, frozen=True, kw_only=True, eq=False):
     trail: bool = False
     trail_timer_s: float = 0.0
     filtered: bool = False
+    fixes: Fixes = ()
 
 
 class FollowerInfo(msgspec.Struct, frozen=True, kw_only=True):
@@ -249,6 +253,10 @@ def follower_step(
         (new state, v [m/s], w [rad/s], info); (v, w) are saturated and rate-limited.
     """
     fp = cfg.follower
+    fixes = state.fixes
+    if fp.sonar_fix:
+        fixes, others = sight_others(state.fixes, own, others, sonar, cfg)
+        leader = shifted(leader, fixes)
     measured, now_leader = own, leader
     px, py = beam_points(
         own, sonar, FOLLOWER_SONAR_IDS, cfg.sonar.min_range_m, cfg.sonar.max_range_m, others, cfg.robot_radius_m
@@ -293,6 +301,7 @@ def follower_step(
         shell_sign=sign, shell_shift_rad=shift, memory=mem, inflight=push(inflight, n, v, w),
         leader_vw=(now_leader.v_mps, now_leader.w_radps),
         crumbs=tr.crumbs, crumb_i=tr.crumb_i, trail=tr.trail, trail_timer_s=tr.timer_s, filtered=filt,
+        fixes=fixes,
     )  # fmt: skip
     err = slot_error(measured, now_leader, slot[0], slot[1], ell)
     info = FollowerInfo(

@@ -22,7 +22,12 @@ COLUMNS = ("suite", "variant", "seed", "world", "kind", "robots", "name", "passa
            "success", "goal_settled", "leader_arrived", "end_reason", "collisions", "time_to_goal_s",
            "leader_arrival_s", "goal_distance_m", "path_ratio", "formation_rms_m", "formation_rms_run_m",
            "min_clearance_m", "stall_recoveries", "escape_episodes", "trail_episodes", "turn_saturation",
-           "max_final_slot_error_m", "far_followers", "wall_s")
+           "max_final_slot_error_m", "far_followers", "wall_s", "goal_reached", "goal_reached_true",
+           "true_goal_distance_m", "true_formation_rms_m", "true_formation_rms_run_m", "true_min_clearance_m",
+           "odometry_error_max_m")
+"""``goal_reached``: the leader within its goal tolerance at the end, as believed. The ``true_*`` columns
+are the run's truth (summary.json's ``truth`` block) when its odometry errs, and equal the believed
+ones when it does not (then ``odometry_error_max_m`` is 0)."""
 
 FILE_COLUMNS = ("sim_s", "file", "error")
 """Added after COLUMNS when a row is a scenario file's (a suite-only results.csv has COLUMNS alone)."""
@@ -195,7 +200,34 @@ def _suite(suite: str, rows: list[Row], variants: list[str], success: str = "goa
             n, wi, lo, p = paired(rs, variants[0], b)
             sig = "significant" if p < 0.05 else "not significant"
             lines.append(f"| {variants[0]} vs {b} | {n} | {wi} | {lo} | {p:.2g} ({sig}) |")
-    return lines + _failures(rs) + _errors(rows) + [""]
+    return lines + _truth(rs, variants) + _failures(rs) + _errors(rows) + [""]
+
+
+def _truth(rs: list[Row], variants: list[str]) -> list[str]:
+    """Belief against truth per variant, when some run's odometry erred (``[odometry]``)."""
+    if not any(float(r.get("odometry_error_max_m") or 0.0) > 0.0 for r in rs):
+        return []
+    lines = ["", "Believed against true (the robots' odometry errs in some runs; the true figures are the world's):",
+             "", "| variant | goal reached, believed | goal reached, in truth | median RMS run, believed / true [m] "
+             "| median RMS last 10 s, believed / true [m] | min clearance, believed / true [m] | contacts "
+             "| worst odometry error [m] |", "|---" * 8 + "|"]
+    for v in variants:
+        vr = [r for r in rs if r["variant"] == v]
+        if not vr:
+            continue
+        team = [r for r in vr if int(r["robots"]) > 1]
+        cells = [v, f"{sum(bool(r['goal_reached']) for r in vr)}/{len(vr)}",
+                 f"{sum(bool(r['goal_reached_true']) for r in vr)}/{len(vr)}",
+                 f"{_median([r['formation_rms_run_m'] for r in team]):.3f} / "
+                 f"{_median([r['true_formation_rms_run_m'] for r in team]):.3f}",
+                 f"{_median([r['formation_rms_m'] for r in team]):.3f} / "
+                 f"{_median([r['true_formation_rms_m'] for r in team]):.3f}",
+                 f"{_min([float(r['min_clearance_m']) for r in vr]):.3f} / "
+                 f"{_min([float(r['true_min_clearance_m']) for r in vr]):.3f}",
+                 str(sum(int(r["collisions"]) for r in vr)),
+                 f"{max(float(r['odometry_error_max_m']) for r in vr):.3f}"]
+        lines.append("| " + " | ".join(cells) + " |")
+    return lines
 
 
 def _errors(rows: list[Row]) -> list[str]:

@@ -146,8 +146,24 @@ def _measure(task: Task, scn: Scenario) -> tuple[dict[str, object], bool]:
         "far_followers": ";".join(f"{rid}:{e:.2f}m:{obs.behaviour.get(rid, '?')}" for rid, e in sorted(far.items())),
         "wall_s": round(wall, 3),
         "sim_s": s["sim_s"],
+        **_truth_columns(s, scn),
     }
     return row, ok
+
+
+def _truth_columns(s: dict[str, object], scn: Scenario) -> dict[str, object]:
+    """The run in truth (summary.json's ``truth`` block); the believed figures when odometry is perfect."""
+    t = s.get("truth")
+    if not isinstance(t, dict):
+        t = {"goal_distance_m": s["goal_distance_m"], "formation_rms_m": s["formation_rms_m"],
+             "formation_rms_run_m": s["formation_rms_run_m"], "min_clearance_m": s["min_clearance_m"],
+             "odometry_error_max_m": {},
+             "goal_reached": 0.0 <= float(s["goal_distance_m"]) <= scn.leader.goal_tolerance_m}  # type: ignore[arg-type]
+    worst = dict(t["odometry_error_max_m"])  # type: ignore[call-overload]
+    return {"goal_reached": 0.0 <= float(s["goal_distance_m"]) <= scn.leader.goal_tolerance_m,  # type: ignore[arg-type]
+            "goal_reached_true": bool(t["goal_reached"]), "true_goal_distance_m": t["goal_distance_m"],
+            "true_formation_rms_m": t["formation_rms_m"], "true_formation_rms_run_m": t["formation_rms_run_m"],
+            "true_min_clearance_m": t["min_clearance_m"], "odometry_error_max_m": max(worst.values(), default=0.0)}
 
 
 def run_task(task: Task) -> dict[str, object]:
@@ -175,9 +191,12 @@ def error_row(suite: str, world: str, variant: str, file: str, error: str) -> di
     row: dict[str, object] = dict.fromkeys(
         ("passage_m", "carved_m", "density_ppm2", "time_to_goal_s", "leader_arrival_s", "goal_distance_m",
          "path_ratio", "formation_rms_m", "formation_rms_run_m", "min_clearance_m", "stall_recoveries",
-         "escape_episodes", "trail_episodes", "turn_saturation", "max_final_slot_error_m", "sim_s"), NAN)
+         "escape_episodes", "trail_episodes", "turn_saturation", "max_final_slot_error_m", "sim_s",
+         "true_goal_distance_m", "true_formation_rms_m", "true_formation_rms_run_m", "true_min_clearance_m",
+         "odometry_error_max_m"), NAN)
     row.update(suite=suite, variant=variant, seed="", world=world, kind="file", robots=0, name="", success=False,
-               goal_settled=False, leader_arrived=False, end_reason="error", collisions=0, far_followers="",
+               goal_settled=False, leader_arrived=False, goal_reached=False, goal_reached_true=False,
+               end_reason="error", collisions=0, far_followers="",
                wall_s=0.0, file=file, error=error)
     return row
 

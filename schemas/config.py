@@ -164,6 +164,14 @@ class FollowerParams(Base, frozen=True, kw_only=True, forbid_unknown_fields=True
     trail_d_obs_m: Annotated[PosFloat, doc(
         "on the leader's trail the safety filter keeps h this far from sonar points instead of cbf_d_obs_m "
         "(the trail is a path the leader's body got through; 2 cbf_d_obs_m would not fit its gaps)")] = 0.32
+    sonar_fix: Annotated[bool, doc(
+        "correct the other robots' broadcast positions by where the follower's own sonar sees their bodies "
+        "(agents/sighting.py): for odometry that errs, whose frames drift apart (docs/ODOMETRY.md)")] = False
+    sonar_fix_gain: Annotated[Annotated[float, Meta(gt=0, le=1)], doc(
+        "sonar_fix: the share of each tick's circle-fit step taken (0.2 at 10 Hz: about 0.5 s to settle)")] = 0.2
+    sonar_fix_gate_m: Annotated[PosFloat, doc(
+        "sonar_fix: a return is a robot's when within this of its corrected body surface")] = 0.15
+    sonar_fix_max_m: Annotated[PosFloat, doc("sonar_fix: the largest correction of one robot's position")] = 1.0
     controller: Annotated[str | UnsetType, doc(
         "the controller this role runs: a built-in name (builtin, paper-shell, filtered), a name registered by "
         "an installed package (entry point group pioneer_fleet.controllers) or package.module:Name; "
