@@ -6,7 +6,10 @@ the ``sim`` backend publishes (map, formation, pose and sonar of every robot, ti
 link events. ``advance`` hands each robot's command to its link instead of integrating physics.
 Agents cannot tell the difference. Metrics (goal, formation, clearance) come from the odometric
 world poses and the scenario's map; a collision is a stall episode (the robot's own report of
-being blocked: MobileSim stalls on contact, a real P3-DX when its motors are blocked).
+being blocked: MobileSim stalls on contact, a real P3-DX when its motors are blocked). When the
+robots' simulator tells its truth (MobileSim's SIMSTAT stream, arcos/links.py), each robot's true
+pose is recorded on ``robot/<id>/truth`` and the summary's ``truth`` block measures the run on
+it, as the sim backend does under odometry that errs; a real robot has none.
 
 No I/O here: the links are behind the ``LinkSource`` protocol (arcos/links.py's LinkPool
 in the world process, a fake in tests); WorldShell drives this on the realtime clock.
@@ -62,6 +65,7 @@ class ArcosRun(WorldRun):
         self.tracks = tracks  # filled in place: the sensor source reads the same dict
         tracks.update({r.id: initial_track(r.x_m, r.y_m, r.theta_rad, scn.sonar.max_range_m)
                        for r in self.state.robots})
+        self.true_min_clearance_m = math.inf  # from the true poses the robots' simulator sends, if it does
 
     def sensing(self, tracks: dict[str, Track]) -> TrackSonar:
         """The sensor source over the run's tracks."""
@@ -81,7 +85,27 @@ class ArcosRun(WorldRun):
                 events.append(self.emit("bad-sip", rid, f"{self.tracks[rid].implausible - before} implausible "
                                                         f"SIP(s) dropped ({self.tracks[rid].implausible} in all)"))
         self.state = self._world_state()
+        if not self.records_truth and any(t.truth is not None for t in self.tracks.values()):
+            self.records_truth = True  # a simulator that tells its truth (MobileSim's SIMSTAT stream)
+        if self.records_truth:
+            at = [t.truth[:2] if t.truth is not None else (t.x_m, t.y_m) for t in self.tracks.values()]
+            clear = hull_clearance(at, self.scn.robot_radius_m, self.obstacles)  # the belief where truth is unknown
+            self.true_min_clearance_m = min(self.true_min_clearance_m, clear)
         return events
+
+    def _true_pose(self, r: RobotState) -> tuple[float, float, float] | None:
+        """The true pose the robot's simulator last sent (MobileSim's SIMSTAT), None without one."""
+        return self.tracks[r.id].truth
+
+    def _believed_clearance_m(self) -> float:
+        return self.state.min_clearance_m  # the tracks are the odometry's
+
+    def _true_clearance_m(self) -> float:
+        return self.true_min_clearance_m
+
+    def _odometry_errors_m(self) -> dict[str, float]:
+        return {rid: math.hypot(t.x_m - t.truth[0], t.y_m - t.truth[1])
+                for rid, t in self.tracks.items() if t.truth is not None}
 
     def _world_state(self) -> WorldState:
         tracks = [self.tracks[rid] for rid in self.robot_ids]

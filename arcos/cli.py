@@ -3,6 +3,10 @@
 from __future__ import annotations
 
 import argparse
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from schemas.config import Scenario
 
 
 def add_pioneer_sim_parser(sub: argparse._SubParsersAction, epilog: str) -> None:
@@ -15,9 +19,25 @@ def add_pioneer_sim_parser(sub: argparse._SubParsersAction, epilog: str) -> None
     ps.add_argument("--seed", type=int, default=None, help="override the scenario's seed (sonar noise)")
     ps.add_argument("--duration", type=float, default=0.0, metavar="S",
                     help="exit after S seconds (default: run until Ctrl-C)")
+    ps.add_argument("--odom-error-mode", choices=("none", "random_init", "random_each_update", "constant"),
+                    default=None, help="every robot's odometry error mode, as MobileSim's option (bounds: the "
+                    "scenario's [odometry], else MobileSim's 0.0075); default: the scenario's, else none")
     # Test hook, hidden from --help: cut robot ID's link once, S seconds after its first session opened.
     ps.add_argument("--drop-link", action="append", default=[], metavar="ID=S", help=argparse.SUPPRESS)
     ps.set_defaults(func=cmd_pioneer_sim)
+
+
+def with_odometry_mode(scn: Scenario, mode: str) -> Scenario:
+    """``scn`` with every robot's odometry error mode set to ``mode`` (their bounds kept)."""
+    import msgspec
+    from msgspec import UnsetType
+
+    from schemas.config import OdometryModel
+
+    base = scn.odometry if not isinstance(scn.odometry, UnsetType) else OdometryModel()
+    robots = tuple(r if isinstance(r.odometry, UnsetType) else msgspec.structs.replace(
+        r, odometry=msgspec.structs.replace(r.odometry, mode=mode)) for r in scn.robots)
+    return msgspec.structs.replace(scn, odometry=msgspec.structs.replace(base, mode=mode), robots=robots)
 
 
 def cmd_pioneer_sim(a: argparse.Namespace) -> int:
@@ -28,6 +48,8 @@ def cmd_pioneer_sim(a: argparse.Namespace) -> int:
     from transport.bus import StopFlag
 
     scn = load_scenario(a.scenario)
+    if a.odom_error_mode is not None:
+        scn = with_odometry_mode(scn, a.odom_error_mode)
     sim = PioneerSim(scn, scn.seed if a.seed is None else a.seed)
     server = SimServer(sim, a.port, parse_drops(a.drop_link, sim.robot_ids))
     ports = server.open()

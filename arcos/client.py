@@ -88,6 +88,8 @@ class ArcosLink:
         self.bad_sips = 0
         self.tries = 0
         self.poses: list[tuple[float, float, float]] = []  # odometry after each SIP of the last poll
+        self.truths: list[tuple[float, float, float] | None] = []  # true pose sent with each SIP (SIM_STAT 2)
+        self._truth: tuple[float, float, float] | None = None  # the last SIMSTAT's pose, not yet paired
         self._queue: deque[tuple[int, bytes]] = deque()
 
     def send(self, cmd: int, arg: int | bytes | str | None = None, now_s: float | None = None) -> None:
@@ -199,10 +201,12 @@ class ArcosLink:
     def poll(self, timeout: float) -> list[Sip]:
         """SIPs received within ``timeout`` s (returns early once data arrived); odometry updated.
 
-        ``poses`` then holds the odometric pose (m, m, rad) after each returned SIP.
-        Undecodable SIPs are counted in ``bad_sips``; other packets go to ``other``.
+        ``poses`` then holds the odometric pose (m, m, rad) after each returned SIP, ``truths`` the
+        true pose of the SIMSTAT that came before it (MobileSim streams one before every SIP after
+        ``SIM_STAT 2``), or None. Undecodable SIPs are counted in ``bad_sips``; other packets go to
+        ``other``.
         """
-        self.poses = []
+        self.poses, self.truths = [], []
         packets = list(self._queue)
         self._queue.clear()
         data = self.transport.read(0.0 if packets else timeout)
@@ -214,6 +218,9 @@ class ArcosLink:
             packets.extend(self.reader.feed(data))
         sips: list[Sip] = []
         for pid, payload in packets:
+            if pid == P.SIMSTAT_PACKET:
+                self._truth = parse_simstat_pose(payload)
+                continue
             if pid not in P.SIP_IDS:
                 self.other.append((pid, payload))
                 continue
@@ -223,6 +230,8 @@ class ArcosLink:
                 self.bad_sips += 1
                 continue
             self.poses.append(self.odometry.update(sip))
+            self.truths.append(self._truth)
+            self._truth = None
             sips.append(sip)
         return sips
 

@@ -1,12 +1,13 @@
 """The arcos backend's I/O: one worker thread per robot owns its ArcosLink; a LinkPool holds them.
 
-A worker connects (SYNC0/1/2, OPEN, ENABLE 1, SONAR 1), then loops: read SIPs (kept with their
-odometry for the coordinator's next ``take``), send the newest command as VEL + RVEL, apply
-ARIA's 500 ms keep-alive (VEL/RVEL re-sent, PULSE when held), and hold the robot stopped if no
-fresh command came for ``hold_after_s``. A lost link (read/write error, peer closed, no SIP for
-``sip_timeout_s``: a dead serial line is silent) is reported as a ``link-lost`` event, closed,
-and retried with exponential back-off; the robot is held stopped until the coordinator's next
-command after the new session. Nothing the robot sends can crash a worker: bad bytes are
+A worker connects (SYNC0/1/2, OPEN, ENABLE 1, SONAR 1; with a MobileSim peer also SIM_STAT 1 for
+the true pose to anchor the session at, then SIM_STAT 2 for a true pose with every SIP), then
+loops: read SIPs (kept with their odometry for the coordinator's next ``take``), send the newest
+command as VEL + RVEL, apply ARIA's 500 ms keep-alive (VEL/RVEL re-sent, PULSE when held), and
+hold the robot stopped if no fresh command came for ``hold_after_s``. A lost link (read/write
+error, peer closed, no SIP for ``sip_timeout_s``: a dead serial line is silent) is reported as a
+``link-lost`` event, closed, and retried with exponential back-off; the robot is held stopped
+until the coordinator's next command after the new session. Nothing the robot sends can crash a worker: bad bytes are
 resynchronised and counted by the link, anything else ends the session as a lost link.
 """
 
@@ -18,6 +19,7 @@ import threading
 import time
 from collections.abc import Callable
 
+from arcos import packet as P
 from arcos.address import RobotAddress, parse_robot_specs
 from arcos.bridge import ArcosRun
 from arcos.client import ArcosLink
@@ -50,10 +52,12 @@ class RobotLink:
     def __init__(self, robot_id: str, address: RobotAddress, *, opener: Opener = open_transport,
                  backoff: Backoff | None = None, sip_timeout_s: float = 1.0, hold_after_s: float = 0.5,
                  poll_s: float = 0.02, link_options: dict[str, float] | None = None,
-                 start_pose: tuple[float, float, float] | None = None) -> None:
-        """``start_pose`` (m, m, rad): where a MobileSim peer is placed at the first session."""
+                 start_pose: tuple[float, float, float] | None = None, stream_truth: bool = True) -> None:
+        """``start_pose`` (m, m, rad): where a MobileSim peer is placed at the first session;
+        ``stream_truth``: ask a MobileSim peer for its true pose with every SIP (SIM_STAT 2), the
+        run's ground truth beside the odometry."""
         self.robot_id, self.address, self.opener = robot_id, address, opener
-        self.start_pose = start_pose
+        self.start_pose, self.stream_truth = start_pose, stream_truth
         self.true_pose: tuple[float, float, float] | None = None  # MobileSim's, at the current session's start
         self.backoff = backoff or Backoff()
         self.sip_timeout_s, self.hold_after_s, self.poll_s = sip_timeout_s, hold_after_s, poll_s
@@ -170,6 +174,8 @@ class RobotLink:
         if pose is None:
             log.warning("robot %s: MobileSim sent no SIMSTAT; odometry anchored at the last believed pose",
                         self.robot_id)
+        elif self.stream_truth:
+            link.send(P.SIM_STAT, 2)  # a SIMSTAT before every SIP: the true pose beside the odometry
         return pose
 
     def _serve(self, link: ArcosLink) -> None:
@@ -198,7 +204,8 @@ class RobotLink:
         session = self.counters["sessions"]
         with self._lock:
             true = self.true_pose
-            self._samples += [Sample(session, odom, s, true) for odom, s in zip(link.poses, sips, strict=True)]
+            self._samples += [Sample(session, odom, s, true, seen) for odom, s, seen in zip(
+                link.poses, sips, link.truths, strict=True)]
             del self._samples[:-MAX_PENDING]  # nobody took them (the world waits for its agents): keep the newest
             self.counters["sips"] += len(sips)
             self.counters["bad_checksum"] = self._base[0] + link.reader.bad_checksum

@@ -14,7 +14,10 @@ As MobileSim: the response model is the scenario's (``[limits]``, with its actua
 MOVE/HEAD/DHEAD run as position control in the session (arcos/session.py); a client's
 SETA/SETRA change that robot's accelerations until it disconnects, and CONFIG reports the current
 values; SIM_SET_POSE moves the true pose (odometry goes on unchanged); with SIM_STAT 2 the SIMSTAT
-packet goes out just before each SIP, as MobileSim sends it.
+packet goes out just before each SIP, as MobileSim sends it. A scenario's odometry error model
+(``[odometry]``, ``robots[i].odometry``: MobileSim's ``--odom-error-mode``) runs as in the sim
+backend (world/odometry.py, the same seeded draws): the SIP's pose and velocities are the erring
+odometry's, SIMSTAT tells the true pose and the errors in force; without one, odometry is exact.
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ import msgspec
 from arcos.session import NO_ECHO_MM, ServerSession
 from fleetmath.drive import STOP, VelocityCommand
 from schemas.config import DriveLimits, Scenario
+from world import odometry
 from world.geometry import wrap_angle
 from world.sim import WorldState, initial_state, obstacles_of, sense, world_step
 
@@ -44,6 +48,7 @@ class PioneerSim:
         self.scn, self.seed = scn, seed
         self.obstacles = obstacles_of(scn)
         self.state: WorldState = initial_state(scn, self.obstacles)
+        self.odometry = odometry.initial(scn, self.state.robots, seed)  # None per robot: exact odometry
         lim = scn.limits
         rot_acc = round(math.degrees(lim.w_accel_radps2))
         config = {"trans_vel_max": round(lim.v_max_mps * 1000), "rot_vel_max": round(math.degrees(lim.w_max_radps)),
@@ -121,15 +126,22 @@ class PioneerSim:
         """One sim update; returns per robot the bytes to send (SIP, SIMSTAT) or b"" if not streaming."""
         self._apply_estops()
         self._apply_set_poses()
+        before = self.state
         self.state = world_step(self.state, self._commands(), self.scn, self.obstacles, self._limits())
+        self.odometry = odometry.step_all(self.odometry, before.robots, self.state.robots, self.scn, self.seed,
+                                          before.tick)
         ranges = sense(self.state, self.scn, self.obstacles, self.seed)
         out = []
-        for session, r, rng in zip(self.sessions, self.state.robots, ranges, strict=True):
-            session.observe((r.x_m, r.y_m, r.theta_rad), r.v_mps, r.w_radps)
+        for session, r, odo, rng in zip(self.sessions, self.state.robots, self.odometry, ranges, strict=True):
+            x, y, th, v, w = odometry.believed(odo, r)
+            if odo is None:
+                session.observe((r.x_m, r.y_m, r.theta_rad), v, w)
+            else:
+                session.observe((r.x_m, r.y_m, r.theta_rad), r.v_mps, r.w_radps, (x, y, th), (odo.ex, odo.ey, odo.eth))
             data = b""
             if session.streaming:
                 if session.sim_stat_mode == 2:  # MobileSim sends it just before the SIP
                     data += session.sim_stat_packet()
-                data += session.make_sip(r.v_mps, r.w_radps, r.stalled, sonar_mm(rng, self.scn.sonar.max_range_m))
+                data += session.make_sip(v, w, r.stalled, sonar_mm(rng, self.scn.sonar.max_range_m))
             out.append(data)
         return out

@@ -61,6 +61,8 @@ class ServerSession:
         self.limits: dict[str, float] = {}
         self.true_pose: tuple[float, float, float] | None = None  # None until the first step
         self.origin: tuple[float, float, float] | None = None  # odometry frame; None = first pose
+        self.belief: tuple[float, float, float] | None = None  # an odometry model's pose (None: the true pose)
+        self.odom_error = (0.0, 0.0, 0.0)  # the odometry errors in force (proportions), for SIMSTAT
         self.sim_stat_mode = 0
         self.received: list[int] = []  # command ids seen (for tests)
         self.config_values: dict[str, int] = {}  # overrides of CONFIG_DEFAULTS (e.g. the model's limits)
@@ -83,7 +85,11 @@ class ServerSession:
         self.estopped = False  # an E-stop belongs to its session (the robot is stopped anyway)
         self.motors_enabled = self.sonar_on = False
         self.sim_stat_mode = 0
-        self.origin = self.true_pose
+        self.origin = self._integrated()
+
+    def _integrated(self) -> tuple[float, float, float] | None:
+        """The pose the odometry integrates: the odometry model's, or the true pose without one."""
+        return self.belief if self.belief is not None else self.true_pose
 
     def handle(self, pid: int, payload: bytes) -> list[bytes]:
         """Process one client packet; returns reply packets (possibly none)."""
@@ -253,8 +259,15 @@ class ServerSession:
             key = "rot_accel" if value > 0 else "rot_decel"
         self.config_values = {**self.config_values, key: abs(value)}
 
-    def observe(self, pose: tuple[float, float, float], v: float, w: float) -> None:
-        """Record the true pose and actual velocities after a model step (clears E-stop once still)."""
+    def observe(self, pose: tuple[float, float, float], v: float, w: float,
+                belief: tuple[float, float, float] | None = None,
+                odom_error: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> None:
+        """Record the true pose and actual velocities after a model step (clears E-stop once still).
+
+        ``belief``: the pose an odometry error model integrated (world/odometry.py), from which the
+        SIP's odometry is then taken; ``odom_error``: its errors in force, reported in SIMSTAT.
+        """
+        self.belief, self.odom_error = belief, odom_error
         if self.true_pose is not None:
             self.move_progress_m += math.hypot(pose[0] - self.true_pose[0], pose[1] - self.true_pose[1])
             self.true_heading_deg += math.degrees(wrap(pose[2] - self.true_pose[2]))
@@ -262,14 +275,16 @@ class ServerSession:
             self.true_heading_deg = math.degrees(pose[2])
         self.true_pose = pose
         if self.origin is None:
-            self.origin = pose
+            self.origin = self._integrated()
         if self.estopped and abs(v) < 1e-3 and abs(w) < 1e-3:
             self.estopped = False
 
     def odometry(self) -> tuple[float, float, float]:
-        """Odometric pose (m, m, rad): the true pose in the frame of the last reset."""
+        """Odometric pose (m, m, rad): the integrated pose (true, or the odometry model's) in the
+        frame of the last reset."""
         zero = (0.0, 0.0, 0.0)
-        (x, y, th), (x0, y0, th0) = self.true_pose or zero, self.origin or self.true_pose or zero
+        base = self._integrated()
+        (x, y, th), (x0, y0, th0) = base or zero, self.origin or base or zero
         dx, dy = x - x0, y - y0
         c, s = trig.cos(th0), trig.sin(th0)
         return c * dx + s * dy, -s * dx + c * dy, wrap(th - th0)
@@ -306,6 +321,9 @@ class ServerSession:
 
     def moved_to(self, pose: tuple[float, float, float]) -> None:
         """The true pose was set (SIM_SET_POSE): odometry goes on from where it was."""
+        if self.belief is not None:  # the model's pose did not jump: the frame stays
+            self.true_pose, self.true_heading_deg = pose, math.degrees(pose[2])
+            return
         ox, oy, oth = self.odometry()
         th0 = wrap(pose[2] - oth)
         c, s = trig.cos(th0), trig.sin(th0)
@@ -316,10 +334,14 @@ class ServerSession:
     def sim_stat_packet(self) -> bytes:
         """SIMSTAT (0x62) as MobileSim 0.9.8 sends it: two empty strings, flags, sim/real/last interval
         (ms), true pose (mm, mm, 0, whole deg, not wrapped), lat/lon/alt/DOP (0, 0, 0, -1: no
-        georeference), odometry error x/y/th (0: none). 56 argument bytes, 62 with the frame."""
+        georeference), odometry error x/y/th (0: none; as MobileSim scales them: x and y x 1e10,
+        th in degrees x 1e7, i.e. 0.0075 reads 75000000, 75000000, 4297183). 56 argument bytes, 62
+        with the frame."""
         x, y, _ = self.true_pose or (0.0, 0.0, 0.0)
+        ex, ey, eth = self.odom_error
+        errs = [max(-2**31, min(2**31 - 1, int(e))) for e in (ex * 1e10, ey * 1e10, math.degrees(eth) * 1e7)]
         body = b"\0\0" + struct.pack("<I3H4i4i3i", 0, 100, 100, 100, int(x * 1000.0), int(y * 1000.0),
-                                     0, round(self.true_heading_deg), 0, 0, 0, -1, 0, 0, 0)
+                                     0, round(self.true_heading_deg), 0, 0, 0, -1, *errs)
         return encode_packet(P.SIMSTAT_PACKET, body)
 
 

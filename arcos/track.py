@@ -9,6 +9,8 @@ report into a ``Track`` is pure:
   P3-DX keeps counting from power-up; MobileSim resets it on every disconnect) gives a continuous
   world pose. ``world = anchor_world (+) (anchor_odom^-1 (+) odom)``. A session whose samples
   carry the true pose (MobileSim's SIMSTAT, read by the link at connect) is anchored there.
+* Ground truth: the true pose a simulator sends with each SIP (MobileSim's SIMSTAT stream) is
+  kept as ``truth``, beside the odometric world pose, never mixed into it.
 * Sonar readings are kept per transducer index (a SIP may carry any subset, or none): mm -> m,
   clipped to the scenario's [min, max] range; 5000 mm (no echo) and beyond read max range;
   never-seen transducers read max range.
@@ -56,13 +58,15 @@ class Sample(msgspec.Struct, frozen=True):
 
     ``true_pose``: the robot's true world pose (m, m, rad) read at the start of this session, when
     the peer can tell it (MobileSim's SIMSTAT); the session is then anchored there, not at the
-    last believed pose.
+    last believed pose. ``truth``: the true pose the peer sent with this SIP (MobileSim's
+    SIMSTAT stream), the ground truth beside the odometry; None when it sends none.
     """
 
     session: int
     odom: Pose3
     sip: Sip
     true_pose: Pose3 | None = None
+    truth: Pose3 | None = None
 
 
 class LinkReport(msgspec.Struct, frozen=True, kw_only=True):
@@ -98,6 +102,8 @@ class Track(msgspec.Struct, frozen=True, kw_only=True):
     streak: int = 0
     streak_odom: Pose3 | None = None
     """Rejected SIPs in a row that agree with one another, and the last of them."""
+    truth: Pose3 | None = None
+    """The last true pose the peer sent (MobileSim's SIMSTAT stream); None: never one."""
 
 
 def initial_track(x_m: float, y_m: float, theta_rad: float, max_range_m: float) -> Track:
@@ -169,6 +175,8 @@ def _apply(t: Track, sample: Sample, params: SonarParams) -> Track:
         anchor = sample.true_pose if sample.true_pose is not None else (t.x_m, t.y_m, t.theta_rad)
         t = msgspec.structs.replace(t, session=sample.session, anchor_world=anchor, anchor_odom=sample.odom,
                                     last_odom=None, streak=0, streak_odom=None)
+    if sample.truth is not None:  # the simulator's truth stands whatever its odometry says
+        t = msgspec.structs.replace(t, truth=sample.truth)
     if not plausible(t.last_odom, sample):
         return _reject(t, sample)
     x, y, th = compose(t.anchor_world, t.anchor_odom, sample.odom)

@@ -67,8 +67,9 @@ class Pose(Stamped, frozen=True, kw_only=True, tag="pose"):
 class TruePose(Stamped, frozen=True, kw_only=True, tag="truth"):
     """Where a robot truly is (axle centre, world frame), beside the ``Pose`` its odometry reports.
 
-    Published only for robots whose odometry errs (a scenario's ``[odometry]``), by the world of the
-    ``sim`` backend; no agent reads it: it is there for metrics, viewers and the log.
+    Published by the world of the ``sim`` backend for every robot when any robot's odometry errs (a
+    scenario's ``[odometry]``), and of the ``arcos`` backend for each robot whose simulator sends its
+    true pose (MobileSim's SIMSTAT); no agent reads it: it is there for metrics, viewers and the log.
     """
 
     robot_id: str

@@ -58,7 +58,8 @@ ROLES: dict[str, tuple[str, str, str]] = {
                  "(`robot/*/pose`); the robot's own bridge. Agents read poses from their frame instead"),
     "sonar_key": ("message", "as the pose", f"{RECORDER}; {VIEW}; the bridges backend's world (`robot/*/sonar`). "
                   "Agents read their sonar from their frame instead"),
-    "truth_key": ("message", f"{WORLD} (backend `sim`), for each robot whose odometry errs, after its pose",
+    "truth_key": ("message", f"{WORLD}, after its pose: backend `sim`, every robot when any robot's odometry errs; "
+                  "backend `arcos`, each robot whose simulator sends its true pose (MobileSim's SIMSTAT)",
                   f"{RECORDER}; {VIEW}; metrics. Never agents: a robot knows only its odometry"),
     "inputs_key": ("message", f"{WORLD}: one frame per robot per tick", f"**that robot's agent**; {RECORDER}"),
     "cmd_key": ("message", "**that robot's agent**: one per tick, answering its frame",

@@ -16,7 +16,7 @@ from arcos.sip import DIST_CONV_MM, Sip
 from arcos.track import LinkReport, Sample, compose, fold, initial_track, sonar_update
 from schemas.config import SonarParams, load_scenario
 from schemas.errors import FleetError
-from schemas.messages import AgentInputs, Event, Pose, SonarScan, Tick
+from schemas.messages import AgentInputs, Event, Pose, SonarScan, Tick, TruePose
 from tests.conftest import SCENARIOS
 from world.run import WorldRun
 
@@ -170,6 +170,37 @@ def test_arcos_run_poses_sonar_events_commands(scn) -> None:
     assert s["collisions"] == 1 and s["backend"] == "arcos" and s["links"] == {"r0": {"reconnects": 0}}
     run.close()
     assert src.closed
+
+
+def test_a_simulator_that_tells_its_truth_is_recorded_and_measured_beside_the_odometry(scn) -> None:
+    """MobileSim's SIMSTAT stream (a true pose with each SIP) goes on robot/<id>/truth and into the
+    summary's truth block; the poses the agents get stay the odometry's. A peer that sends no truth
+    (a real robot) has neither."""
+    src = FakeSource()
+    run = ArcosRun(scn, 0, "fleet/default", src)
+    first = run.outputs()
+    assert not any(isinstance(m, TruePose) for _, m in first) and not run.records_truth
+    start = run.tracks["r0"]
+    truth = (start.x_m + 0.25, start.y_m + 0.05, 0.02)  # the odometry says 0.2 m straight on
+    src.reports = {"r0": LinkReport(up=True, samples=(
+        Sample(1, (0.0, 0.0, 0.0), _sip(0.0), truth=(start.x_m, start.y_m, 0.0)),
+        Sample(1, (0.2, 0.0, 0.0), _sip(200.0), truth=truth)))}
+    run.advance({})
+    out = run.outputs()
+    trues = [(k, m) for k, m in out if isinstance(m, TruePose)]
+    assert [k for k, _ in trues] == ["fleet/default/robot/r0/truth"]  # r1's peer told nothing
+    assert (trues[0][1].x_m, trues[0][1].y_m, trues[0][1].theta_rad) == truth
+    pose = next(m for _, m in out if isinstance(m, Pose) and m.robot_id == "r0")
+    assert pose.x_m == pytest.approx(start.x_m + 0.2, abs=1e-3)  # the agents get the odometry
+    run.advance({})
+    run.outputs()
+    t = run.summary()["truth"]
+    assert t["odometry_error_m"] == {"r0": pytest.approx(math.hypot(0.05, 0.05), abs=1e-3)}
+    assert t["odometry_error_max_m"]["r0"] == pytest.approx(math.hypot(0.05, 0.05), abs=1e-3)
+    assert t["min_clearance_m"] < math.inf and t["collisions"] == 0
+    blind = ArcosRun(scn, 0, "fleet/default", FakeSource())
+    blind.outputs()
+    assert "truth" not in blind.summary()
 
 
 sips = st.builds(

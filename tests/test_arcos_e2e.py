@@ -42,9 +42,9 @@ def procs() -> Iterator[list[subprocess.Popen[str]]]:
         p.communicate(timeout=30)
 
 
-def _pioneer_sim(procs: list[subprocess.Popen[str]], *extra: str) -> list[str]:
+def _pioneer_sim(procs: list[subprocess.Popen[str]], *extra: str, scenario: str = LINE) -> list[str]:
     """Start ``fleet pioneer-sim`` on free ports; returns its printed ``--robot`` arguments."""
-    sim = _popen("pioneer-sim", LINE, "--port", "0", "--duration", "50", *extra)
+    sim = _popen("pioneer-sim", scenario, "--port", "0", "--duration", "50", *extra)
     procs.append(sim)
     assert sim.stdout is not None
     for _ in range(10):
@@ -64,7 +64,13 @@ def _world(procs: list[subprocess.Popen[str]], robots: list[str], summary: Path,
 
 
 def test_two_robot_line_reaches_its_goal_on_pioneer_sim(tmp_path: Path, procs: list[subprocess.Popen[str]]) -> None:
-    robots = _pioneer_sim(procs)
+    """The robots' odometry errs (pioneer-sim runs the scenario's [odometry], as MobileSim its
+    --odom-error-mode): the fleet reaches its goal as it believes, and the world, told the truth by
+    SIMSTAT with every SIP, measures how far from the goal the leader truly is."""
+    erring = tmp_path / "erring.toml"
+    erring.write_text(Path(LINE).read_text() + '\n[odometry]\nmode = "constant"\nx_error = 0.04\ny_error = 0.0\n'
+                      'theta_error = 0.0\n')
+    robots = _pioneer_sim(procs, scenario=str(erring))
     t0 = time.monotonic()
     ep = _world(procs, robots, tmp_path / "w.json")
     world = procs[-1]
@@ -81,6 +87,13 @@ def test_two_robot_line_reaches_its_goal_on_pioneer_sim(tmp_path: Path, procs: l
     assert s["formation_rms_m"] < 0.1, s
     assert all(link["reconnects"] == 0 and link["sips"] > 200 for link in s["links"].values())
     assert wall < 50
+    truth = s["truth"]  # the odometry counts 4 % too much of every metre: the leader stops short
+    assert set(truth["odometry_error_max_m"]) == {"r0", "r1"}, truth
+    assert truth["goal_distance_m"] > 0.1 and truth["goal_reached"] is False, truth
+    # on a straight line the shortfall is the believed distance to go plus the odometry's excess
+    assert truth["goal_distance_m"] == pytest.approx(s["goal_distance_m"] + truth["odometry_error_m"]["r0"],
+                                                     abs=0.03), truth
+    assert truth["collisions"] == 0 and truth["min_clearance_m"] > 0.0
 
 
 class PoseWatch:

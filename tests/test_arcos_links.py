@@ -302,7 +302,8 @@ def test_a_mobilesim_peer_is_placed_at_the_start_pose_and_its_true_pose_read_aft
     Its robot stands where MobileSim puts r1 (1 m in -y from the home); the scenario wants r1 at
     (-1.2, 0): the link places it there at the first session. Then the simulator is restarted
     (its robots back at home) while the bridge goes on: after the reconnect the track is anchored
-    at the true pose SIMSTAT reports, not at the pose the bridge last believed."""
+    at the true pose SIMSTAT reports, not at the pose the bridge last believed. Every SIP comes
+    with its true pose (SIM_STAT 2), the run's ground truth."""
     from arcos.pioneer_sim import PioneerSim
     from arcos.track import fold, initial_track
 
@@ -318,8 +319,11 @@ def test_a_mobilesim_peer_is_placed_at_the_start_pose_and_its_true_pose_read_aft
         sim = served[0].sim  # type: ignore[attr-defined]
         assert (sim.state.robots[0].x_m, sim.state.robots[0].y_m) == pytest.approx((-1.2, 0.0))  # placed
         time.sleep(0.5)
-        track = fold(track, link.take(), scn.sonar)
+        report = link.take()
+        assert report.samples and all(smp.truth == pytest.approx(start, abs=1e-3) for smp in report.samples)
+        track = fold(track, report, scn.sonar)  # SIM_STAT 2: a true pose with every SIP, kept beside the odometry
         assert (track.x_m, track.y_m) == pytest.approx((-1.2, 0.0), abs=1e-3)
+        assert track.truth == pytest.approx(start, abs=1e-3)
         _stop_sim(served)  # the simulator exits ...
         served = _serve_sim(PioneerSim(scn, 0), port)  # ... and comes back on its port, r1 at home (0, -1)
         assert _until(lambda: link.stats()["sessions"] == 2 and link.stats()["up"], 10.0)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import socket
+import struct
 import threading
 import time
 from collections.abc import Iterator
@@ -13,11 +14,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from arcos import packet as P
-from arcos.client import ArcosLink, RobotId
+from arcos.client import ArcosLink, RobotId, parse_simstat_pose
 from arcos.packet import ArcosError, PacketReader, encode_int_arg
 from arcos.pioneer_sim import PioneerSim
 from arcos.sim_server import SimServer, parse_drops
-from arcos.sip import ANGLE_CONV_RAD, decode_sip
+from arcos.sip import ANGLE_CONV_RAD, DIST_CONV_MM, decode_sip
 from arcos.transport import SocketTransport
 from schemas.config import decode_scenario, load_scenario
 from schemas.errors import FleetError
@@ -106,6 +107,46 @@ def test_heading_in_whole_degrees_and_rotation_in_whole_deg_per_s() -> None:
         th_deg = round(math.degrees(sim.state.robots[0].theta_rad))
         assert sip.th_raw == int(math.radians(th_deg) / ANGLE_CONV_RAD)
         assert sip.rot_vel_x10 is not None and sip.rot_vel_x10 % 10 == 0
+
+
+def _simstat(data: bytes) -> tuple[tuple[float, float, float], tuple[int, int, int]]:
+    """The true pose and the three odometry error words of the SIMSTAT packet in ``data``."""
+    [payload] = [p for pid, p in PacketReader().feed(data) if pid == P.SIMSTAT_PACKET]
+    pose = parse_simstat_pose(payload)
+    assert pose is not None
+    return pose, struct.unpack_from("<3i", payload, len(payload) - 12)
+
+
+def test_odometry_error_model_errs_in_the_sip_while_simstat_tells_the_truth() -> None:
+    """A scenario's [odometry] runs in pioneer-sim as in the sim backend: the SIP's odometry is the
+    erring one (5 % long on every metre), SIMSTAT the true pose and the errors as MobileSim scales
+    them; SIM_SET_POSE moves the truth and leaves the odometry where it was."""
+    far = WALL.replace("x_min_m = 0.45", "x_min_m = 4.45").replace("x_max_m = 1.0", "x_max_m = 5.0")  # out of reach
+    erring = far.replace("[goal]", '[odometry]\nmode = "constant"\nx_error = 0.05\ntheta_error = 0.02\n[goal]')
+    sim, exact = PioneerSim(decode_scenario(erring), 0), PioneerSim(decode_scenario(far), 0)
+    for s in (sim, exact):
+        _open(s, 0)
+        s.handle(0, P.SIM_STAT, encode_int_arg(2))
+        s.handle(0, P.VEL, encode_int_arg(300))
+    for _ in range(30):
+        data, data_exact = sim.step()[0], exact.step()[0]
+    sip, true = _sip(data), sim.state.robots[0]
+    assert true.x_m > 0.5 and sim.state.robots[0] == exact.state.robots[0]  # the same true motion
+    assert sip.x_raw * DIST_CONV_MM / 1000.0 == pytest.approx(1.05 * true.x_m, abs=0.002)
+    assert _sip(data_exact).x_raw * DIST_CONV_MM / 1000.0 == pytest.approx(true.x_m, abs=0.002)
+    assert sip.vel_mm_s == pytest.approx(1.05 * true.v_mps * 1000.0, abs=1.5)
+    (x, y, _), errs = _simstat(data)
+    assert (x, y) == pytest.approx((true.x_m, true.y_m), abs=0.001)
+    assert errs == (500000000, 75000000, int(math.degrees(0.02) * 1e7))  # y: the default bound
+    assert _simstat(data_exact)[1] == (0, 0, 0)
+    sim.handle(0, P.VEL, encode_int_arg(0))
+    for _ in range(10):
+        sim.step()
+    odo_x = _sip(sim.step()[0]).x_raw
+    sim.handle(0, P.SIM_SET_POSE, b"\x00" + struct.pack("<3i", -2000, 500, 0))
+    data = sim.step()[0]
+    assert _sip(data).x_raw == odo_x  # the odometry did not see the move
+    assert _simstat(data)[0][:2] == pytest.approx((-2.0, 0.5), abs=0.001)
 
 
 def test_config_packet_has_the_fields_in_order() -> None:

@@ -34,7 +34,16 @@ from schemas.messages import (
 from world import metrics, odometry
 from world.formation import initial_formation, reform, switch
 from world.frames import build_frames
-from world.sim import ObstacleSet, WorldState, _hull_clearance, initial_state, obstacles_of, sense, world_step
+from world.sim import (
+    ObstacleSet,
+    RobotState,
+    WorldState,
+    _hull_clearance,
+    initial_state,
+    obstacles_of,
+    sense,
+    world_step,
+)
 
 NS_PER_S = 1_000_000_000
 
@@ -139,7 +148,7 @@ class WorldRun:
         n = len(self.state.robots)
         self.odometry = odometry.initial(scn, self.state.robots, seed) if self.simulated_odometry else (None,) * n
         self.records_truth = any(o is not None for o in self.odometry)
-        self.max_odometry_error_m = [0.0] * n  # per robot, the largest |belief - truth| seen
+        self.max_odometry_error_m: dict[str, float] = {}  # per robot, the largest |belief - truth| seen
         self.true_all_metrics = metrics.RunMetrics()
         self.believed_min_clearance_m = self.state.min_clearance_m  # the clearance of the believed poses
 
@@ -272,9 +281,27 @@ class WorldRun:
         return odometry.believed(self.odometry[i], self.state.robots[i])[:3]
 
     def true_pose_of(self, rid: str) -> tuple[float, float, float]:
-        """The robot's true pose."""
+        """The robot's true pose (its believed one where the run cannot know the truth)."""
         r = self.state.robots[self.robot_ids.index(rid)]
+        true = self._true_pose(r)
+        return true if true is not None else (r.x_m, r.y_m, r.theta_rad)
+
+    def _true_pose(self, r: RobotState) -> tuple[float, float, float] | None:
+        """Robot ``r``'s true pose, None when unknown (in simulation its state is the truth)."""
         return r.x_m, r.y_m, r.theta_rad
+
+    def _believed_clearance_m(self) -> float:
+        """The run's smallest body clearance as the robots believe their poses."""
+        return self.believed_min_clearance_m if self.records_truth else self.state.min_clearance_m
+
+    def _true_clearance_m(self) -> float:
+        """The run's smallest body clearance in truth."""
+        return self.state.min_clearance_m
+
+    def _odometry_errors_m(self) -> dict[str, float]:
+        """|belief - truth| now, per robot whose belief can differ from its truth."""
+        return {r.id: math.hypot(o.x_m - r.x_m, o.y_m - r.y_m)
+                for r, o in zip(self.state.robots, self.odometry, strict=True) if o is not None}
 
     def _regroup(self, sq: SquadRun, leader: str) -> list[tuple[str, Stamped]]:
         """Re-form the squad's live robots under ``leader``: each follower ramps from where it is."""
@@ -387,9 +414,9 @@ class WorldRun:
         for p, scan, r in zip(poses, scans, self.state.robots, strict=True):
             if self.publishes_readings(p.robot_id):
                 out += [(keys.pose_key(self.ns, p.robot_id), p), (keys.sonar_key(self.ns, p.robot_id), scan)]
-            if self.records_truth:
-                out.append((keys.truth_key(self.ns, r.id), TruePose(tick=tick, t_ns=t_ns, robot_id=r.id, x_m=r.x_m,
-                                                                    y_m=r.y_m, theta_rad=r.theta_rad)))
+            if self.records_truth and (true := self._true_pose(r)) is not None:
+                out.append((keys.truth_key(self.ns, r.id), TruePose(tick=tick, t_ns=t_ns, robot_id=r.id, x_m=true[0],
+                                                                    y_m=true[1], theta_rad=true[2])))
         out.append((keys.tick_key(self.ns), Tick(tick=tick, t_ns=t_ns, dt_s=self.scn.dt_s, robots=self.robot_ids,
                                                  formation_tick=ftick, final=final)))
         return out
@@ -442,10 +469,8 @@ class WorldRun:
             self.all_metrics = metrics.update(self.all_metrics, tuple(errs), gd, 0.0, 0.0, self.window_ticks,
                                               goal_open=False)
         if self.records_truth:
-            for i, (o, r) in enumerate(zip(self.odometry, self.state.robots, strict=True)):
-                if o is not None:
-                    self.max_odometry_error_m[i] = max(self.max_odometry_error_m[i], math.hypot(o.x_m - r.x_m,
-                                                                                              o.y_m - r.y_m))
+            for rid, e in self._odometry_errors_m().items():
+                self.max_odometry_error_m[rid] = max(self.max_odometry_error_m.get(rid, 0.0), e)
             if self.multi:
                 true_errs = [e for sq in self.squads for e in sq.true_metrics.final_slot_errors_m]
                 gd = max(sq.true_metrics.goal_distance_m for sq in self.squads)
@@ -517,8 +542,7 @@ class WorldRun:
             "leader": one.formation.leader_id,
             "lost": sorted(self.lost),
             "collisions": self.state.contacts,
-            "min_clearance_m": round(self.believed_min_clearance_m if self.records_truth
-                                     else self.state.min_clearance_m, 4),
+            "min_clearance_m": round(self._believed_clearance_m(), 4),
             "formation_rms_m": round(metrics.formation_rms_m(m), 4),
             "formation_rms_window_s": round(self.window_ticks * self.scn.dt_s, 6),
             "formation_rms_run_m": round(metrics.formation_rms_run_m(m), 4),
@@ -538,21 +562,18 @@ class WorldRun:
         m = self.true_all_metrics if self.multi else one.true_metrics
         slot_ids = [r for sq in self.squads for r in sq.slot_ids]
         tol = self.scn.leader.goal_tolerance_m
-        err = {}
-        for r, o in zip(self.state.robots, self.odometry, strict=True):
-            if o is not None:
-                err[r.id] = round(math.hypot(o.x_m - r.x_m, o.y_m - r.y_m), 4)
+        err = {rid: round(e, 4) for rid, e in self._odometry_errors_m().items()}
         out: dict[str, object] = {
             "goal_distance_m": round(m.goal_distance_m, 4),
             "goal_reached": all(0.0 <= sq.true_metrics.goal_distance_m <= tol for sq in self.squads),
             "final_slot_errors_m": dict(zip(slot_ids, (round(e, 4) for e in m.final_slot_errors_m), strict=False)),
             "formation_rms_m": round(metrics.formation_rms_m(m), 4),
             "formation_rms_run_m": round(metrics.formation_rms_run_m(m), 4),
-            "min_clearance_m": round(self.state.min_clearance_m, 4),
+            "min_clearance_m": round(self._true_clearance_m(), 4),
             "collisions": self.state.contacts,
             "odometry_error_m": err,
-            "odometry_error_max_m": {rid: round(e, 4) for rid, e, o in zip(
-                self.robot_ids, self.max_odometry_error_m, self.odometry, strict=True) if o is not None},
+            "odometry_error_max_m": {rid: round(e, 4) for rid, e in sorted(
+                self.max_odometry_error_m.items(), key=lambda kv: self.robot_ids.index(kv[0]))},
         }
         if self.multi:
             out["squads"] = {sq.id: {
