@@ -58,7 +58,69 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
                    help="fail (exit 3) when a suite's variant succeeds in fewer than RATE of its worlds (a PATH "
                         "suite as given: worlds/*.toml/default>=0.9)")
     p.add_argument("--compare", nargs=2, metavar=("A", "B"), help="print what changed between two evaluations")
+    p.add_argument("--sweep", action="append", default=[], metavar="KEY=V1,V2,...",
+                   help="sweep a parameter (repeatable: the grid of every combination, each point a variant; with "
+                        "--variant, the grid under each); report.md gains success and RMS against each swept value")
+    p.add_argument("--seeds", type=_seeds, default=None, metavar="A..B",
+                   help="several suite seeds (A..B inclusive, or A,B,C): each suite's worlds under each seed")
+    p.add_argument("--cluster", default="", metavar="ADDRESS",
+                   help="run every world as a task on a Dask cluster: tcp://HOST:PORT of its scheduler, or auto "
+                        "($DASK_SCHEDULER_ADDRESS); results and failed runs' files come back to --out (needs "
+                        "pip install -e '.[cluster]'; docs/EVAL.md)")
     p.set_defaults(func=cmd_eval)
+
+
+def _seeds(text: str) -> tuple[int, ...]:
+    """argparse type: ``A..B`` (inclusive) or ``A,B,C`` -> the seeds."""
+    try:
+        if ".." in text:
+            a, _, b = text.partition("..")
+            lo, hi = int(a), int(b)
+            if hi < lo or hi - lo >= 10_000:
+                raise ValueError
+            return tuple(range(lo, hi + 1))
+        out = tuple(int(x) for x in text.split(",") if x.strip())
+        if not out:
+            raise ValueError
+        return out
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not A..B (A <= B, at most 10000 seeds) or A,B,C: {text!r}") from None
+
+
+def sweep_grid(sweeps: list[str], bases: list[tuple[str, tuple[str, ...]]],
+               ) -> tuple[list[tuple[str, tuple[str, ...]]], dict[str, dict[str, str]]]:
+    """The variants of ``--sweep KEY=V1,V2,...`` (every combination, under each base variant) and
+    each one's grid point (variant name -> {key: value}).
+
+    A point's name is its ``key=value`` pairs, each key by its last part unless two keys share it;
+    under a base other than the default alone it is ``base:point``.
+
+    Raises:
+        ValueError: a sweep that is not KEY=V1,V2,..., or a key swept twice.
+    """
+    import itertools
+
+    axes: list[tuple[str, list[str]]] = []
+    for sw in sweeps:
+        key, sep, rest = sw.partition("=")
+        values = [v.strip() for v in rest.split(",") if v.strip()]
+        if not sep or not key.strip() or not values:
+            raise ValueError(f"--sweep {sw!r}: give KEY=V1,V2,... (e.g. follower.k1_ps=0.5,1,2)")
+        if key.strip() in (k for k, _ in axes):
+            raise ValueError(f"--sweep: {key.strip()} swept twice")
+        axes.append((key.strip(), list(dict.fromkeys(values))))
+    lasts = [k.rpartition(".")[2] for k, _ in axes]
+    short = [last if lasts.count(last) == 1 else k for (k, _), last in zip(axes, lasts, strict=True)]
+    variants: list[tuple[str, tuple[str, ...]]] = []
+    points: dict[str, dict[str, str]] = {}
+    alone = len(bases) == 1 and bases[0][0] == "default"
+    for bname, bsets in bases:
+        for combo in itertools.product(*(vs for _, vs in axes)):
+            point = ",".join(f"{s}={v}" for s, v in zip(short, combo, strict=True))
+            name = point if alone else f"{bname}:{point}"
+            variants.append((name, (*bsets, *(f"{k}={v}" for (k, _), v in zip(axes, combo, strict=True)))))
+            points[name] = {k: v for (k, _), v in zip(axes, combo, strict=True)}
+    return variants, points
 
 
 def _gates(rows: list[dict[str, object]], gates: list[str], names: tuple[str, ...] = ()) -> list[str]:
@@ -99,13 +161,14 @@ def _tasks(a: argparse.Namespace, variants: list[tuple[str, tuple[str, ...]]], f
     from evaluate.suites import DEFAULT_WORLDS, SUITES
 
     common = {"out": str(out), "artifacts": not a.no_artifacts, "success": a.success, "time_limit_s": a.time_limit}
+    seeds = a.seeds or (a.seed,)
     by_arg: dict[str, list] = {}
     for wf in files:
         by_arg.setdefault(wf.suite, []).append(wf)
     items: list = []
     for s in a.suites:
         if s in SUITES:
-            items += [Task(suite=s, seed=a.seed, index=i, variant=name, sets=sets, **common)
+            items += [Task(suite=s, seed=seed, index=i, variant=name, sets=sets, **common) for seed in seeds
                       for i in range(a.worlds or DEFAULT_WORLDS.get(s, 100)) for name, sets in variants]
             continue
         for wf in by_arg.pop(s, []):  # a PATH given twice runs once
@@ -117,13 +180,35 @@ def _tasks(a: argparse.Namespace, variants: list[tuple[str, tuple[str, ...]]], f
     return items
 
 
-def _run(items: list, jobs: int) -> list[dict[str, object]]:
-    """Rows in item order: each task run (in parallel), each ready row (a file that did not load) as it is."""
+def _run(items: list, jobs: int, cluster: str = "", out: Path | None = None) -> tuple[list[dict[str, object]], object]:
+    """Rows in item order: each task run (in parallel, or on the cluster), each ready row (a file that
+    did not load) as it is; and the cluster's stats (None locally). After Ctrl-C, the rows of the
+    runs that finished (the stats say ``interrupted``; locally, the rows before the first unfinished)."""
     from evaluate.runner import Task, run_tasks
 
     tasks = [t for t in items if isinstance(t, Task)]
+    if cluster:
+        from tqdm import tqdm
+
+        from evaluate.cluster import run_tasks_cluster
+
+        with tqdm(total=len(tasks), unit="run", dynamic_ncols=True, leave=True) as bar:
+            def progress(done: int, running: int, retried: int) -> None:
+                bar.n = done
+                bar.set_postfix_str(f"on workers {running}, retried {retried}", refresh=False)
+                bar.refresh()
+
+            rows, stats = run_tasks_cluster(tasks, cluster, out or Path("."), progress)
+        it = iter(rows)
+        return [r for r in (next(it) if isinstance(t, Task) else t for t in items) if r is not None], stats
     done = iter(run_tasks(tasks, jobs, progress=True))
-    return [next(done) if isinstance(t, Task) else t for t in items]
+    got: list[dict[str, object]] = []
+    try:
+        for t in items:
+            got.append(next(done) if isinstance(t, Task) else t)
+    except KeyboardInterrupt:
+        return got, "interrupted"
+    return got, None
 
 
 def _first_world(suites: list[str], files: list, seed: int) -> object | None:
@@ -164,6 +249,34 @@ class _Usage(FleetError):
     """A command-line mistake (exit 2)."""
 
 
+def _plan(a: argparse.Namespace, variants: list[tuple[str, tuple[str, ...]]], files: list,
+          ) -> tuple[list[tuple[str, tuple[str, ...]]], dict[str, dict[str, str]], str]:
+    """The variants with ``--sweep``'s grid (checked), each grid point, and the cluster's address.
+
+    Raises:
+        _Usage: a bad --sweep, --cluster auto without its variable.
+        FleetError: a swept key or value a world does not take.
+    """
+    points: dict[str, dict[str, str]] = {}
+    if a.sweep:
+        try:
+            variants, points = sweep_grid(a.sweep, variants if a.variant else [("default", ())])
+        except ValueError as exc:
+            raise _Usage(str(exc)) from None
+        scn = _first_world(a.suites, files, a.seed)
+        if scn is not None:
+            _check_variants(scn, variants)
+    cluster = ""
+    if a.cluster:
+        from evaluate.cluster import resolve_address
+
+        try:
+            cluster = resolve_address(a.cluster)
+        except FleetError as exc:
+            raise _Usage(str(exc)) from None
+    return variants, points, cluster
+
+
 def cmd_eval(a: argparse.Namespace) -> int:
     from evaluate import report
     from evaluate.paths import NoWorlds
@@ -178,6 +291,7 @@ def cmd_eval(a: argparse.Namespace) -> int:
         return 2
     try:
         files, variants = _prepare(a)
+        variants, points, cluster = _plan(a, variants, files)
     except NoWorlds as exc:
         print(f"fleet eval: error: {exc} (suites: {', '.join(SUITES)}; a PATH is a scenario file, a directory "
               "with *.toml files or a glob that matches some)", file=sys.stderr)
@@ -193,25 +307,50 @@ def cmd_eval(a: argparse.Namespace) -> int:
     items = _tasks(a, variants, files, out)
     t0 = time.perf_counter()
     try:
-        rows = _run(items, a.jobs)
+        rows, stats = _run(items, a.jobs, cluster, out)
+    except FleetError as exc:  # the cluster: not reached, no workers, other code
+        print(f"fleet eval: error: {exc}", file=sys.stderr)
+        return EXIT_ERROR
     except Exception as exc:  # a bad --variant key shows up in the first run
         print(f"fleet eval: error: {exc}", file=sys.stderr)
         return EXIT_ERROR
     wall = time.perf_counter() - t0
-    _write(a, rows, variants, files, out, wall)
+    interrupted = stats == "interrupted" or bool(getattr(stats, "interrupted", False))
+    _write(a, rows, variants, files, out, wall, stats if cluster else None, points)
+    if interrupted:
+        print(f"fleet eval: interrupted: wrote the {len(rows)} of {len(items)} runs that finished -> {out}",
+              file=sys.stderr)
+        return 130
     return _summary(a, rows, wall, out, tuple(name for name, _ in variants))
 
 
 def _write(a: argparse.Namespace, rows: list[dict[str, object]], variants: list, files: list, out: Path,
-           wall: float) -> None:
+           wall: float, stats: object = None, points: dict[str, dict[str, str]] | None = None) -> None:
+    import msgspec
+
     from evaluate import report
 
     report.write_csv(rows, out / "results.csv")
-    title = f"fleet eval {' '.join(a.suites)} (seed {a.seed})"
-    (out / "report.md").write_text(report.report_md(rows, title, wall, a.jobs, a.success, a.time_limit))
-    report.figures(rows, out)
+    first = (a.seeds or (a.seed,))[0]
+    seeds = f"seeds {a.seeds[0]}..{a.seeds[-1]}" if a.seeds and len(a.seeds) > 1 else f"seed {first}"
+    title = f"fleet eval {' '.join(a.suites)} ({seeds})"
+    text = report.report_md(rows, title, wall, a.jobs, a.success, a.time_limit)
+    if stats is not None:
+        n = len(getattr(stats, "tasks_by_worker", {}))
+        text = text.replace(f"with {a.jobs} workers", f"on a Dask cluster ({n} workers ran tasks)", 1)
+    if points and rows:
+        text += "\n\n" + report.sweep_md(rows, points, out)
+    (out / "report.md").write_text(text)
+    if rows:
+        report.figures(rows, out)
     info: dict[str, object] = {"suites": a.suites, "seed": a.seed, "worlds": a.worlds, "variants": dict(variants),
                                "jobs": a.jobs, "wall_s": round(wall, 1), "runs": len(rows)}
+    if a.seeds:
+        info["seeds"] = list(a.seeds)
+    if points:
+        info["sweep"] = points
+    if stats is not None:
+        info["cluster"] = msgspec.to_builtins(stats)
     if files:
         info["files"] = {wf.suite: [w.world for w in files if w.suite == wf.suite] for wf in files}
     if a.success != "goal+formation" or a.time_limit:

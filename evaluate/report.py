@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import csv
 import math
+import re
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -331,4 +332,63 @@ def compare(a: Sequence[Row], b: Sequence[Row]) -> str:
             lines.append(f"  now succeed ({len(gained)}): worlds {', '.join(map(str, gained[:40]))}")
         if lost:
             lines.append(f"  now fail ({len(lost)}): worlds {', '.join(map(str, lost[:40]))}")
+    return "\n".join(lines)
+
+
+def _value_key(v: str) -> tuple[int, float, str]:
+    """Swept values in numeric order where they are numbers, else as text."""
+    try:
+        return 0, float(v), v
+    except ValueError:
+        return 1, 0.0, v
+
+
+def sweep_md(rows: Sequence[Row], points: dict[str, dict[str, str]], out: Path) -> str:
+    """The sweep's section of report.md: per swept parameter, success and RMS against its value
+    (each value's runs pooled over the other parameters), and ``sweep_<parameter>.png``.
+
+    ``points``: variant name -> {parameter: value} of the grid point it runs.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    keys = list(dict.fromkeys(k for p in points.values() for k in p))
+    lines = ["## Sweep", "", f"{len(points)} grid points over {', '.join(f'`{k}`' for k in keys)}; each value's runs "
+             "pooled over the other parameters' values.", ""]
+    for key in keys:
+        values = sorted({p[key] for p in points.values()}, key=_value_key)
+        lines += [f"### `{key}`", "", "| value | runs | success | median RMS last 10 s [m] | median time to goal [s] |",
+                  "|---|---|---|---|---|"]
+        xs, ps, los, his, rms = [], [], [], [], []
+        for v in values:
+            names = {n for n, p in points.items() if p[key] == v}
+            rs = [r for r in rows if r["variant"] in names and not not_loaded(r)]
+            k = sum(bool(r["success"]) for r in rs)
+            med = _median([float(r["formation_rms_m"]) for r in rs])  # type: ignore[arg-type]
+            t = _median([float(r["time_to_goal_s"]) for r in rs if r["success"]])  # type: ignore[arg-type]
+            lines.append(f"| {v} | {len(rs)} | {rate(rs)} | {med:.3f} | {t:.1f} |")
+            if rs:
+                lo, hi = wilson(k, len(rs))
+                xs.append(v)
+                ps.append(k / len(rs))
+                los.append(max(0.0, k / len(rs) - lo))
+                his.append(max(0.0, hi - k / len(rs)))
+                rms.append(med)
+        fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 3.5))
+        pos = list(range(len(xs)))
+        a1.errorbar(pos, ps, yerr=[los, his], marker="o", capsize=3)
+        a1.set_ylabel("success")
+        a1.set_ylim(-0.05, 1.05)
+        a2.plot(pos, rms, marker="o")
+        a2.set_ylabel("median formation RMS, last 10 s [m]")
+        for ax in (a1, a2):
+            ax.set_xticks(pos, xs)
+            ax.set_xlabel(key)
+        fig.tight_layout()
+        name = f"sweep_{re.sub(r'[^A-Za-z0-9_.-]+', '_', key)}.png"
+        fig.savefig(out / name, dpi=90)
+        plt.close(fig)
+        lines += ["", f"![success and RMS against {key}]({name})", ""]
     return "\n".join(lines)
