@@ -74,7 +74,11 @@ def remote_run(task: Task) -> tuple[dict[str, object], dict[str, bytes], str]:
                             f"run failed: {type(exc).__name__}: {exc}")
         base = Path(tmp)
         files = {str(p.relative_to(base)): p.read_bytes() for p in sorted(base.rglob("*")) if p.is_file()}
-    return row, files, get_worker().address
+    try:
+        worker = get_worker().address
+    except ValueError:  # called outside a worker (tests, a debugger)
+        worker = ""
+    return row, files, worker
 
 
 def resolve_address(address: str) -> str:

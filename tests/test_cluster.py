@@ -201,6 +201,24 @@ def test_a_node_in_another_namespace_shares_the_work_and_its_death_loses_nothing
     assert info["retried"] >= 1, info  # what it was running when it died ran again on the other node
 
 
+def test_a_task_that_raises_is_its_row_and_a_failed_run_ships_its_files() -> None:
+    """remote_run, the worker's side, called here: a run that raises becomes an error row naming its
+    world and variant; a failed run's files come back as bytes, under the path --out would have."""
+    from evaluate.cluster import remote_run
+    from evaluate.runner import Task
+
+    row, files, worker = remote_run(Task(suite="no-such-suite", seed=2, index=7, variant="v", sets=(), out="/x"))
+    assert row["end_reason"] == "error" and row["world"] == "7" and row["variant"] == "v"
+    assert "run failed: KeyError" in str(row["error"]) and files == {} and worker == ""
+    row, files, _ = remote_run(Task(suite="ci", seed=2, index=0, variant="default", sets=(), out="/x",
+                                    time_limit_s=1.0))
+    assert row["success"] is False
+    assert sorted(files) == ["failures/default/dense-s2-w0-n1.mcap", "failures/default/dense-s2-w0-n1.toml"]
+    toml = files["failures/default/dense-s2-w0-n1.toml"]
+    assert toml.startswith(b"# fleet eval failure: suite ci, variant default, world 0")
+    assert files["failures/default/dense-s2-w0-n1.mcap"][:8] == b"\x89MCAP0\r\n"
+
+
 def test_a_sweep_is_a_grid_of_variants_with_its_own_report(tmp_path: Path) -> None:
     out = tmp_path / "sweep"
     r = run_fleet("eval", "ci", "--worlds", "2", "--seeds", "2..3", "--sweep", "follower.k1_ps=0.5,1",
