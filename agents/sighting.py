@@ -12,8 +12,12 @@ given to the robot whose corrected body surface it lies nearest, if within ``son
 it: a return on a body of radius R centred at C lies on the circle |p - C| = R. The offset moves
 by ``sonar_fix_gain`` times the mean Gauss-Newton step of that circle fit (each return moves the
 centre along the line from the return to the centre, by its residual |p - C| - R), and is kept
-within ``sonar_fix_max_m``. A robot no return touches keeps its offset: drift is slow, and an
-offset is right until the drift moves on. Only the position is corrected: a heading difference
+within ``sonar_fix_max_m``. ``sonar_fix_body = "p3dx"`` fits the P3-DX's box instead (turned
+with the robot's broadcast heading; each return moves the body along the outward normal of the
+outline at its nearest point): the body of MobileSim's and a real robot's, whose rear face is
+301 mm behind the rotation centre, where a circle of 250 mm would put it 51 mm too near. A
+robot no return touches keeps its offset: drift is slow, and an offset is right until the drift
+moves on. Only the position is corrected: a heading difference
 between two frames still turns the slot about the leader.
 
 This is relative localisation from what one robot senses of another, as in cooperative
@@ -32,6 +36,7 @@ import math
 import msgspec
 
 from agents.sonar import ALL_SONAR_IDS, beam_points
+from fleetmath import trig
 from schemas.config import AgentConfig
 from schemas.messages import Pose, SonarScan
 
@@ -45,6 +50,35 @@ def shifted(p: Pose, fixes: Fixes) -> Pose:
         if rid == p.robot_id:
             return msgspec.structs.replace(p, x_m=p.x_m + dx, y_m=p.y_m + dy)
     return p
+
+
+P3DX_FRONT_M, P3DX_REAR_M, P3DX_HALF_WIDTH_M = 0.210, 0.301, 0.2125
+"""The P3-DX's body box about its rotation centre: 210 mm ahead, 301 mm behind, 425 mm wide (ARIA's
+p3dx.p: RobotLengthFront, RobotLengthRear, RobotWidth)."""
+
+
+def surface(x: float, y: float, p: Pose, body: str, radius_m: float) -> tuple[float, float, float] | None:
+    """Where the point (x, y) lies against robot ``p``'s body: (residual e [m], unit direction nx, ny)
+    such that moving the body by e along (nx, ny) puts the point on its surface (e > 0: the point is
+    outside). ``body``: ``circle`` (radius ``radius_m`` about the pose) or ``p3dx`` (the box, turned
+    with the pose's heading). None where the direction is undefined (the point at the centre)."""
+    dx, dy = x - p.x_m, y - p.y_m
+    if body == "circle":
+        d = math.hypot(dx, dy)
+        return None if d < 1e-9 else (d - radius_m, dx / d, dy / d)
+    c, s = trig.cos(p.theta_rad), trig.sin(p.theta_rad)
+    u, v = c * dx + s * dy, -s * dx + c * dy  # in the robot's frame
+    qu, qv = min(max(u, -P3DX_REAR_M), P3DX_FRONT_M), min(max(v, -P3DX_HALF_WIDTH_M), P3DX_HALF_WIDTH_M)
+    if qu != u or qv != v:  # outside: the nearest point of the outline
+        eu, ev = u - qu, v - qv
+        e = math.hypot(eu, ev)
+        nu, nv = eu / e, ev / e
+    else:  # inside: out through the nearest face
+        faces = ((P3DX_FRONT_M - u, 1.0, 0.0), (u + P3DX_REAR_M, -1.0, 0.0), (P3DX_HALF_WIDTH_M - v, 0.0, 1.0),
+                 (v + P3DX_HALF_WIDTH_M, 0.0, -1.0))
+        depth, nu, nv = min(faces)
+        e = -depth
+    return e, c * nu - s * nv, s * nu + c * nv
 
 
 def sight_others(fixes: Fixes, own: Pose, others: tuple[Pose, ...], scan: SonarScan,
@@ -63,22 +97,20 @@ def sight_others(fixes: Fixes, own: Pose, others: tuple[Pose, ...], scan: SonarS
     order = [rid for rid, _, _ in fixes] + [p.robot_id for p in others if p.robot_id not in table]
     moved = [shifted(p, fixes) for p in others]
     px, py = beam_points(own, scan, ALL_SONAR_IDS, cfg.sonar.min_range_m, cfg.sonar.max_range_m)
-    radius, gate = cfg.robot_radius_m, fp.sonar_fix_gate_m
+    gate = fp.sonar_fix_gate_m
     steps: dict[str, list[float]] = {}
     for x, y in zip(px.tolist(), py.tolist(), strict=True):
-        best: tuple[float, float, Pose] | None = None  # (|residual|, distance to the centre, robot)
+        best: tuple[float, float, float, Pose] | None = None  # (|residual|, step direction x, y, robot)
         for p in moved:
-            d = math.hypot(x - p.x_m, y - p.y_m)
-            e = abs(d - radius)
-            if e < gate and (best is None or e < best[0]):
-                best = (e, d, p)
-        if best is None or best[1] < 1e-9:
+            got = surface(x, y, p, fp.sonar_fix_body, cfg.robot_radius_m)
+            if got is not None and abs(got[0]) < gate and (best is None or abs(got[0]) < best[0]):
+                best = (abs(got[0]), got[0] * got[1], got[0] * got[2], p)
+        if best is None:
             continue
-        _, d, p = best
-        e = d - radius
+        _, sx, sy, p = best
         acc = steps.setdefault(p.robot_id, [0.0, 0.0, 0.0])
-        acc[0] -= e * (p.x_m - x) / d
-        acc[1] -= e * (p.y_m - y) / d
+        acc[0] += sx
+        acc[1] += sy
         acc[2] += 1.0
     out: list[tuple[str, float, float]] = []
     for rid in order:

@@ -172,6 +172,9 @@ class FollowerParams(Base, frozen=True, kw_only=True, forbid_unknown_fields=True
     sonar_fix_gate_m: Annotated[PosFloat, doc(
         "sonar_fix: a return is a robot's when within this of its corrected body surface")] = 0.15
     sonar_fix_max_m: Annotated[PosFloat, doc("sonar_fix: the largest correction of one robot's position")] = 1.0
+    sonar_fix_body: Annotated[Literal["circle", "p3dx"], doc(
+        "sonar_fix: the other robots' body as the fit sees it: circle (robot_radius_m, the sim backend's and "
+        "pioneer-sim's bodies) or p3dx (the P3-DX's 511 x 425 mm box: MobileSim, real robots)")] = "circle"
     controller: Annotated[str | UnsetType, doc(
         "the controller this role runs: a built-in name (builtin, paper-shell, filtered), a name registered by "
         "an installed package (entry point group pioneer_fleet.controllers) or package.module:Name; "

@@ -31,6 +31,41 @@ def _converge(own, truth, broadcast, ticks: int, walls=(), **params):
     return fixes, others
 
 
+def _box(x: float, y: float, th: float) -> tuple[tuple[float, float, float, float], ...]:
+    """The P3-DX body box at pose (x, y, th) as four segments (210 mm ahead, 301 behind, 425 wide)."""
+    c, s = math.cos(th), math.sin(th)
+    corners = [(0.210, 0.2125), (-0.301, 0.2125), (-0.301, -0.2125), (0.210, -0.2125)]
+    pts = [(x + c * u - s * v, y + s * u + c * v) for u, v in corners]
+    return tuple((*pts[i], *pts[(i + 1) % 4]) for i in range(4))
+
+
+@pytest.mark.parametrize("bearing_deg", [0.0, 20.0])
+def test_a_p3dx_body_is_fitted_as_its_box_where_a_circle_would_be_biased(bearing_deg: float) -> None:
+    """A leader 1.2 m ahead whose body is the P3-DX box (as on MobileSim, or a real robot): its rear
+    face is 301 mm behind its centre. Fitted as the box, the broadcast is pulled onto the truth along
+    the rear face's normal (dead ahead, a flat face tells nothing along itself; 20 degrees off, a
+    side shows too and the whole offset is found); fitted as a 250 mm circle, it is put ~5-11 cm
+    too near."""
+    own = pose(0.0, 0.0, 0.0, rid="f1")
+    b = math.radians(bearing_deg)
+    true = (1.2 * math.cos(b), 1.2 * math.sin(b), 0.1)
+    normal = (math.cos(true[2]), math.sin(true[2]))  # of its rear face
+    scan = scan_of(own.x_m, own.y_m, own.theta_rad, (), _box(*true))
+    broadcast = pose(true[0] - 0.09, true[1] + 0.07, true[2], rid="l")
+    errors = {}
+    for body in ("p3dx", "circle"):
+        cfg = make_cfg(sonar_fix=True, sonar_fix_body=body)
+        fixes, others = (), (broadcast,)
+        for _ in range(120):
+            fixes, others = sight_others(fixes, own, (broadcast,), scan, cfg)
+        ex, ey = others[0].x_m - true[0], others[0].y_m - true[1]
+        errors[body] = (ex * normal[0] + ey * normal[1], math.hypot(ex, ey))  # along the face normal, in all
+    assert abs(errors["p3dx"][0]) < 0.005, errors
+    if bearing_deg:
+        assert errors["p3dx"][1] < 0.005, errors
+    assert errors["circle"][0] < -0.03, errors  # the circle's bias: the leader put too near
+
+
 @pytest.mark.parametrize("true_xy", [(1.0, 0.0), (0.9, 0.3)])
 def test_a_drifted_leader_is_pulled_to_where_the_sonar_sees_it(true_xy: tuple[float, float]) -> None:
     own = pose(0.0, 0.0, 0.0, rid="f1")
