@@ -58,16 +58,23 @@ class Cluster:
         return p
 
     def worker(self, name: str, host: str | None = None, popen=None) -> subprocess.Popen:
-        """One worker process (one thread, no nanny: killing it kills the worker)."""
+        """One worker process (one thread, no nanny: killing it kills the worker), returned once it
+        has registered with the scheduler (its log says so), so every worker can get tasks."""
         args = [DASK, "worker", self.address, "--host", host or self.host, "--nthreads", "1", "--no-nanny",
                 "--no-dashboard", "--name", name]
         if popen is not None:
             self.popen, old = popen, self.popen
             try:
-                return self._start(name, args)
+                proc = self._start(name, args)
             finally:
                 self.popen = old
-        return self._start(name, args)
+        else:
+            proc = self._start(name, args)
+        log = self.tmp / f"{name}.log"
+        wait_until(lambda: "Registered to" in log.read_text() or proc.poll() is not None, 120,
+                   f"worker {name} never registered")
+        assert proc.poll() is None, log.read_text()[-2000:]
+        return proc
 
     def close(self) -> None:
         for p in reversed(self.procs):
