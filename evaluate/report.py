@@ -25,8 +25,10 @@ COLUMNS = ("suite", "variant", "seed", "world", "kind", "robots", "name", "passa
            "min_clearance_m", "stall_recoveries", "escape_episodes", "trail_episodes", "turn_saturation",
            "max_final_slot_error_m", "far_followers", "wall_s", "goal_reached", "goal_reached_true",
            "true_goal_distance_m", "true_formation_rms_m", "true_formation_rms_run_m", "true_min_clearance_m",
-           "odometry_error_max_m")
-"""``goal_reached``: the leader within its goal tolerance at the end, as believed. The ``true_*`` columns
+           "odometry_error_max_m", "contacts")
+"""``contacts``: every contact episode of the run as it began, ``; ``-separated: time, robot, its role and
+behaviour then, and what it touched (the nearest obstacle or robot, and its gap [m]).
+``goal_reached``: the leader within its goal tolerance at the end, as believed. The ``true_*`` columns
 are the run's truth (summary.json's ``truth`` block) when its odometry errs, and equal the believed
 ones when it does not (then ``odometry_error_max_m`` is 0)."""
 
@@ -201,7 +203,7 @@ def _suite(suite: str, rows: list[Row], variants: list[str], success: str = "goa
             n, wi, lo, p = paired(rs, variants[0], b)
             sig = "significant" if p < 0.05 else "not significant"
             lines.append(f"| {variants[0]} vs {b} | {n} | {wi} | {lo} | {p:.2g} ({sig}) |")
-    return lines + _truth(rs, variants) + _failures(rs) + _errors(rows) + [""]
+    return lines + _truth(rs, variants) + _failures(rs) + _contacts(rs) + _errors(rows) + [""]
 
 
 def _truth(rs: list[Row], variants: list[str]) -> list[str]:
@@ -238,6 +240,28 @@ def _errors(rows: list[Row]) -> list[str]:
     lines = ["", f"Worlds that did not run ({len(bad)}, counted as failures):", ""]
     return lines + [f"- `{r['world']}` ({'variant ' + str(r['variant']) if r['variant'] else 'did not load'}): "
                     f"{r['error']}" for r in bad]
+
+
+def _contacts(rs: list[Row]) -> list[str]:
+    """Every contact of the suite with its cause, and the counts by behaviour and by what was touched."""
+    every = [(r, c) for r in rs for c in str(r.get("contacts") or "").split("; ") if c]
+    if not every:
+        return []
+    by_doing: dict[str, int] = {}
+    by_what: dict[str, int] = {}
+    for _, c in every:
+        doing = c.split("(", 1)[1].split(")", 1)[0] if "(" in c else "?"
+        what = c.split(") ", 1)[1].split(" ", 1)[0] if ") " in c else "?"
+        by_doing[doing] = by_doing.get(doing, 0) + 1
+        by_what[what] = by_what.get(what, 0) + 1
+    lines = ["", f"Contacts ({len(every)} in {len({id(r) for r, _ in every})} runs), by behaviour: "
+             + ", ".join(f"{k} {v}" for k, v in sorted(by_doing.items(), key=lambda kv: (-kv[1], kv[0])))
+             + "; by what was touched: "
+             + ", ".join(f"{k} {v}" for k, v in sorted(by_what.items(), key=lambda kv: (-kv[1], kv[0]))), ""]
+    lines += [f"- {r['variant']} {r['name']}: {c}" for r, c in every[:60]]
+    if len(every) > 60:
+        lines.append(f"- ... and {len(every) - 60} more (results.csv, column contacts)")
+    return lines
 
 
 def _failures(rs: list[Row]) -> list[str]:

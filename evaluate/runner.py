@@ -30,6 +30,7 @@ from replay.spec import apply_sets, to_toml
 from schemas.config import Scenario, decode_scenario
 from schemas.errors import FleetError
 from schemas.messages import AgentState
+from world.geometry import near_shapes, shape_clearance
 from world.run import WorldRun
 
 FAR_M = 2.0
@@ -72,6 +73,10 @@ class _Observer:
         self.reached: set[int] = set()
         self.reached_s = math.nan
         self.ticks = 0
+        self.role: dict[str, str] = {}
+        self.in_contact: tuple[bool, ...] = ()
+        self.contacts: list[str] = []
+        """Every contact episode as it began: time, robot, its behaviour then, what it touched."""
 
     def __call__(self, run: WorldRun, reports: dict[str, AgentState]) -> None:
         self.ticks += 1
@@ -91,6 +96,31 @@ class _Observer:
                 self.episodes[key] = self.episodes.get(key, 0) + 1
             self.prev[rid] = b
             self.behaviour[rid] = b
+            self.role[rid] = st.role
+        now = run.state.in_contact
+        for i, (was, is_) in enumerate(zip(self.in_contact or (False,) * len(now), now, strict=True)):
+            if is_ and not was:  # a contact episode begins (the world counts these as collisions)
+                self.contacts.append(self._contact(run, i))
+        self.in_contact = now
+
+    def _contact(self, run: WorldRun, i: int) -> str:
+        """``12.3s r1 (follower:keep) post (4.00, 1.50) 0.002 m`` for robot ``i``'s contact now."""
+        r, radius = run.state.robots[i], run.scn.robot_radius_m
+        best = (math.inf, "nothing within 5 cm")
+        for sh in near_shapes(r.x_m, r.y_m, radius + 0.05, run.obstacles):
+            d = shape_clearance(sh, r.x_m, r.y_m) - radius
+            kind = ("post", "box", "wall")[sh[0]]
+            where = f"({sh[5]:.2f}, {sh[6]:.2f})" if sh[0] == 0 else \
+                f"({0.5 * (sh[1] + sh[3]):.2f}, {0.5 * (sh[2] + sh[4]):.2f})"
+            if d < best[0]:
+                best = (d, f"{kind} {where}")
+        for o in run.state.robots:
+            d = math.hypot(o.x_m - r.x_m, o.y_m - r.y_m) - 2.0 * radius
+            if o.id != r.id and d < best[0]:
+                best = (d, f"robot {o.id}")
+        doing = f"{self.role.get(r.id, '?')}:{self.behaviour.get(r.id, '?')}"
+        gap = f" {best[0]:.3f} m" if math.isfinite(best[0]) else ""
+        return f"{run.tick * run.scn.dt_s:.1f}s {r.id} ({doing}) {best[1]}{gap}"
 
     def _reach(self, run: WorldRun) -> None:
         """Which squads' leaders are at their goal (waypoints passed) now; the time all first were."""
@@ -143,6 +173,7 @@ def _measure(task: Task, scn: Scenario) -> tuple[dict[str, object], bool]:
         "trail_episodes": obs.episodes.get("follower:trail", 0),
         "turn_saturation": round(max(res.saturated_all.values()), 4),
         "max_final_slot_error_m": max(slot_errs.values(), default=0.0),
+        "contacts": "; ".join(obs.contacts),
         "far_followers": ";".join(f"{rid}:{e:.2f}m:{obs.behaviour.get(rid, '?')}" for rid, e in sorted(far.items())),
         "wall_s": round(wall, 3),
         "sim_s": s["sim_s"],
@@ -196,7 +227,7 @@ def error_row(suite: str, world: str, variant: str, file: str, error: str) -> di
          "odometry_error_max_m"), NAN)
     row.update(suite=suite, variant=variant, seed="", world=world, kind="file", robots=0, name="", success=False,
                goal_settled=False, leader_arrived=False, goal_reached=False, goal_reached_true=False,
-               end_reason="error", collisions=0, far_followers="",
+               end_reason="error", collisions=0, far_followers="", contacts="",
                wall_s=0.0, file=file, error=error)
     return row
 
