@@ -134,10 +134,8 @@ class PioneerSim:
         out = []
         for session, r, odo, rng in zip(self.sessions, self.state.robots, self.odometry, ranges, strict=True):
             x, y, th, v, w = odometry.believed(odo, r)
-            if odo is None:
-                session.observe((r.x_m, r.y_m, r.theta_rad), v, w)
-            else:
-                session.observe((r.x_m, r.y_m, r.theta_rad), r.v_mps, r.w_radps, (x, y, th), (odo.ex, odo.ey, odo.eth))
+            session.observe((r.x_m, r.y_m, r.theta_rad), r.v_mps, r.w_radps, None if odo is None else (x, y, th),
+                            (0.0, 0.0, 0.0) if odo is None else (odo.ex, odo.ey, odo.eth))
             data = b""
             if session.streaming:
                 if session.sim_stat_mode == 2:  # MobileSim sends it just before the SIP
