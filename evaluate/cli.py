@@ -225,56 +225,48 @@ def _first_world(suites: list[str], files: list, seed: int) -> object | None:
     return None
 
 
-def _prepare(a: argparse.Namespace) -> tuple[list, list[tuple[str, tuple[str, ...]]]]:
-    """The PATHs' files, read, and the variants, checked.
+def _prepare(a: argparse.Namespace) -> tuple[list, list[tuple[str, tuple[str, ...]]], dict[str, dict[str, str]]]:
+    """The PATHs' files, read; the variants (with ``--sweep``'s grid), checked; each grid point.
 
     Raises:
-        FleetError: a PATH that matches nothing (message for exit 2), a bad variant (exit 1, "variant ...").
+        FleetError: a PATH that matches nothing (message for exit 2), a bad variant or --sweep (_Usage,
+            exit 2), a variant or swept value a world does not take (exit 1, "variant ...").
     """
     from evaluate.paths import resolve
     from evaluate.suites import SUITES, parse_variant
 
     files = resolve([s for s in dict.fromkeys(a.suites) if s not in SUITES])
+    points: dict[str, dict[str, str]] = {}
     try:
         variants = [parse_variant(v) for v in (a.variant or ["default", "paper"])]
+        if a.sweep:
+            variants, points = sweep_grid(a.sweep, variants if a.variant else [("default", ())])
     except ValueError as exc:
         raise _Usage(str(exc)) from None
     scn = _first_world(a.suites, files, a.seed)
     if scn is not None:  # every variant's controllers and parameters, before any run: one clear line
         _check_variants(scn, variants)
-    return files, variants
+    return files, variants, points
 
 
 class _Usage(FleetError):
     """A command-line mistake (exit 2)."""
 
 
-def _plan(a: argparse.Namespace, variants: list[tuple[str, tuple[str, ...]]], files: list,
-          ) -> tuple[list[tuple[str, tuple[str, ...]]], dict[str, dict[str, str]], str]:
-    """The variants with ``--sweep``'s grid (checked), each grid point, and the cluster's address.
+def _cluster_address(a: argparse.Namespace) -> str:
+    """The scheduler's address of ``--cluster`` ("" without it).
 
     Raises:
-        _Usage: a bad --sweep, --cluster auto without its variable.
-        FleetError: a swept key or value a world does not take.
+        _Usage: --cluster auto without its variable.
     """
-    points: dict[str, dict[str, str]] = {}
-    if a.sweep:
-        try:
-            variants, points = sweep_grid(a.sweep, variants if a.variant else [("default", ())])
-        except ValueError as exc:
-            raise _Usage(str(exc)) from None
-        scn = _first_world(a.suites, files, a.seed)
-        if scn is not None:
-            _check_variants(scn, variants)
-    cluster = ""
-    if a.cluster:
-        from evaluate.cluster import resolve_address
+    if not a.cluster:
+        return ""
+    from evaluate.cluster import resolve_address
 
-        try:
-            cluster = resolve_address(a.cluster)
-        except FleetError as exc:
-            raise _Usage(str(exc)) from None
-    return variants, points, cluster
+    try:
+        return resolve_address(a.cluster)
+    except FleetError as exc:
+        raise _Usage(str(exc)) from None
 
 
 def cmd_eval(a: argparse.Namespace) -> int:
@@ -290,8 +282,8 @@ def cmd_eval(a: argparse.Namespace) -> int:
         print("fleet eval: error: give SUITE or PATH ... and --out DIR (or --compare A B)", file=sys.stderr)
         return 2
     try:
-        files, variants = _prepare(a)
-        variants, points, cluster = _plan(a, variants, files)
+        files, variants, points = _prepare(a)
+        cluster = _cluster_address(a)
     except NoWorlds as exc:
         print(f"fleet eval: error: {exc} (suites: {', '.join(SUITES)}; a PATH is a scenario file, a directory "
               "with *.toml files or a glob that matches some)", file=sys.stderr)
