@@ -21,6 +21,23 @@ from pathlib import Path
 RELAY = Path(__file__).resolve().parent / "linkrelay.py"
 
 
+def stop_processes(procs: list[subprocess.Popen], grace_s: float) -> None:
+    """SIGTERM every process still running, in the given order; reap each, SIGKILL what is left
+    after ``grace_s``; close their pipes."""
+    for p in procs:
+        if p.poll() is None:
+            p.send_signal(signal.SIGTERM)
+    for p in procs:
+        try:
+            p.wait(timeout=grace_s)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+        for pipe in (p.stdout, p.stderr):
+            if pipe is not None:
+                pipe.close()
+
+
 def ip(*args: str) -> None:
     """Run ``ip ARGS``; a failure raises with ip's own message."""
     proc = subprocess.run(["ip", *args], capture_output=True, text=True, check=False)
@@ -109,18 +126,7 @@ class Net:
 
     def close(self) -> None:
         """Stop every process (SIGTERM, then SIGKILL after 5 s) and delete every namespace."""
-        for p in self.procs:
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-        for p in self.procs:
-            try:
-                p.wait(timeout=5)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
-            for pipe in (p.stdout, p.stderr):
-                if pipe is not None:
-                    pipe.close()
+        stop_processes(self.procs, 5.0)
         for ns in reversed(self.namespaces):
             subprocess.run(["ip", "netns", "del", ns], capture_output=True, check=False)
         self.namespaces.clear()

@@ -20,7 +20,7 @@ from pathlib import Path
 import pytest
 
 from tests.conftest import ROOT, run_fleet, wait_for_file, wait_until
-from tests.netns import Net
+from tests.netns import Net, stop_processes
 
 DASK = str(Path(sys.executable).parent / "dask")
 
@@ -77,15 +77,8 @@ class Cluster:
         return proc
 
     def close(self) -> None:
-        for p in reversed(self.procs):
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-        for p in self.procs:
-            try:
-                p.wait(timeout=15)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait(timeout=15)
+        """Workers first (a worker whose scheduler is gone waits for it), then the scheduler."""
+        stop_processes(list(reversed(self.procs)), 15.0)
 
 
 def _address(sched_file: Path) -> str:
