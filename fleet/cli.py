@@ -9,7 +9,7 @@ import os
 import shutil
 import sys
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import msgspec
 
@@ -34,6 +34,17 @@ def _bus_args(p: argparse.ArgumentParser, mode: str, listen: bool) -> None:
     p.add_argument("--connect", default="",
                    help="endpoint to connect to" + ("" if listen else f" (default: {DEFAULT_ENDPOINT})"))
     p.add_argument("--zenoh-config", default="", metavar="FILE", help="zenoh JSON5 config file (TLS, auth, ...)")
+    p.add_argument("--zenoh-config-from", default="", help=argparse.SUPPRESS)  # fleet up's hand-over (@NAME)
+
+
+def _config_json(a: argparse.Namespace) -> str:
+    """The config fleet up hands this process (``transport.handover``), or ''."""
+    name = getattr(a, "zenoh_config_from", "")
+    if not name:
+        return ""
+    from transport.handover import receive
+
+    return receive(name)
 
 
 def _bus(a: argparse.Namespace) -> BusOptions:
@@ -44,7 +55,7 @@ def _bus(a: argparse.Namespace) -> BusOptions:
     else:
         listens, connects = (), (a.connect or DEFAULT_ENDPOINT,)
     return BusOptions(mode=a.mode, listen=tuple(x for x in listens if x), connect=connects,
-                      config_file=a.zenoh_config, ns=_ns(a.ns))
+                      config_file=a.zenoh_config, ns=_ns(a.ns), config_json=_config_json(a))
 
 
 def _ns(ns: str) -> str:
@@ -162,9 +173,10 @@ def _security_name(a: argparse.Namespace) -> str:
     return "secure-dir" if a.secure else "per-run"
 
 
-def _security(a: argparse.Namespace, scn: Scenario, ns: str, out: Path) -> tuple[str, Path | None]:
-    """The credentials directory the run uses and, when fleet up made it for this run, that directory (to remove
-    after it). ``--open``: none, and a warning."""
+def _security(a: argparse.Namespace, scn: Scenario, ns: str, out: Path) -> tuple[str, Any]:
+    """The credentials directory the run uses (--secure DIR) or, by default, the credentials fleet up makes
+    for this run alone (``fleet.secure.RunCredentials``: in memory, its directory removed after the run).
+    ``--open``: none, and a warning."""
     if a.secure:
         return a.secure, None
     if a.zenoh_config:
@@ -173,12 +185,11 @@ def _security(a: argparse.Namespace, scn: Scenario, ns: str, out: Path) -> tuple
         print("fleet up: warning: --open: no authentication or access control; any process that reaches the "
               "endpoint can steer this fleet", file=sys.stderr, flush=True)
         return "", None
-    from fleet.secure import init
+    from fleet.secure import issue
+    from transport.handover import harden
 
-    d = out / "credentials"
-    init(scn, d, ns)
-    (d / "ca.key").unlink()  # nothing more is signed for this run: the CA's key does not stay on disk
-    return str(d), d
+    harden()  # this process holds every role's credentials: no other process of its user may read it
+    return "", issue(scn, ns, out / "credentials")  # the CA's key is never written: nothing more is signed
 
 
 def _truth_line(truth: dict) -> str:
@@ -243,12 +254,12 @@ def cmd_up(a: argparse.Namespace) -> int:
     lc = Launch(a.scenario, out, clock, scn.seed if a.seed is None else a.seed, ns, a.listen, a.connect,
                 not a.no_record, not a.no_plot, extra, agent_args=_kill_args(a.kill_agent), foxglove=a.foxglove,
                 zenoh_config=a.zenoh_config, secure=secure, restart=a.restart, restart_limit=a.restart_limit,
-                security=_security_name(a))
+                security=_security_name(a), credentials=per_run)
     try:
         s = up(scn, lc, StopFlag())
     finally:
         if per_run is not None:
-            shutil.rmtree(per_run, ignore_errors=True)  # the run's credentials live as long as the run
+            shutil.rmtree(per_run.dir, ignore_errors=True)  # the run's credentials live as long as the run
         lock.release()
     _print_up(scn.name, s, out)
     rec = s.get("recording") or {}

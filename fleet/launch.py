@@ -20,6 +20,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from fleet.rundir import RUN_FILE
 from schemas.config import Scenario
@@ -39,13 +40,21 @@ def _die_with_parent() -> None:  # pragma: no cover - runs in the child between 
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
 
 
-def _spawn(name: str, args: list[str], logs: Path, append: bool = False) -> subprocess.Popen[bytes]:
+def _spawn(name: str, args: list[str], logs: Path, append: bool = False,
+           secret: tuple[Any, str] | None = None) -> subprocess.Popen[bytes]:
+    """Start ``fleet ARGS``; ``secret``: (the run's ``transport.handover.Handover``, the zenoh config) handed to
+    this child alone, by its pid, once it asks."""
+    if secret is not None:
+        args = [*args, "--zenoh-config-from", secret[0].name]
     cmd = [sys.executable, "-m", "fleet", *args]
     err = open(logs / f"{name}.log", "ab" if append else "wb")  # noqa: SIM115 - handed to the child, closed by the OS
     log.debug("start %s: %s", name, " ".join(cmd))
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    return subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=err, stderr=err, env=env,
-                            preexec_fn=_die_with_parent if sys.platform == "linux" else None)
+    p = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=err, stderr=err, env=env,
+                         preexec_fn=_die_with_parent if sys.platform == "linux" else None)
+    if secret is not None:
+        secret[0].register(p.pid, secret[1])
+    return p
 
 
 def _stop_all(procs: dict[str, subprocess.Popen[bytes]], grace_s: float) -> None:
@@ -110,10 +119,10 @@ def _observers(lc: Launch, endpoint: str) -> dict[str, subprocess.Popen[bytes]]:
     if lc.record:
         rec_args = ["record", "--out", str(lc.out / "run.mcap"), "--connect", endpoint, "--nice", "10", "--force",
                     *common, *live, *_config(lc, "recorder")]
-        return {"recorder": _spawn("recorder", rec_args, logs)}
+        return {"recorder": _spawn("recorder", rec_args, logs, secret=_secret(lc, "recorder"))}
     if lc.foxglove:
         return {"view": _spawn("view", ["view", "--connect", endpoint, "--until-end", *common, *live,
-                                        *_config(lc, "viewer")], logs)}
+                                        *_config(lc, "viewer")], logs, secret=_secret(lc, "viewer"))}
     return {}
 
 
@@ -152,6 +161,10 @@ class Launch:
     secure: str = ""  # a fleet secure init directory: each process gets its role's config
     security: str = ""
     """per-run (credentials made for this run, the default), secure-dir (--secure DIR), zenoh-config or open."""
+    credentials: Any = None
+    """per-run: the run's ``fleet.secure.RunCredentials``, in memory; each process is handed its role's."""
+    handover: Any = None
+    """per-run: the ``transport.handover.Handover`` that hands them over (``up`` opens it)."""
     restart: str = "never"
     """never, on-failure (an agent that exits non-zero) or always (an agent that exits at all, before the world)."""
     restart_limit: int = 5
@@ -191,10 +204,16 @@ class Restarter:
         for name in ready:
             del self.due[name]
             self.count[name] += 1
-            procs[name] = _spawn(name, self.agents[name], self.lc.out / "logs", append=True)
+            procs[name] = _spawn(name, self.agents[name], self.lc.out / "logs", append=True,
+                                 secret=_secret(self.lc, f"agent-{name}"))
             print(f"fleet up: {name}'s agent restarted (restart {self.count[name]}); it asks the world for its "
                   f"config and rejoins", file=sys.stderr, flush=True)
         return ready
+
+
+def _secret(lc: Launch, role: str) -> tuple[Any, str] | None:
+    """Per-run credentials: the hand-over and the zenoh config a process of ``role`` is handed (else None)."""
+    return (lc.handover, lc.credentials.config(role)) if lc.credentials is not None else None
 
 
 def _config(lc: Launch, role: str) -> list[str]:
@@ -274,7 +293,8 @@ def _start_monitor(endpoint: str, lc: Launch, scn: Scenario) -> object:
 
     try:
         cfg = _config(lc, "viewer")
-        return Monitor(endpoint, lc.ns, scn, live=sys.stderr.isatty(), config_file=cfg[1] if cfg else "")
+        return Monitor(endpoint, lc.ns, scn, live=sys.stderr.isatty(), config_file=cfg[1] if cfg else "",
+                       config_json=lc.credentials.config("viewer") if lc.credentials is not None else "")
     except FleetError as exc:
         print(f"fleet up: warning: no live monitor: {exc}", file=sys.stderr)
         return None
@@ -282,8 +302,8 @@ def _start_monitor(endpoint: str, lc: Launch, scn: Scenario) -> object:
 
 def _announce(scn: Scenario, endpoint: str, lc: Launch) -> None:
     run = {"endpoint": endpoint, "ns": lc.ns, "pid": os.getpid(), "scenario": scn.name, "clock": lc.clock}
-    if lc.secure:
-        run["secure"] = str(Path(lc.secure).resolve())  # fleet formation set --out DIR uses its operator config
+    if lc.secure or lc.credentials is not None:  # fleet formation set --out DIR uses its operator config
+        run["secure"] = str(Path(lc.secure or lc.credentials.dir).resolve())
     (lc.out / RUN_FILE).write_text(json.dumps(run, indent=1) + "\n")
     steer = f"fleet formation set NAME --out {lc.out}"
     print(f"fleet up: {scn.name} ({lc.clock}, seed {lc.seed}) on {endpoint}, namespace {lc.ns}, into {lc.out}/",
@@ -337,20 +357,29 @@ def up(scn: Scenario, lc: Launch, stop: StopFlag) -> dict[str, object]:
     check_capacity(len(scn.robots))
     logs = lc.out / "logs"
     logs.mkdir(parents=True, exist_ok=True)
-    endpoint = lc.connect or lc.listen or f"{'tls' if lc.secure else 'tcp'}/127.0.0.1:{free_port()}"
+    tls = lc.secure or lc.credentials is not None
+    endpoint = lc.connect or lc.listen or f"{'tls' if tls else 'tcp'}/127.0.0.1:{free_port()}"
     if lc.foxglove:  # a live viewer needs its layout now; it is made again from the log at the end
         _write_layout(lc.out, scn, lc.ns, recorded=False)
     t0 = time.monotonic()
-    procs: dict[str, subprocess.Popen[bytes]] = {"world": _spawn("world", _world_args(lc, endpoint), logs)}
+    if lc.credentials is not None:
+        from transport.handover import Handover
+
+        lc.handover = Handover()
+    world_role = "world" if lc.connect else "router"  # a world that listens is the fleet's router
+    procs: dict[str, subprocess.Popen[bytes]] = {
+        "world": _spawn("world", _world_args(lc, endpoint), logs, secret=_secret(lc, world_role))}
     mon, restarter = None, Restarter(lc, {})
     try:
         if _wait_listening(procs["world"], lc, stop):
+            if lc.credentials is not None:  # the world read it when its session opened; no one else may
+                lc.credentials.forget_dictionary()
             _announce(scn, endpoint, lc)
             procs.update(_observers(lc, endpoint))
             agents = {r.id: ["agent", "--id", r.id, "--connect", endpoint, "--ns", lc.ns,
                              *_config(lc, f"agent-{r.id}")] for r in scn.robots}
             for rid, args in agents.items():
-                procs[rid] = _spawn(rid, [*args, *lc.agent_args.get(rid, [])], logs)
+                procs[rid] = _spawn(rid, [*args, *lc.agent_args.get(rid, [])], logs, secret=_secret(lc, f"agent-{rid}"))
             restarter = Restarter(lc, agents)  # a restarted agent runs without the test hooks
             mon = _start_monitor(endpoint, lc, scn)
             _watch(procs, lc, stop, mon, restarter)
@@ -358,6 +387,8 @@ def up(scn: Scenario, lc: Launch, stop: StopFlag) -> dict[str, object]:
         if mon is not None:
             mon.close()  # type: ignore[attr-defined]
         _stop_all(procs, 5.0)
+        if lc.handover is not None:
+            lc.handover.close()
     return _finish(scn, lc, procs, endpoint, time.monotonic() - t0, stop, mon, restarter)
 
 
@@ -409,6 +440,8 @@ def _finish(scn: Scenario, lc: Launch, procs: dict[str, subprocess.Popen[bytes]]
         "security": lc.security or None,
     })
     summary["drops"] = _drops(scn, lc, summary)
+    if lc.handover is not None:  # per-run credentials: handed to each process by its pid; refused to any other
+        summary["credentials"] = {"handed": lc.handover.handed, "refused": lc.handover.refused}
     if lc.restart != "never":
         summary["restarts"] = {"policy": lc.restart, "limit": lc.restart_limit, "by_agent": restarter.count}
     if mon is not None:

@@ -26,8 +26,9 @@ class Monitor:
     """Prints a run's warnings and (``live``) a status line to ``out``; ``poll`` from the launcher loop."""
 
     def __init__(self, endpoint: str, ns: str, scn: Scenario, live: bool, out: TextIO = sys.stderr,
-                 config_file: str = "") -> None:
-        self._cm = open_session(BusOptions(mode="client", connect=(endpoint,), ns=ns, config_file=config_file))
+                 config_file: str = "", config_json: str = "") -> None:
+        self._cm = open_session(BusOptions(mode="client", connect=(endpoint,), ns=ns, config_file=config_file,
+                                           config_json=config_json))
         session = self._cm.__enter__()
         exprs = (keys.event_key(ns), keys.all_of(ns, "state")) if live else (keys.event_key(ns),)
         self.inbox = Inbox(session, ns, exprs)

@@ -23,6 +23,7 @@ refused (the TLS handshake already refuses a certificate of another CA).
 
 from __future__ import annotations
 
+import base64
 import datetime
 import ipaddress
 import json
@@ -147,13 +148,9 @@ def _name(cn: str):
 
 
 def _write_key(path: Path, key: object) -> None:
-    from cryptography.hazmat.primitives import serialization
-
-    data = key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,  # type: ignore[attr-defined]
-                             serialization.NoEncryption())
     fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
     with os.fdopen(fd, "wb") as f:
-        f.write(data)
+        f.write(_pem_key(key))
 
 
 def _san(hosts: tuple[str, ...]):
@@ -168,10 +165,23 @@ def _san(hosts: tuple[str, ...]):
     return x509.SubjectAlternativeName(names)
 
 
-def make_ca(d: Path, cn: str = "pioneer-fleet CA") -> tuple[object, object]:
-    """A new CA key and self-signed certificate, written to ``d/ca.key`` and ``d/ca.pem``."""
+def _pem_key(key: object) -> bytes:
+    from cryptography.hazmat.primitives import serialization
+
+    return key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,  # type: ignore[attr-defined]
+                             serialization.NoEncryption())
+
+
+def _pem_cert(cert: object) -> bytes:
+    from cryptography.hazmat.primitives import serialization
+
+    return cert.public_bytes(serialization.Encoding.PEM)  # type: ignore[attr-defined]
+
+
+def new_ca(cn: str = "pioneer-fleet CA") -> tuple[object, object]:
+    """A new CA key and self-signed certificate, in memory."""
     from cryptography import x509
-    from cryptography.hazmat.primitives import hashes, serialization
+    from cryptography.hazmat.primitives import hashes
     from cryptography.hazmat.primitives.asymmetric import ec
 
     key = ec.generate_private_key(ec.SECP256R1())
@@ -184,19 +194,25 @@ def make_ca(d: Path, cn: str = "pioneer-fleet CA") -> tuple[object, object]:
                                          content_commitment=False, key_encipherment=False, data_encipherment=False,
                                          key_agreement=False, encipher_only=False, decipher_only=False), critical=True)
             .sign(key, hashes.SHA256()))
-    _write_key(d / "ca.key", key)
-    (d / "ca.pem").write_bytes(cert.public_bytes(serialization.Encoding.PEM))
     return key, cert
 
 
-def make_cert(d: Path, role: str, ca: tuple[object, object], hosts: tuple[str, ...]) -> None:
-    """``d/role.pem`` and ``d/role.key``: common name ``role``, signed by ``ca``, for servers and clients.
+def make_ca(d: Path, cn: str = "pioneer-fleet CA") -> tuple[object, object]:
+    """A new CA key and self-signed certificate, written to ``d/ca.key`` and ``d/ca.pem``."""
+    key, cert = new_ca(cn)
+    _write_key(d / "ca.key", key)
+    (d / "ca.pem").write_bytes(_pem_cert(cert))
+    return key, cert
+
+
+def new_cert(role: str, ca: tuple[object, object], hosts: tuple[str, ...]) -> tuple[object, object]:
+    """A key and certificate for ``role`` (common name), signed by ``ca``, for servers and clients, in memory.
 
     ``hosts`` (names or IP addresses) go into the subject alternative names, so a client that
     connects to one of them can check it reached the real router.
     """
     from cryptography import x509
-    from cryptography.hazmat.primitives import hashes, serialization
+    from cryptography.hazmat.primitives import hashes
     from cryptography.hazmat.primitives.asymmetric import ec
     from cryptography.x509.oid import ExtendedKeyUsageOID
 
@@ -212,8 +228,14 @@ def make_cert(d: Path, role: str, ca: tuple[object, object], hosts: tuple[str, .
                            critical=False)
             .add_extension(_san((role, *hosts)), critical=False)
             .sign(ca_key, hashes.SHA256()))  # type: ignore[arg-type]
+    return key, cert
+
+
+def make_cert(d: Path, role: str, ca: tuple[object, object], hosts: tuple[str, ...]) -> None:
+    """``d/role.pem`` and ``d/role.key``: ``new_cert``'s, written."""
+    key, cert = new_cert(role, ca, hosts)
     _write_key(d / f"{role}.key", key)
-    (d / f"{role}.pem").write_bytes(cert.public_bytes(serialization.Encoding.PEM))
+    (d / f"{role}.pem").write_bytes(_pem_cert(cert))
 
 
 def init(scn: Scenario, out: Path, ns: str = keys.DEFAULT_NS, hosts: tuple[str, ...] = (),
@@ -287,3 +309,71 @@ def check_dir(secure_dir: Path, scn: Scenario, ns: str) -> None:
     if missing:
         raise FleetError(f"{secure_dir} has no credentials for robot {', '.join(missing)}: "
                          "fleet secure init this scenario")
+
+
+_TLS_FILES = {"root_ca_certificate": "ca", "connect_certificate": "cert", "listen_certificate": "cert",
+              "connect_private_key": "key", "listen_private_key": "key"}
+
+
+def _inline(conf: dict[str, object], material: dict[str, bytes]) -> dict[str, object]:
+    """``conf`` with every TLS file path replaced by the file's content (zenoh's ``*_base64`` keys)."""
+    tls = conf["transport"]["link"]["tls"]  # type: ignore[index]
+    for name, which in _TLS_FILES.items():
+        if name in tls:
+            del tls[name]
+            tls[f"{name}_base64"] = base64.b64encode(material[which]).decode()
+    return conf
+
+
+@dataclass(frozen=True)
+class RunCredentials:
+    """The credentials ``fleet up`` makes for one run, held in its memory (:func:`issue`).
+
+    ``configs``: each role's zenoh config, its certificate and key inline, handed to that role's process
+    alone (``transport.handover``), never written. On disk, in ``dir``: the CA's certificate, the
+    operator's files (``fleet formation set --out RUN`` steers the run as its operator), and the router's
+    password dictionary, which zenoh reads from a file only: :meth:`forget_dictionary` once the world listens.
+    """
+
+    dir: Path
+    configs: dict[str, str]
+
+    def config(self, role: str) -> str:
+        return self.configs[role]
+
+    def forget_dictionary(self) -> None:
+        """Remove the router's password dictionary (read by the world when its session opened)."""
+        (self.dir / "passwords.txt").unlink(missing_ok=True)
+
+
+def issue(scn: Scenario, ns: str, d: Path) -> RunCredentials:
+    """One run's CA, certificates, passwords and configs, made in memory (``ca.key`` is never written).
+
+    Raises:
+        FleetError: ``d`` cannot be made.
+    """
+    keys.check_ns(ns)
+    try:
+        d.mkdir(mode=0o700, parents=True)
+        ca = new_ca()
+        ca_pem = _pem_cert(ca[1])
+        (d / "ca.pem").write_bytes(ca_pem)
+        roles = list(grants(scn))
+        passwords = {role: secrets.token_urlsafe(24) for role in roles}
+        fd = os.open(d / "passwords.txt", os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+        with os.fdopen(fd, "w") as f:
+            f.write("".join(f"{role}:{pw}\n" for role, pw in passwords.items()))
+        configs: dict[str, str] = {}
+        for role in ["router", *roles]:
+            key, cert = new_cert(role, ca, ("127.0.0.1", "localhost") if role in ("router", "world") else ())
+            conf = role_config(d, role, passwords.get(role))
+            if role == "router":
+                conf["access_control"] = access_control(scn, ns)
+            if role == "operator":  # the person's: on disk, 0600, for fleet formation set --out RUN
+                _write_key(d / "operator.key", key)
+                (d / "operator.pem").write_bytes(_pem_cert(cert))
+                _write_json(d / "operator.json5", conf, private=True)
+            configs[role] = json.dumps(_inline(conf, {"ca": ca_pem, "cert": _pem_cert(cert), "key": _pem_key(key)}))
+    except OSError as exc:
+        raise FleetError(f"cannot write {d}: {exc.strerror or exc}") from None
+    return RunCredentials(d, configs)

@@ -247,8 +247,11 @@ def test_the_default_fleet_up_lets_no_outsider_in(tmp_path: Path) -> None:
         run = wait_until(lambda: (out / "run.json").exists() and json.loads((out / "run.json").read_text()), 60.0,
                          "fleet up did not start")
         ep = run["endpoint"]
-        assert ep.startswith("tls/127.0.0.1:") and (Path(run["secure"]) / "router.json5").exists()
-        assert not (Path(run["secure"]) / "ca.key").exists()  # nothing more is signed during the run
+        assert ep.startswith("tls/127.0.0.1:")
+        # on disk: the CA's certificate and the operator's files only; every process's own credentials were
+        # handed to it in memory (tests/test_credential_isolation.py), the CA's key was never written
+        assert sorted(p.name for p in Path(run["secure"]).iterdir()) == ["ca.pem", "operator.json5", "operator.key",
+                                                                         "operator.pem"]
         wait_listening("tcp/" + ep.removeprefix("tls/"))
         probes = {"tls": _probe(ep, "", "--forge", "r1", "--seconds", "5"),
                   "tcp": _probe("tcp/" + ep.removeprefix("tls/"), "", "--forge", "r1", "--seconds", "5")}

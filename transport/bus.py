@@ -50,6 +50,8 @@ class BusOptions:
     connect: tuple[str, ...] = (DEFAULT_ENDPOINT,)
     config_file: str = ""
     ns: str = "fleet/default"
+    config_json: str = ""
+    """A config's text instead of a file (what ``fleet up`` hands a process: ``transport.handover``)."""
 
 
 def free_port() -> int:
@@ -66,7 +68,10 @@ def make_config(opts: BusOptions) -> zenoh.Config:
         FleetError: the config file cannot be read or an option is rejected by zenoh.
     """
     try:
-        conf = zenoh.Config.from_file(opts.config_file) if opts.config_file else zenoh.Config()
+        if opts.config_json:
+            conf = zenoh.Config.from_json5(opts.config_json)
+        else:
+            conf = zenoh.Config.from_file(opts.config_file) if opts.config_file else zenoh.Config()
         conf.insert_json5("mode", json.dumps(opts.mode))
         conf.insert_json5("scouting/multicast/enabled", "false")
         conf.insert_json5("listen/endpoints", json.dumps(list(opts.listen)))
