@@ -145,7 +145,10 @@ def agent_step(
 WINDOW_TICKS = 64
 """An agent keeps inputs of at most this many ticks ahead of the last one it answered; a message
 for a tick beyond (or before) that window is dropped and counted, so a forged tick stream cannot
-grow an agent's memory."""
+grow an agent's memory. It also remembers the frames of the last this many ticks it answered (and
+its runner the states before them), to answer one of them again (``TickAssembler.take_rewind``)."""
+GAP_FRAMES = 3
+"""Frames held past a missing next tick that make the assembler go on from the earliest of them."""
 
 
 class TickAssembler:
@@ -157,6 +160,13 @@ class TickAssembler:
     agent process and replay both use it. It holds bounded state (``WINDOW_TICKS``) and never
     raises on what it is given: messages out of the window or of robots the run does not have
     are dropped and counted in ``dropped``.
+
+    It follows the world's frames, not the first ones to arrive. A frame for a tick already answered
+    that differs from the one answered (frames for ticks ahead that someone else published pushed
+    the agent on, and the world's own frame for that tick comes now) is answered again
+    (``rewinds``): ``take_rewind`` tells the runner to go back to its state before that tick. And
+    when ``GAP_FRAMES`` frames wait behind a next tick that has not come, it goes on from the
+    earliest of them (``gaps``), so frames published for a past tick cannot hold it either.
     """
 
     def __init__(self, robot_id: str, robots: tuple[str, ...], squad: str = "") -> None:
@@ -168,8 +178,11 @@ class TickAssembler:
         self.sonars: dict[int, SonarScan] = {}
         self.formations: dict[int, Formation] = {}
         self.frames: dict[int, AgentInputs] = {}
+        self.answered: dict[int, AgentInputs] = {}  # the frames of the last WINDOW_TICKS ticks answered
         self.done = -1
         self.dropped = 0
+        self.rewinds = self.gaps = 0
+        self._rewind = -1  # the tick answered again: the runner goes back to its state before it
 
     def _admit(self, tick: int, table: dict) -> bool:
         """Whether a message for ``tick`` may be kept in ``table``."""
@@ -196,8 +209,38 @@ class TickAssembler:
             and all(p.robot_id in self.robots and p.tick == msg.tick for p in msg.poses)
         if not ok:
             self.dropped += 1
-        elif self._admit(msg.tick, self.frames):
-            self.frames[msg.tick] = msg
+        elif 0 <= msg.tick <= self.done:
+            self._again(msg)
+        elif msg.tick < 0:
+            self.dropped += 1
+        else:
+            self._hold(msg)
+
+    def _again(self, msg: AgentInputs) -> None:
+        """A frame for an answered tick: dropped as a straggler when it is the one answered, else answered
+        again (the runner goes back to its state before that tick)."""
+        if self.answered.get(msg.tick) == msg:
+            self.dropped += 1
+            return
+        self.rewinds += 1
+        for table in (self.answered, self.frames):
+            for k in [k for k in table if k >= msg.tick]:
+                del table[k]
+        self._rewind = msg.tick if self._rewind < 0 else min(self._rewind, msg.tick)
+        self.done = msg.tick - 1
+        self.frames[msg.tick] = msg
+
+    def _hold(self, msg: AgentInputs) -> None:
+        """A frame for a tick ahead: held, at most ``WINDOW_TICKS`` of them (the farthest ahead go first)."""
+        self.frames[msg.tick] = msg
+        if len(self.frames) > WINDOW_TICKS:
+            del self.frames[max(self.frames)]
+            self.dropped += 1
+
+    def take_rewind(self) -> int:
+        """The tick the last ``add`` went back to answer again (-1: none); asked once."""
+        tick, self._rewind = self._rewind, -1
+        return tick
 
     def _keep_squads(self, msg: SquadFormations) -> None:
         """Every squad's formations: this agent's squad's is kept under the message's tick (the one a
@@ -225,9 +268,19 @@ class TickAssembler:
         elif isinstance(msg, Tick) and self._admit(msg.tick, self.ticks):
             self.ticks[msg.tick] = msg
         out = []
-        while (got := self._complete(self.done + 1 if self.done >= 0 else self._first())) is not None:
+        while (got := self._complete(self._next())) is not None:
             out.append(got)
         return out
+
+    def _next(self) -> int:
+        """The tick to complete next: the one after the last answered, or the earliest frame held when
+        ``GAP_FRAMES`` of them wait behind a missing one."""
+        if self.done < 0:
+            return self._first()
+        nxt = self.done + 1
+        if nxt not in self.frames and nxt not in self.ticks and len(self.frames) >= GAP_FRAMES:
+            return min(self.frames)
+        return nxt
 
     def _first(self) -> int:
         """Before the first answered tick: the earliest tick held (-1: none)."""
@@ -260,8 +313,13 @@ class TickAssembler:
         inp = TickInputs(tick=f.tick, t_ns=f.t_ns, poses=f.poses, sonar=f.sonar, formation=formation)
         for old in [k for k in self.formations if k < f.formation_tick]:
             del self.formations[old]
+        if self.done >= 0 and f.tick != self.done + 1:
+            self.gaps += 1
         self.done = f.tick
         self._forget_before(f.tick)
+        self.answered[f.tick] = f
+        while len(self.answered) > WINDOW_TICKS:
+            del self.answered[next(iter(self.answered))]  # the oldest (ticks are answered in order)
         return inp, f.final
 
     def _forget_before(self, tick: int) -> None:

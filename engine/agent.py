@@ -10,7 +10,7 @@ from __future__ import annotations
 from collections.abc import Iterable
 from typing import Any, NamedTuple
 
-from agents.core import AgentCoreState, TickAssembler, TickInputs, agent_step, initial_state
+from agents.core import WINDOW_TICKS, AgentCoreState, TickAssembler, TickInputs, agent_step, initial_state
 from pioneer_fleet.registry import role_controllers
 from schemas import keys
 from schemas.config import AgentConfig
@@ -44,6 +44,11 @@ class AgentRunner:
         self.controllers = role_controllers(cfg)
         self.core: AgentCoreState = initial_state(cfg, self.controllers)
         self.assembler = TickAssembler(cfg.robot_id, cfg.robots, cfg.squad)
+        # tick -> (core state, controllers' generator states) before that tick was answered, the last
+        # WINDOW_TICKS of them, to answer a tick again (TickAssembler.take_rewind)
+        self.checkpoints: dict[int, tuple[AgentCoreState, tuple[Any, ...]]] = {}
+        self.forgotten = -1  # the latest tick whose checkpoint is gone
+        self.rebases = 0  # ticks answered again from a fresh core: their checkpoint was gone
 
     @property
     def robot_id(self) -> str:
@@ -69,13 +74,38 @@ class AgentRunner:
         random generators too, as in a new process."""
         self.controllers = role_controllers(self.cfg)
         self.core = initial_state(self.cfg, self.controllers)
+        self.checkpoints.clear()
+
+    def _generators(self) -> tuple[Any, ...]:
+        return tuple(ctx.rng.bit_generator.state for _ctrl, ctx in self.controllers)
+
+    def rewind(self, tick: int) -> None:
+        """Go back to the state before ``tick`` was answered: the checkpoint of the first tick answered at or
+        after it (nothing between was answered). Past the checkpoints kept: a fresh core."""
+        later = [k for k in self.checkpoints if k >= tick]
+        if tick <= self.forgotten or not later:
+            self.rebases += 1
+            self.reset_core()
+            return
+        self.core, gens = self.checkpoints[later[0]]
+        for (_ctrl, ctx), st in zip(self.controllers, gens, strict=True):
+            ctx.rng.bit_generator.state = st
+        for k in later:
+            del self.checkpoints[k]
 
     def inputs(self, msg: object) -> list[TickInputs]:
         """The ticks ``msg`` completes, in order (not yet answered)."""
-        return [inp for inp, _final in self.assembler.add(msg)]
+        done = [inp for inp, _final in self.assembler.add(msg)]
+        if (tick := self.assembler.take_rewind()) >= 0:
+            self.rewind(tick)
+        return done
 
     def step(self, inp: TickInputs) -> Answer:
         """Answer one tick's inputs: the core steps."""
+        self.checkpoints[inp.tick] = (self.core, self._generators())
+        while len(self.checkpoints) > WINDOW_TICKS:
+            self.forgotten = next(iter(self.checkpoints))  # the oldest (answered in order)
+            del self.checkpoints[self.forgotten]
         self.core, cmd, report, decision = agent_step(self.core, inp, self.cfg)
         values = None
         if decision is not None and decision.values:

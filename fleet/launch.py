@@ -393,6 +393,8 @@ def up(scn: Scenario, lc: Launch, stop: StopFlag) -> dict[str, object]:
 
 
 _AGENT_DROPS = re.compile(r"agent (\S+) dropped (\d+) bad, (\d+) out-of-window and (\d+) mislabelled messages")
+_AGENT_AGAIN = re.compile(r"agent (\S+) answered (\d+) ticks again \((\d+) from a fresh start\) and went past (\d+) "
+                          r"missing ticks")
 
 
 def _drops(scn: Scenario, lc: Launch, summary: dict[str, object]) -> dict[str, object]:
@@ -402,11 +404,13 @@ def _drops(scn: Scenario, lc: Launch, summary: dict[str, object]) -> dict[str, o
     for r in scn.robots:
         path = lc.out / "logs" / f"{r.id}.log"
         text = path.read_text(encoding="utf-8", errors="replace") if path.exists() else ""
-        for m in _AGENT_DROPS.finditer(text):
-            got = agents.setdefault(m.group(1), {"bad": 0, "out_of_window": 0, "mislabelled": 0})
-            for k, v in zip(("bad", "out_of_window", "mislabelled"), m.groups()[1:], strict=True):
-                got[k] += int(v)
-    total = sum(sum(d.values()) for d in agents.values())
+        for pattern, names in ((_AGENT_DROPS, ("bad", "out_of_window", "mislabelled")),
+                               (_AGENT_AGAIN, ("answered_again", "fresh_starts", "gaps"))):
+            for m in pattern.finditer(text):
+                got = agents.setdefault(m.group(1), {"bad": 0, "out_of_window": 0, "mislabelled": 0})
+                for k, v in zip(names, m.groups()[1:], strict=True):
+                    got[k] = got.get(k, 0) + int(v)
+    total = sum(d["bad"] + d["out_of_window"] + d["mislabelled"] for d in agents.values())
     world = summary.get("bad_messages") or 0
     return {"world_bad_messages": world, "agents": agents, "total": total + int(world)}  # type: ignore[arg-type]
 

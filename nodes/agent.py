@@ -41,6 +41,17 @@ def get_config(session, ns: str, robot_id: str, timeout_s: float, stop: StopFlag
     raise FleetError(f"agent {robot_id}: no world answered on {keys.config_key(ns, robot_id)} within {timeout_s:.0f} s")
 
 
+def _closing_lines(agent: AgentRunner, bad: int, foreign: int) -> None:
+    """What the agent dropped, and what it answered again: the lines fleet up's summary counts."""
+    rid, asm = agent.robot_id, agent.assembler
+    if agent.dropped or foreign or bad:
+        log.warning("agent %s dropped %d bad, %d out-of-window and %d mislabelled messages", rid, bad, agent.dropped,
+                    foreign)
+    if asm.rewinds or asm.gaps:  # frames for other ticks than the world's (forged, or lost ones)
+        log.warning("agent %s answered %d ticks again (%d from a fresh start) and went past %d missing ticks", rid,
+                    asm.rewinds, agent.rebases, asm.gaps)
+
+
 def run_agent(robot_id: str, bus: BusOptions, stop: StopFlag, config_timeout_s: float = 60.0,
               exit_at_tick: int = -1) -> int:
     """Run one robot's agent until the world's final tick (or the world vanishes). Returns ticks served.
@@ -88,9 +99,7 @@ def run_agent(robot_id: str, bus: BusOptions, stop: StopFlag, config_timeout_s: 
                     for key, out in agent.keyed(agent.step(inp)):
                         pubs.put(key, out)
                     served += 1
-            if agent.dropped or foreign or inbox.bad:
-                log.warning("agent %s dropped %d bad, %d out-of-window and %d mislabelled messages",
-                            robot_id, inbox.bad, agent.dropped, foreign)
+            _closing_lines(agent, inbox.bad, foreign)
         finally:
             token.undeclare()
             pubs.close()

@@ -116,13 +116,101 @@ def test_assembler_drops_and_counts_forged_or_malformed_frames() -> None:
         msgspec.structs.replace(_frame("r1", 1), sonar=_scan("r0", 1)),  # someone else's sonar
         _frame("r1", 1, poses=(_pose("zz", 0.0, 0.0, 1),)),  # a robot the run lacks
         _frame("r1", 1, poses=(_pose("r0", 0.0, 0.0, tick=5),)),  # a pose of another tick
-        _frame("r1", 10_000),  # beyond the window
-        _frame("r1", 0),  # a tick already answered
+        _frame("r1", 0),  # a tick already answered (the same frame again)
     ]
     for f in bad:
         assert asm.add(f) == []
     assert asm.dropped == len(bad) and asm.frames == {}
     assert [inp.tick for inp, _ in asm.add(_frame("r1", 1))] == [1]  # a good one still completes
+
+
+def test_assembler_holds_at_most_a_window_of_frames_ahead() -> None:
+    asm = TickAssembler("r1", ("r0", "r1"))
+    asm.add(Formation(tick=0, t_ns=0, name="line", leader_id="r0", slots=()))
+    assert [inp.tick for inp, _ in asm.add(_frame("r1", 0))] == [0]
+    for t in range(10_000, 11_000):  # far ahead, naming a formation that never comes: held, the nearest first
+        asm.add(_frame("r1", t, formation_tick=7))
+    assert len(asm.frames) == 64 and asm.dropped == 1000 - 64 and max(asm.frames) == 10_063
+
+
+class _Forger(Fleet):
+    """A lockstep fleet whose agent r1 also gets, after answering tick ``at``, frames someone else made
+    for the ticks after it (poses 5 m off, every sonar range 0.3 m); their answers go nowhere, as the world
+    drops commands for ticks ahead of its own."""
+
+    def __init__(self, scn, ns, ids, at: int, burst: int) -> None:
+        super().__init__(scn, ns, ids)
+        self.at, self.burst = at, burst
+        self.r1_ticks: list[int] = []
+
+    def step(self, messages, answering=None):
+        answers, cmds = super().step(messages, answering)
+        frame = next(m for _, m in messages if isinstance(m, AgentInputs) and m.robot_id == "r1")
+        self.r1_ticks += [m.tick for k, m in answers if k.endswith("/r1/cmd")]
+        if frame.tick == self.at:
+            agent = self.agents["r1"]
+            for k in range(1, self.burst + 1):
+                t = frame.tick + k
+                agent.feed(msgspec.structs.replace(
+                    frame, tick=t, t_ns=frame.t_ns + k * 100_000_000,
+                    poses=tuple(msgspec.structs.replace(p, tick=t, x_m=p.x_m + 5.0) for p in frame.poses),
+                    sonar=msgspec.structs.replace(frame.sonar, tick=t, ranges_m=(0.3,) * 16)))
+        return answers, cmds
+
+
+def _forged_run(burst: int) -> tuple[list[bytes], _Forger]:
+    scn = decode_scenario(fleet_scenario(3, 15.0))
+    run = WorldRun(scn, scn.seed, NS)
+    fleet = _Forger(scn, NS, run.robot_ids, at=20, burst=burst)
+    poses = [encode(m) for step in lockstep(run, fleet) for _, m in step.messages if isinstance(m, Pose)]
+    return poses, fleet
+
+
+def test_a_burst_of_frames_for_ticks_ahead_does_not_silence_an_agent() -> None:
+    """Frames for the next 50 ticks, made by someone else, arrive after r1 answered tick 20: r1 answers them,
+    then the world's own frame for tick 21 comes, differs, and r1 answers it from its state before tick 21,
+    so every pose of the run is the same bytes as in a run without them."""
+    clean, _ = _forged_run(0)
+    forged, fleet = _forged_run(50)
+    r1 = fleet.agents["r1"]
+    assert r1.assembler.rewinds == 1 and r1.rebases == 0
+    assert forged == clean
+    assert sorted(set(fleet.r1_ticks)) == list(range(len(set(fleet.r1_ticks))))  # every tick answered
+
+
+def test_a_burst_longer_than_the_window_starts_the_agent_afresh_and_it_goes_on() -> None:
+    """1,279 frames ahead (the red-team's burst): past the 64 states r1 keeps, so it answers the world's
+    next frame from a fresh start, as a restarted agent would, and answers every tick after it."""
+    clean, _ = _forged_run(0)
+    forged, fleet = _forged_run(1279)
+    r1 = fleet.agents["r1"]
+    assert r1.assembler.rewinds == 1 and r1.rebases == 1
+    ticks = sorted(set(fleet.r1_ticks))
+    assert ticks == list(range(len(ticks))) and len(ticks) == len(clean) // 3  # no tick left unanswered
+    assert len(forged) == len(clean) and forged != clean  # the run went to its end; r1 lost its memory once
+
+
+def test_a_frame_for_a_past_tick_does_not_hold_an_agent() -> None:
+    """A frame for a tick long answered (not the one answered) makes the agent answer it again from a fresh
+    start; the world's next frames, past a tick that will not come, are taken after GAP_FRAMES of them."""
+    scn = decode_scenario(fleet_scenario(3, 15.0))
+    run = WorldRun(scn, scn.seed, NS)
+    agent = AgentRunner(agent_config(scn, "r1"), NS)
+    frames, answered = [], []
+    for _ in range(120):
+        group = run.tick_group()
+        msgs = [m for _, m in group.messages if isinstance(m, Formation) or (
+            isinstance(m, AgentInputs) and m.robot_id == "r1")]
+        frames += [m for m in msgs if isinstance(m, AgentInputs)]
+        if run.tick == 100:
+            old = frames[5]
+            answered += [a.tick for a in agent.feed(msgspec.structs.replace(
+                old, poses=tuple(msgspec.structs.replace(p, x_m=p.x_m + 1.0) for p in old.poses)))]
+        answered += [a.tick for a in agent.feed_all(msgs)]
+        run.advance({})
+    assert answered[:100] == list(range(100)) and answered[100] == 5  # tick 5 again, from a fresh start
+    # then ticks 100 and 101 wait behind tick 6, which will not come; with 102 they are taken, in order
+    assert answered[101:] == list(range(100, 120)) and agent.assembler.gaps == 1 and agent.rebases == 1
 
 
 def test_agent_steps_the_same_on_a_frame_as_on_the_per_robot_channels() -> None:
