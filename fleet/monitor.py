@@ -15,7 +15,8 @@ from schemas.config import Scenario
 from schemas.messages import AgentState, Event
 from transport.bus import BusOptions, Inbox, open_session
 
-WARN_KINDS = {"agent-lost", "late-command", "stale-command", "link-lost", "bad-formation-request", "bad-message"}
+WARN_KINDS = {"agent-lost", "late-command", "stale-command", "agent-silent", "link-lost", "bad-formation-request",
+              "bad-message"}
 """Event kinds printed as warnings the moment they are seen."""
 NOTE_KINDS = {"formation", "link-up", "leader-succession"}
 """Event kinds printed as notes."""

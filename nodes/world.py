@@ -63,6 +63,7 @@ class WorldShell:
         self.foreign = 0  # commands whose body names another robot than their key, or a future tick
         self.ratelog = RateLimitedLog(log)  # a flood of them writes a line a second, not one each
         self.stale = 0  # a robot's own commands too old to act on (admit: "stale")
+        self.silent: set[str] = set()  # lockstep: robots whose agent missed the barrier, until it answers
         self.late_commands = 0  # realtime: robot-ticks whose command for the tick had not come by its end
         self.late_by: dict[str, int] = {}
         self.late_at: dict[int, int] = {}  # late commands by whole second of sim time (when in the run)
@@ -147,6 +148,11 @@ class WorldShell:
                 barrier.offer(rid, VelocityCommand(item[1].v_mps, item[1].w_radps))
         for rid in barrier.late():
             self.publish([self.run.emit("late-command", rid, f"no command for tick {tick}: zero command applied")])
+            if rid not in self.silent:  # the first tick of a silence: the agent is there, and does not answer
+                self.silent.add(rid)
+                self.publish([self.run.emit("agent-silent", rid, f"no command for tick {tick} within "
+                                            f"{self.run.scn.tick_timeout_s:g} s: robot held until it answers")])
+        self.silent.difference_update(barrier.got)
         return barrier.got
 
     def _command_of(self, item: tuple, tick: int, slack: int) -> str:
@@ -181,9 +187,10 @@ class WorldShell:
                 self.late_by[r] = self.late_by.get(r, 0) + 1
                 sec = int(tick * self.run.scn.dt_s)
                 self.late_at[sec] = self.late_at.get(sec, 0) + 1
-        out, stopped = self.watchdog.commands(tick, self.run.robot_ids)
-        for rid in stopped:
-            self.publish([self.run.emit("stale-command", rid, f"no fresh command for {STALE_S:g} s: stopped")])
+        out, silent = self.watchdog.commands(tick, self.run.robot_ids)
+        for rid in silent:
+            self.publish([self.run.emit("agent-silent", rid, f"no fresh command for {STALE_S:g} s: robot held until "
+                                        "it answers")])
         return out
 
     def _keep_time(self, slack_s: float) -> None:

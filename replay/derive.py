@@ -74,7 +74,8 @@ SONAR_BEAM_RAD = math.radians(30.0)
 RANGE_BANDS = (("#e6194b", 0.75, 0.55), ("#f58231", 1.5, 0.45), ("#ffe119", 2.5, 0.35), ("#3cb44b", math.inf, 0.25))
 """Sonar cone colours by echo range: (colour, upper bound of the band [m], alpha), nearest first."""
 LOG_LEVELS = {"start": 2, "end": 2, "formation": 2, "link-up": 2, "bad-formation-request": 3, "late-command": 3,
-              "stale-command": 3, "stall": 3, "bad-message": 3, "agent-lost": 4, "link-lost": 4, "collision": 4}
+              "stale-command": 3, "agent-silent": 3, "stall": 3,
+              "bad-message": 3, "agent-lost": 4, "link-lost": 4, "collision": 4}
 """foxglove.Log level per Event kind (2 info, 3 warning, 4 error); unknown kinds are warnings."""
 
 

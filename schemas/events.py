@@ -13,6 +13,7 @@ EventKind = Literal[
     "start", "end",  # the run's frame
     "formation", "bad-formation-request", "leader-succession", "formation-failed",  # the run coordinator
     "late-command", "agent-lost", "agent-back", "stale-command",  # the world's shell: agents' timing, presence
+    "agent-silent",  # an agent there that stopped answering (realtime: what stale-command was in older logs)
     "link-up", "link-lost", "true-pose", "bad-sip",  # the arcos backend's links
 ]
 EVENT_KINDS: frozenset[str] = frozenset(get_args(EventKind))
@@ -24,11 +25,12 @@ NOT_FAULTS: frozenset[str] = frozenset({"start", "end", "formation", "leader-suc
 RUN_KINDS: frozenset[str] = frozenset({"formation", "bad-formation-request", "leader-succession", "formation-failed"})
 """Kinds the pure run coordinator (world.run.WorldRun) publishes itself."""
 
-SHELL_KINDS: frozenset[str] = frozenset({"agent-lost", "agent-back", "late-command"})
+SHELL_KINDS: frozenset[str] = frozenset({"agent-lost", "agent-back", "late-command", "agent-silent"})
 """Kinds the world's shell publishes about the agents' lockstep timing and presence (resim replays them)."""
 
 REPRODUCIBLE: frozenset[str] = frozenset({"start", "end"}) | RUN_KINDS | SHELL_KINDS
-"""Kinds a lockstep resimulation reproduces; the others (stale-command, link-*) depend on wall time."""
+"""Kinds a lockstep resimulation reproduces; the others (stale-command, link-*) depend on wall time, as does
+agent-silent on the realtime clock."""
 
 
 def is_fault(kind: str) -> bool:

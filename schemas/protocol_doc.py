@@ -445,13 +445,18 @@ hold **both** the frame for k and the formation message whose `tick` equals the 
 - **Formation only on change**: the world publishes the formation when it changes, not every tick, and
   nobody can be asked for it. Subscribe before declaring your token (section 5) or you will miss tick
   0's, and keep the last one you received: later frames keep naming it. The project's agent holds a
-  frame until its formation arrives; it keeps at most 64 ticks ahead of the last it answered.
+  frame until its formation arrives; it keeps frames of at most 64 ticks ahead of the last it answered.
+It follows the world's frames, not the first to arrive: a frame for a tick it answered that differs from
+the one it answered (frames for later ticks, published by someone else, had pushed it on) is answered
+again, from its state before that tick; and frames waiting behind a tick that never came are taken
+once three of them are there.
 
 ### 7.3 The world waits, then steps
 
 The world waits for a command for k from every robot whose agent token is alive, for at most the
 scenario's `tick_timeout_s` ({timeout:g} s by default) of wall time; a robot still missing then gets a zero
-command for k and a `late-command` event (a fault). Then it steps its physics with exactly those
+command for k and a `late-command` event (a fault; the first tick of such a silence also raises
+`agent-silent`, and the robot is held until its agent answers again). Then it steps its physics with exactly those
 commands and publishes tick k + 1. A slow agent therefore slows the whole fleet (everybody waits for
 it), and a silent one costs {timeout:g} s per tick. Each received command is sorted (`world/barrier.py:
 admit`; here while the world collects tick {adm_tick} of a run of robots {adm_robots}):
@@ -482,8 +487,9 @@ gone, withdraw your token and close the session.
 With `--clock realtime` (and always with the `arcos` and `bridges` backends) the world does not wait:
 it ticks every `dt_s` of wall time and uses each robot's latest admitted command, from up to the stale
 age ({stale:g} s) behind. A command older than that (counted in world ticks from the tick it *arrived*
-in) is dropped and the robot stopped (with a `stale-command` event if it was moving). The rules of
-7.2 are the same; answering late just costs you the tick.
+in) is dropped and the robot held stopped until its agent answers again, with an `agent-silent` event
+(a fault) when that silence begins; logs recorded before had a `stale-command` event instead, and only
+for a moving robot. The rules of 7.2 are the same; answering late just costs you the tick.
 """
 
 CHECKLIST = """## 8. Pitfalls

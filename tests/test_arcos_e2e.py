@@ -157,7 +157,7 @@ def test_robot_stops_when_its_agent_is_killed(tmp_path: Path, procs: list[subpro
     assert all(abs(p["v_mps"]) < 0.005 and abs(p["w_radps"]) < 0.02 for p in after)
     assert max(p["x_m"] for p in after) - min(p["x_m"] for p in after) < 0.005  # it stays where it stopped
     kinds = {(e["kind"], e["robot_id"]) for e in watch.events}
-    assert ("agent-lost", "r1") in kinds or ("stale-command", "r1") in kinds
+    assert ("agent-lost", "r1") in kinds or ("agent-silent", "r1") in kinds
     s = json.loads((tmp_path / "w.json").read_text())
     assert s["faults"] >= 1 and s["sim_s"] == pytest.approx(7.0)
 

@@ -68,16 +68,18 @@ def test_stale_ticks_come_from_dt() -> None:
     assert stale_ticks(1.0) == 1  # at least one tick
 
 
-def test_watchdog_stops_a_robot_without_a_fresh_command_and_says_so_once() -> None:
+def test_watchdog_holds_a_robot_whose_agent_fell_silent_and_says_so_once() -> None:
     w = Watchdog.for_dt(0.1)
     w.offer("r0", 10, GO)
     w.offer("r1", 10, VelocityCommand(0.0, 0.0))
     for tick in range(10, 15):
-        cmds, stopped = w.commands(tick, ROBOTS)
-        assert cmds == {"r0": GO, "r1": (0.0, 0.0)} and stopped == []
-    cmds, stopped = w.commands(15, ROBOTS)  # 0.5 s on the world's clock after it arrived
-    assert cmds == {} and stopped == ["r0"]  # a stale-command event for the moving one only
-    assert w.commands(16, ROBOTS) == ({}, [])
+        cmds, silent = w.commands(tick, ROBOTS)
+        assert cmds == {"r0": GO, "r1": (0.0, 0.0)} and silent == []
+    cmds, silent = w.commands(15, ROBOTS)  # 0.5 s on the world's clock after they arrived
+    assert cmds == {} and silent == ["r0", "r1"]  # agent-silent for both, moving or not
+    assert w.commands(16, ROBOTS) == ({}, [])  # held, said once
+    w.offer("r1", 17, GO)  # it answers again: driven again, and a later silence is said again
+    assert w.commands(17, ROBOTS) == ({"r1": GO}, []) and w.commands(22, ROBOTS) == ({}, ["r1"])
 
 
 def test_watchdog_ages_on_arrival_not_on_the_tick_the_sender_wrote() -> None:

@@ -101,9 +101,9 @@ def test_a_bridge_per_robot_reaches_the_goal_and_every_message_is_recorded(
     assert s["backend"] == "bridges" and s["clock"] == "realtime"
     assert s["success"] is True and s["end_reason"] == "goal" and s["collisions"] == 0, s
     # no bridge fault; on a loaded machine the world's own realtime rule may still see a late command
-    # (a stale-command event; commands too old to act on are counted in stale_commands), as in any
+    # (an agent-silent event; commands too old to act on are counted in stale_commands), as in any
     # realtime run: that is not the bridges'
-    assert set(s["faults_by_kind"]) <= {"stale-command"} and s["formation_rms_m"] < 0.1, s
+    assert set(s["faults_by_kind"]) <= {"agent-silent"} and s["formation_rms_m"] < 0.1, s
     bridges = {rid: json.loads((tmp_path / f"bridge-{rid}.log").read_text().splitlines()[-1]) for rid in urls}
     log = _log(tmp_path)
     ticks = [m.tick for m in log[f"{NS}/world/tick"]]

@@ -71,7 +71,7 @@ def test_a_bridge_cannot_publish_another_robots_readings(tmp_path: Path, procs: 
     print("\nbridges secured:", json.dumps({"intruder": seen, "world_bad_messages": s["bad_messages"],
                                             "links": s["links"]}))
     assert seen["ticks_seen"] > 50 and seen["forged"] == 4 * seen["ticks_seen"]  # it was in, and it tried
-    assert s["success"] and s["collisions"] == 0 and set(s["faults_by_kind"]) <= {"stale-command"}, s  # no bridge fault
+    assert s["success"] and s["collisions"] == 0 and set(s["faults_by_kind"]) <= {"agent-silent"}, s  # no bridge fault
     assert all(link["dropped"] == 0 and link["readings"] + link["filled"] >= s["ticks"] - 1
                for link in s["links"].values()), s
     for rid in urls:  # each bridge did its whole job under its role

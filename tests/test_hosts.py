@@ -140,7 +140,7 @@ def test_a_fleet_across_hosts_reaches_its_goal_and_rides_out_a_pulled_cable(net:
     r1_cmds = f.of("cmd", "r1")
     before = [c for c in r1_cmds if c["t"] <= t_cut]
     last = before[-1]
-    stale = [e for e in f.of("event", "r1", after=t_cut) if e["event"] == "stale-command"]
+    stale = [e for e in f.of("event", "r1", after=t_cut) if e["event"] == "agent-silent"]
     assert stale and stale[0]["t"] < t_up  # the world stopped r1 while its host was cut off
     hold_ticks = stale[0]["tick"] - last["tick"]
     assert hold_ticks <= 6  # on the world's clock: 0.5 s of silence (5 ticks), then stopped

@@ -102,7 +102,7 @@ def test_each_schema_is_the_one_logs_record() -> None:
 
 
 def test_the_rules_agree_with_the_code() -> None:
-    from agents.core import WINDOW_TICKS
+    from agents.core import GAP_FRAMES, WINDOW_TICKS
     from nodes.agent import WORLD_CHECK_S, run_agent
     from nodes.world import WorldOptions
     from world.barrier import STALE_S, admit
@@ -117,6 +117,7 @@ def test_the_rules_agree_with_the_code() -> None:
     assert inspect.signature(run_agent).parameters["config_timeout_s"].default == doc.CONFIG_TIMEOUT_S
     text = _text()
     assert f"at most {WINDOW_TICKS} ticks ahead" in text
+    assert GAP_FRAMES == 3 and "once three of them are there" in text
     assert f"`sonar.max_range_m` + {SENSE_MARGIN_M:g} m" in text
     assert round(1 / WORLD_CHECK_S) == 5 and "about 5\ntimes a second" in text
     assert CONNECT_TIMEOUT_MS == 2000 and "clients wait 2 s" in text

@@ -4,11 +4,12 @@ it read; they decide. No I/O, no clock: the tests drive them with arrivals and t
 
 * **Lockstep** (:class:`Barrier`): tick k waits for a command for tick k from every live robot,
   or until ``tick_timeout_s`` (the scenario's) has passed; a robot still missing then is late
-  (a zero command and a ``late-command`` event).
+  (a zero command and a ``late-command`` event; the first tick of such a silence also raises
+  ``agent-silent``).
 * **Realtime** (:class:`Watchdog`): the latest command per robot wins, aged on the world's own
   tick count (the tick it arrived in, not a tick its sender wrote); one older than
-  :data:`STALE_S` (in ticks of the scenario's ``dt_s``) is dropped: the robot stops, and a
-  ``stale-command`` event says so if it was moving.
+  :data:`STALE_S` (in ticks of the scenario's ``dt_s``) is dropped: the robot is held stopped
+  until its agent answers again, and an ``agent-silent`` event says so.
 * **Admission** (:func:`admit`): a command is used only when its body names the robot of its
   key, a robot of the run, and a tick in the window; anything else is forged or broken.
 * **Presence** (:class:`Presence`): liveliness tokens of agents gone (``agent-lost``) and back
@@ -26,7 +27,7 @@ from schemas import keys
 from schemas.messages import Command
 
 STALE_S = 0.5
-"""Realtime: a robot whose agent sent nothing fresh for this long [s] is stopped."""
+"""Realtime: a robot whose agent sent nothing fresh for this long [s] is held stopped (``agent-silent``)."""
 POLL_S = 0.05
 """Lockstep: the longest the shell blocks on its inbox before it services queries and presence [s]."""
 
@@ -119,23 +120,23 @@ class Watchdog:
         self.latest.pop(robot_id, None)
 
     def commands(self, tick: int, robots: Iterable[str]) -> tuple[dict[str, VelocityCommand], list[str]]:
-        """The commands to apply at ``tick`` and the robots just stopped while moving (stale).
+        """The commands to apply at ``tick`` and the robots whose agent just fell silent.
 
-        A command that has grown stale is dropped (the robot gets a zero command from now on).
+        A command that has grown stale is dropped: the robot gets a zero command until its agent's
+        next one (each silence is reported once, when it begins).
         """
         out: dict[str, VelocityCommand] = {}
-        stopped: list[str] = []
+        silent: list[str] = []
         for rid in robots:
             if rid not in self.latest:
                 continue
             arrived, cmd = self.latest[rid]
             if tick - arrived >= self.stale_after:
                 del self.latest[rid]
-                if cmd[0] != 0.0 or cmd[1] != 0.0:
-                    stopped.append(rid)
+                silent.append(rid)
                 continue
             out[rid] = cmd
-        return out, stopped
+        return out, silent
 
 
 @dataclass
