@@ -7,6 +7,7 @@ that reaches the endpoint could send them.
 from __future__ import annotations
 
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -269,3 +270,101 @@ def test_the_default_fleet_up_lets_no_outsider_in(tmp_path: Path) -> None:
     assert fleet and all(forged[t] == clean[t] for t in fleet)  # poses, commands, events: the same bytes
     s = json.loads((out / "summary.json").read_text())
     assert s["security"] == "per-run" and not (out / "credentials").exists()
+
+
+def _agent_pid(robot: str, endpoint: str) -> int:
+    """The pid of the agent process of ``robot`` in the run at ``endpoint`` (found by its command line)."""
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                args = (d / "cmdline").read_bytes().split(b"\0")
+            except OSError:
+                continue
+            if b"agent" in args and b"--id" in args and args[args.index(b"--id") + 1] == robot.encode() \
+                    and endpoint.encode() in args:
+                return int(d.name)
+    raise AssertionError(f"no agent process of {robot} on {endpoint}")
+
+
+def _open_run(scn: Path, out: Path) -> tuple[subprocess.Popen, str]:
+    port = free_port()
+    up = subprocess.Popen([sys.executable, "-m", "fleet", "up", str(scn), "--out", str(out), "--no-plot",
+                           "--listen", f"tcp/127.0.0.1:{port}", "--open"], cwd=ROOT, stdout=subprocess.PIPE,
+                          stderr=subprocess.PIPE, text=True)
+    wait_listening(f"tcp/127.0.0.1:{port}")
+    return up, f"tcp/127.0.0.1:{port}"
+
+
+def _events(log: Path) -> list[Event]:
+    return [decode_as(m.data, Event) for m in read_log(log) if m.topic == keys.event_key(NS)]
+
+
+def test_a_burst_of_forged_frames_cannot_silence_an_agent(tmp_path: Path) -> None:
+    """The red-team's burst on an open fleet: 1,279 frames for r1's ticks t+1 ... t+1279, published at once
+    after the world's frame of tick t. r1's agent answers them (the world drops those commands, for ticks
+    ahead of its own), then the world's next frame differs from the one it answered: it answers again, and
+    every tick of the run has r1's command; no late command, no silence."""
+    out = tmp_path / "burst"
+    up, ep = _open_run(_far_goal(tmp_path, 40), out)
+    with zenoh.open(make_config(BusOptions(mode="client", connect=(ep,)))) as session:
+        frames = session.declare_subscriber(keys.inputs_key(NS, "r1"))
+        real = next(f for f in (decode_as(s.payload.to_bytes(), AgentInputs) for s in frames) if f.tick >= 30)
+        frames.undeclare()
+        for k in range(1, 1280):
+            t = real.tick + k
+            fake = AgentInputs(tick=t, t_ns=real.t_ns + k * 100_000_000, robot_id="r1", dt_s=real.dt_s,
+                               poses=tuple(_pose(p.robot_id, t, x=p.x_m + 5.0) for p in real.poses),
+                               sonar=_sonar("r1", t), formation_tick=real.formation_tick)
+            session.put(keys.inputs_key(NS, "r1"), encode(fake))
+    _stdout, err = up.communicate(timeout=240)
+    assert up.returncode == 3, err  # the goal is out of reach by design: the run ends on its duration
+    s = json.loads((out / "summary.json").read_text())
+    assert s["end_reason"] == "duration" and s["ticks"] == 401
+    kinds = [e.kind for e in _events(out / "run.mcap")]
+    assert "late-command" not in kinds and "agent-silent" not in kinds, kinds
+    cmds = {decode_as(m.data, Command).tick for m in read_log(out / "run.mcap") if m.topic == keys.cmd_key(NS, "r1")}
+    assert set(range(401)) <= cmds  # r1 answered every tick of the world
+    assert s["drops"]["agents"]["r1"]["answered_again"] >= 1, s["drops"]
+
+
+def test_a_silent_agent_is_a_fault_and_its_robot_is_held(tmp_path: Path) -> None:
+    """r1's agent stopped (SIGSTOP: its token stays, it answers nothing): on the first tick past the barrier's
+    timeout the world raises agent-silent, once, and holds r1 at zero (a late command a tick); resumed
+    (SIGCONT), it answers again and the run goes to its end."""
+    scn = _far_goal(tmp_path, 40)
+    scn.write_text(scn.read_text().replace('formation = "line"\n', 'formation = "line"\ntick_timeout_s = 0.3\n', 1))
+    out = tmp_path / "silent"
+    up, ep = _open_run(scn, out)
+    with zenoh.open(make_config(BusOptions(mode="client", connect=(ep,)))) as session:
+        ticks, events = session.declare_subscriber(keys.tick_key(NS)), session.declare_subscriber(keys.event_key(NS))
+        def at_30() -> bool:
+            while (sample := ticks.try_recv()) is not None:
+                if decode_as(sample.payload.to_bytes(), Tick).tick >= 30:
+                    return True
+            return False
+        wait_until(at_30, 60.0, "the run did not reach tick 30")
+        pid = _agent_pid("r1", ep)
+        os.kill(pid, signal.SIGSTOP)
+        seen: list[Event] = []
+
+        def held_three() -> bool:  # agent-silent, then three ticks of r1 held at zero
+            while (sample := events.try_recv()) is not None:
+                seen.append(decode_as(sample.payload.to_bytes(), Event))
+            return sum(e.kind == "late-command" and e.robot_id == "r1" for e in seen) >= 3
+        try:
+            wait_until(held_three, 30.0, lambda: f"r1 not held: {[e.kind for e in seen]}")
+        finally:
+            os.kill(pid, signal.SIGCONT)
+        silent = next(e for e in seen if e.kind == "agent-silent")
+        ticks.undeclare()
+        events.undeclare()
+    up.communicate(timeout=240)
+    assert silent.robot_id == "r1" and silent.tick >= 30
+    evs = [e for e in _events(out / "run.mcap") if e.robot_id == "r1"]
+    assert [e.kind for e in evs].count("agent-silent") == 1  # said once, when the silence began
+    held = [e.tick for e in evs if e.kind == "late-command"]
+    assert held[0] == silent.tick and len(held) >= 3
+    s = json.loads((out / "summary.json").read_text())
+    assert s["end_reason"] == "duration" and s["faults_by_kind"]["agent-silent"] == 1, s
+    cmds = {decode_as(m.data, Command).tick for m in read_log(out / "run.mcap") if m.topic == keys.cmd_key(NS, "r1")}
+    assert max(cmds) == s["ticks"] - 1 and max(held) < max(cmds)  # it answered again, to the last tick
