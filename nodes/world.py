@@ -58,6 +58,7 @@ class WorldShell:
         self.presence = BusPresence(session, keys.all_alive(ns))
         self.token = session.liveliness().declare_token(keys.alive_key(ns, "world", "world"))
         self.agents = Presence(ns, run.robot_ids)  # whose agent is gone
+        self._returns: list[str] = []  # agents back by a config query that came after their token
         self._announced: set[str] = set()
         self.watchdog = Watchdog.for_dt(run.scn.dt_s)  # realtime: the latest command of each robot
         self.foreign = 0  # commands whose body names another robot than their key, or a future tick
@@ -77,10 +78,13 @@ class WorldShell:
         rid = keys.config_key(self.ns, "")
         if key.startswith(rid):
             try:
-                return encode(agent_config(self.run.scn, key[len(rid):], self.run.seed))
+                data = encode(agent_config(self.run.scn, key[len(rid):], self.run.seed))
             except FleetError as exc:
                 log.warning("refused a config query: %s", exc)
                 return str(exc)
+            if self.agents.asked_config(key[len(rid):]):  # its token was back already, waiting for this
+                self._returns.append(key[len(rid):])
+            return data
         return None
 
     def service(self) -> None:
@@ -92,7 +96,12 @@ class WorldShell:
         came, went = self.presence.poll()
         if (on_presence := getattr(self.run, "on_presence", None)) is not None:  # bridges: their tokens
             self.publish(on_presence(came, went))
+        refused = self.agents.refused
         lost, back = self.agents.update(came, went)
+        back, self._returns = [*self._returns, *back], []
+        if self.agents.refused > refused:
+            self.ratelog.warning("return", "an agent token came back without a fresh config query (%d so far): "
+                                 "not taken as its robot's agent; the robot stays held", self.agents.refused)
         for rid in lost:
             self.watchdog.forget(rid)  # held stopped from this tick on, as the event says
             self.run.agent_lost(rid)
@@ -287,6 +296,7 @@ def _run_world(run: WorldRun, bus: BusOptions, opts: WorldOptions, stop: StopFla
     out = run.summary()
     out["bad_messages"] = shell.cmds.bad + shell.requests.bad + shell.foreign
     out["stale_commands"] = shell.stale  # a robot's own answers too old to act on: late, not bad
+    out["refused_returns"] = shell.agents.refused  # agent tokens back without a fresh config query
     out["clock"] = opts.clock
     if opts.clock == "realtime":
         out["realtime"] = {"late_commands": shell.late_commands, "missed_ticks": shell.missed_ticks,

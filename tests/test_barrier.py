@@ -93,14 +93,33 @@ def test_watchdog_ages_on_arrival_not_on_the_tick_the_sender_wrote() -> None:
     assert w.commands(30, ROBOTS) == ({}, [])
 
 
+def test_a_token_back_without_a_fresh_config_query_is_not_the_agent() -> None:
+    """Someone else declares a dead agent's token: the robot stays held; once the real agent asks for its
+    config (its token may be there already), it is back; a forged return after that needs another query."""
+    p = Presence(NS, ROBOTS)
+    tok = keys.alive_key(NS, "agent", "r1")
+    p.asked_config("r1")
+    p.update(came=(), went=(tok,))
+    assert p.update(came=(tok,), went=()) == ([], []) and p.lost == {"r1"} and p.refused == 1
+    assert p.update(came=(tok,), went=()) == ([], []) and p.refused == 1  # counted once while it waits
+    assert p.asked_config("r1") is True and p.lost == set()  # the restarted agent asked: back
+    p.update(came=(), went=(tok,))
+    assert p.update(came=(tok,), went=()) == ([], []) and p.refused == 2  # one query, one return
+    p.update(came=(), went=(tok,))  # the forged token goes: nothing waits any more
+    assert p.waiting == set() and p.asked_config("r1") is False and p.lost == {"r1"}
+    assert p.update(came=(tok,), went=()) == ([], ["r1"])
+
+
 def test_presence_reports_lost_and_back_agents_once() -> None:
     p = Presence(NS, ROBOTS)
     tok = keys.alive_key(NS, "agent", "r1")
+    p.asked_config("r1")  # its first life asked for its config
     assert p.update(came=(), went=(tok,)) == (["r1"], [])
     assert p.update(came=(), went=(tok,)) == ([], [])  # once
     assert p.lost == {"r1"}
-    assert p.update(came=(tok,), went=()) == ([], ["r1"])
-    assert p.lost == set()
+    assert p.asked_config("r1") is False  # the restarted process asks first (nothing was waiting)...
+    assert p.update(came=(tok,), went=()) == ([], ["r1"])  # ...then declares its token: back
+    assert p.lost == set() and p.refused == 0
     # the recorder's token, another namespace's agent, a robot the run lacks: not agents of this run
     others = (keys.alive_key(NS, "recorder", "recorder"), keys.alive_key("fleet/x", "agent", "r0"),
               keys.alive_key(NS, "agent", "r9"))

@@ -368,3 +368,41 @@ def test_a_silent_agent_is_a_fault_and_its_robot_is_held(tmp_path: Path) -> None
     assert s["end_reason"] == "duration" and s["faults_by_kind"]["agent-silent"] == 1, s
     cmds = {decode_as(m.data, Command).tick for m in read_log(out / "run.mcap") if m.topic == keys.cmd_key(NS, "r1")}
     assert max(cmds) == s["ticks"] - 1 and max(held) < max(cmds)  # it answered again, to the last tick
+
+
+def test_a_forged_token_does_not_revive_a_dead_agent(tmp_path: Path) -> None:
+    """The red-team's revival on an open fleet: r1's agent dies at tick 30; another session declares r1's agent
+    token and sends r1 commands for every tick it sees. The token came back without the config query a
+    restarted agent makes first, so the world does not take r1 back: r1 stays held where it stopped, the
+    return is counted, and no agent-back is recorded."""
+    out = tmp_path / "revive"
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    up = subprocess.Popen([sys.executable, "-m", "fleet", "up", str(_far_goal(tmp_path, 40)), "--out", str(out),
+                           "--no-plot", "--listen", ep, "--open", "--kill-agent", "r1@30"], cwd=ROOT,
+                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    wait_listening(ep)
+    sent = 0
+    with zenoh.open(make_config(BusOptions(mode="client", connect=(ep,)))) as session:
+        events, ticks = session.declare_subscriber(keys.event_key(NS)), session.declare_subscriber(keys.tick_key(NS))
+        wait_until(lambda: any(decode_as(e.payload.to_bytes(), Event).kind == "agent-lost"
+                               for e in iter(events.try_recv, None)), 60.0, "r1's agent was not lost")
+        token = session.liveliness().declare_token(keys.alive_key(NS, "agent", "r1"))
+        while sent < 60 and (sample := ticks.recv()) is not None:
+            t = decode_as(sample.payload.to_bytes(), Tick)
+            session.put(keys.cmd_key(NS, "r1"), encode(Command(tick=t.tick, t_ns=t.t_ns, robot_id="r1", v_mps=0.5,
+                                                              w_radps=1.0)))
+            sent += 1
+        token.undeclare()
+        events.undeclare()
+        ticks.undeclare()
+    _stdout, err = up.communicate(timeout=240)
+    assert up.returncode == 3, err
+    s = json.loads((out / "summary.json").read_text())
+    assert s["end_reason"] == "duration" and s["refused_returns"] == 1, s
+    evs = _events(out / "run.mcap")
+    lost = next(e.tick for e in evs if e.kind == "agent-lost" and e.robot_id == "r1")
+    assert not [e for e in evs if e.kind == "agent-back"]
+    poses = [decode_as(m.data, Pose) for m in read_log(out / "run.mcap") if m.topic == keys.pose_key(NS, "r1")]
+    after = [p for p in poses if p.tick > lost + 15]  # stopped by then (decelerating from its last speed)
+    assert len(after) > 100 and max(abs(p.x_m - after[0].x_m) + abs(p.y_m - after[0].y_m) for p in after) < 1e-9

@@ -13,7 +13,7 @@ it read; they decide. No I/O, no clock: the tests drive them with arrivals and t
 * **Admission** (:func:`admit`): a command is used only when its body names the robot of its
   key, a robot of the run, and a tick in the window; anything else is forged or broken.
 * **Presence** (:class:`Presence`): liveliness tokens of agents gone (``agent-lost``) and back
-  (``agent-back``).
+  (``agent-back``, only after a fresh config query: the restart path).
 """
 
 from __future__ import annotations
@@ -141,27 +141,59 @@ class Watchdog:
 
 @dataclass
 class Presence:
-    """Which robots' agents are gone, from the liveliness tokens that went and came."""
+    """Which robots' agents are gone, from the liveliness tokens that went and came.
+
+    A token that comes back for a lost robot is that robot's agent again only if its process asked
+    the world for its config since (a restarted agent asks first, then declares its token): each
+    life of an agent asks once, so a return needs one more config query than the returns accepted
+    before. A token back without that (declared by someone else) is ``waiting``: the robot stays
+    held, until a query comes (``asked_config``) or the token goes again.
+    """
 
     ns: str
     robots: tuple[str, ...]
     lost: set[str] = field(default_factory=set)
+    asked: dict[str, int] = field(default_factory=dict)  # config queries served, per robot
+    returned: dict[str, int] = field(default_factory=dict)  # returns accepted, per robot
+    waiting: set[str] = field(default_factory=set)  # lost robots whose token is back without a fresh query
+    refused: int = 0  # returns not accepted (a token back without a fresh config query)
 
     def _robot(self, key: str) -> str:
         rid = key.rsplit("/", 1)[-1]
         return rid if rid in self.robots and key == keys.alive_key(self.ns, "agent", rid) else ""
+
+    def _fresh(self, rid: str) -> bool:
+        return self.asked.get(rid, 0) >= 2 + self.returned.get(rid, 0)
+
+    def _back(self, rid: str) -> None:
+        self.lost.discard(rid)
+        self.waiting.discard(rid)
+        self.returned[rid] = self.returned.get(rid, 0) + 1
 
     def update(self, came: Iterable[str], went: Iterable[str]) -> tuple[list[str], list[str]]:
         """Tokens that ``went`` and ``came`` since the last call: (robots lost now, robots back now)."""
         lost_now, back_now = [], []
         for key in went:
             rid = self._robot(key)
+            self.waiting.discard(rid)
             if rid and rid not in self.lost:
                 self.lost.add(rid)
                 lost_now.append(rid)
         for key in came:
             rid = self._robot(key)
             if rid and rid in self.lost:
-                self.lost.discard(rid)
-                back_now.append(rid)
+                if self._fresh(rid):
+                    self._back(rid)
+                    back_now.append(rid)
+                elif rid not in self.waiting:
+                    self.waiting.add(rid)
+                    self.refused += 1
         return lost_now, back_now
+
+    def asked_config(self, rid: str) -> bool:
+        """A config query for ``rid`` was served; True when it brings back an agent whose token was waiting."""
+        self.asked[rid] = self.asked.get(rid, 0) + 1
+        if rid in self.waiting and self._fresh(rid):
+            self._back(rid)
+            return True
+        return False
