@@ -28,6 +28,9 @@ SUITES: dict[str, tuple[Entry, ...]] = {
                  Entry("doorway", 4, 150.0), Entry("doorway", 5, 150.0)),
     "traps": (Entry("trap"), Entry("trap", 2, 150.0)),
     "goalwall": (Entry("goalwall"), Entry("goalwall", 3, 150.0)),
+    "walled": (Entry("walled"),),
+    "walled-pair": (Entry("walled", 2, 150.0),),
+    "walled-formations": (Entry("walled", 2, 150.0), Entry("walled", 3, 150.0), Entry("walled", 4, 150.0)),
     "ci": (Entry("dense"), Entry("dense"), Entry("open-medium"), Entry("dense", 2, 150.0), Entry("doorway"),
            Entry("dense"), Entry("trap"), Entry("open-dense", 3, 150.0), Entry("goalwall"), Entry("doorway", 2, 150.0)),
 }

@@ -1,5 +1,5 @@
 """Seeded procedural worlds for evaluation suites: dense post fields, open fields,
-doorways and corridors, U and V traps, walls near the goal.
+doorways and corridors, U and V traps, walls near the goal, walled arenas.
 
 Every world is a :class:`schemas.config.Scenario`. The draw of world ``index`` of a suite with
 seed ``seed`` comes from ``numpy.random.default_rng([seed, index])`` (``random``/``integers``
@@ -7,13 +7,15 @@ only), so the same (suite, seed, index) is the same world on every machine.
 
 Layout shared by all kinds: the leader starts at (0, 0) facing +x; the followers behind it in
 their formation's slots; the goal at (GOAL_X_M, goal_y). A back wall (x = -3.5) and two side
-walls (y = +-half width) close three sides of the course; the goal side is open. Passability is
+walls (y = +-half width) close three sides of the course; the goal side is open (the walled arena,
+``walled``, closes it too, and has a start box and a fence of posts across its field). Passability is
 built in (posts are kept off a carved passage of a drawn radius) and checked independently by
 ``evaluate.passability``.
 """
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import msgspec
@@ -23,7 +25,7 @@ from fleetmath.formations import slot_offsets
 from schemas.config import FollowerParams, FormationSwitch, Goal, LeaderParams, Obstacles, RobotSpec, Scenario
 from schemas.messages import Circle, Segment
 
-__all__ = ["FORMATION_FOR", "KINDS", "World", "generate", "suite_worlds"]
+__all__ = ["FORMATION_FOR", "KINDS", "World", "generate", "suite_worlds", "walled_layout"]
 
 GOAL_X_M = 14.0
 FIELD_X0_M = 2.0
@@ -82,9 +84,10 @@ def _poly_dist(x: float, y: float, poly: list[tuple[float, float]]) -> float:
 
 def _scatter(
     rng: np.random.Generator, n: int, half_w: float, keep_off: list[tuple[float, float]], p: float,
-    r_lo: float, r_hi: float,
+    r_lo: float, r_hi: float, placed: list[Circle] | None = None,
 ) -> list[Circle]:
-    """Up to n posts in the field, none overlapping another and none within p of ``keep_off``."""
+    """Up to n posts in the field, none overlapping another (or one of ``placed``) and none within p of
+    ``keep_off``."""
     posts: list[Circle] = []
     for _ in range(n * 20):
         if len(posts) >= n:
@@ -94,7 +97,7 @@ def _scatter(
         r = r_lo + (r_hi - r_lo) * float(rng.random())
         if _poly_dist(x, y, keep_off) < p + r:
             continue
-        if any(math.hypot(x - c.x_m, y - c.y_m) < r + c.r_m + 0.02 for c in posts):
+        if any(math.hypot(x - c.x_m, y - c.y_m) < r + c.r_m + 0.02 for c in (*posts, *(placed or ()))):
             continue
         posts.append(Circle(x_m=round(x, 4), y_m=round(y, 4), r_m=round(r, 4)))
     return posts
@@ -173,6 +176,84 @@ def _goalwall(rng: np.random.Generator) -> tuple[Obstacles, float, float, float]
     return Obstacles(circles=tuple(posts), segments=tuple(_r(s) for s in segs)), gap, len(posts) / 80.0, 0.0
 
 
+ARENA_HALF_W_M = 4.5
+"""Half width of the walled arena: its side walls lie inside the leader's map (which spans the start and
+goal plus 5 m), so a plan can leave the arena through a wall if the planner lets it."""
+ARENA_END_X_M = GOAL_X_M + 1.5
+START_BOX_X_M = 1.0
+START_BOX_HALF_W_M = 2.0
+START_DOOR_HALF_W_M = 1.2
+FENCE_GAP_M = 0.3
+"""Surface gap between neighbouring fence posts (and the last post and the wall): under the robot's
+diameter, so the fence is passed at its one gap, of the world's drawn narrowest passage."""
+FENCE_FLAT_M = 0.8
+"""The passage runs straight (along x) this far either side of the fence, so its posts keep the
+carved radius off it."""
+
+
+def walled_layout(seed: int, index: int) -> dict[str, float]:
+    """What the walled arena of (seed, index) was drawn with: the passage radius ``p`` [m] (the
+    fence's gap is 2 p wide), the fence's x and the gap's centre y [m]."""
+    rng = np.random.default_rng([seed, index])
+    p = 0.37 + 0.23 * float(rng.random())
+    xf = 4.0 + 6.0 * float(rng.random())
+    poly = _walled_passage(rng, p, xf)
+    return {"p": p, "fence_x": xf, "gap_y": _y_at(poly, xf)}
+
+
+def _y_at(poly: list[tuple[float, float]], x: float) -> float:
+    for (ax, ay), (bx, by) in itertools.pairwise(poly):
+        if ax <= x <= bx and bx > ax:
+            return ay + (by - ay) * (x - ax) / (bx - ax)
+    return poly[-1][1]
+
+
+def _walled_passage(rng: np.random.Generator, p: float, xf: float) -> list[tuple[float, float]]:
+    """The carved passage of a walled arena: straight through the start box's door, a random polyline
+    through the field, flat for FENCE_FLAT_M either side of the fence at x = ``xf``."""
+    raw = _passage(rng, ARENA_HALF_W_M, p, 0.0)
+    lim = START_DOOR_HALF_W_M - p
+    raw = [raw[0], (START_BOX_X_M, 0.0),
+           *((x, min(lim, max(-lim, y))) if x < FIELD_X0_M else (x, y) for x, y in raw[1:])]
+    yc = _y_at(raw, xf)
+    keep = [q for q in raw if abs(q[0] - xf) >= FENCE_FLAT_M]
+    i = next(k for k, q in enumerate(keep) if q[0] > xf)
+    return [*keep[:i], (xf - FENCE_FLAT_M, yc), (xf + FENCE_FLAT_M, yc), *keep[i:]]
+
+
+def _fence(xf: float, yc: float, p: float) -> list[Circle]:
+    """Posts across the arena at x = ``xf``, FENCE_GAP_M apart, but for a gap of 2 ``p`` centred on ``yc``."""
+    pitch = 2.0 * POST_R_M + FENCE_GAP_M
+    posts = []
+    for side in (1.0, -1.0):
+        y = yc + side * (p + POST_R_M)
+        while abs(y) + POST_R_M < ARENA_HALF_W_M:
+            posts.append(Circle(x_m=round(xf, 4), y_m=round(y, 4), r_m=POST_R_M))
+            y += side * pitch
+    return posts
+
+
+def _walled(rng: np.random.Generator) -> tuple[Obstacles, float, float, float]:
+    """A walled arena: a start box (door 2.4 m wide toward the field), a field of 0.15 m posts crossed by
+    a fence whose one gap is the world's narrowest passage (radius drawn from 0.37-0.60 m), the goal
+    beyond, walls all round."""
+    half_w = ARENA_HALF_W_M
+    p = 0.37 + 0.23 * float(rng.random())
+    xf = 4.0 + 6.0 * float(rng.random())
+    poly = _walled_passage(rng, p, xf)
+    fence = _fence(xf, _y_at(poly, xf), p)
+    n = int(rng.integers(150, 301))
+    posts = _scatter(rng, n, half_w, poly, p, POST_R_M, POST_R_M, fence)
+    b, e, h, sh, dh = BACK_X_M, ARENA_END_X_M, half_w, START_BOX_HALF_W_M, START_DOOR_HALF_W_M
+    segs = [Segment(x1_m=b, y1_m=-h, x2_m=b, y2_m=h), Segment(x1_m=b, y1_m=h, x2_m=e, y2_m=h),
+            Segment(x1_m=b, y1_m=-h, x2_m=e, y2_m=-h), Segment(x1_m=e, y1_m=-h, x2_m=e, y2_m=h)]
+    for s in (1.0, -1.0):  # the start box: side walls from the back wall, the door's jambs
+        segs += [Segment(x1_m=b, y1_m=s * sh, x2_m=START_BOX_X_M, y2_m=s * sh),
+                 Segment(x1_m=START_BOX_X_M, y1_m=s * sh, x2_m=START_BOX_X_M, y2_m=s * dh)]
+    area = (FIELD_X1_M - FIELD_X0_M) * 2.0 * half_w
+    return Obstacles(circles=tuple(fence + posts), segments=tuple(segs)), p, (len(fence) + len(posts)) / area, 0.0
+
+
 def _r(s: Segment) -> Segment:
     return Segment(x1_m=round(s.x1_m, 4), y1_m=round(s.y1_m, 4), x2_m=round(s.x2_m, 4), y2_m=round(s.y2_m, 4))
 
@@ -185,6 +266,7 @@ KINDS = {
     "doorway": _doorway,
     "trap": _trap,
     "goalwall": _goalwall,
+    "walled": _walled,
 }
 """World kinds: name -> draw(rng) -> (obstacles, passage radius [m], density [1/m^2], goal y [m])."""
 
