@@ -52,6 +52,10 @@ class LeaderState(msgspec.Struct, frozen=True, kw_only=True, eq=False):
         path: the planned path to the current target over the map (world points [m]).
         plan_t_s: when that path was planned [s].
         tabu: points the leader got stuck heading for (planner): the planner treats them as obstacles.
+        partial: the path stops short of the target: the map has no way there that does not cross an
+            obstacle (planner.partial); it ends at the reachable cell nearest the target.
+        held_s: time the APF has held the leader (nearly) still in ``avoid`` [s] (see CREEP_AFTER_S).
+        creep_s: when the leader last began to creep (CREEP_S) [s].
     """
 
     v_prev_mps: float = 0.0
@@ -71,6 +75,9 @@ class LeaderState(msgspec.Struct, frozen=True, kw_only=True, eq=False):
     path: tuple[tuple[float, float], ...] = ()
     plan_t_s: float = -1e9
     tabu: tuple[tuple[float, float], ...] = ()
+    partial: bool = False
+    held_s: float = 0.0
+    creep_s: float = -1e9
 
 
 Target = tuple[float, float, bool]
@@ -147,16 +154,40 @@ def _planned(
                 own, cx, cy):
             tabu, stuck = (*tabu[-TABU_KEEP + 1:], (cx, cy)), True  # that gap did not let us through: remember it
             fields["history"] = ((t_s, own.x_m, own.y_m),)
-    stale = not path or (path[-1] != (gx, gy) and math.hypot(path[-1][0] - gx, path[-1][1] - gy) > mapping.CELL_M)
+    stale = not path or (not state.partial and path[-1] != (gx, gy) and
+                         math.hypot(path[-1][0] - gx, path[-1][1] - gy) > mapping.CELL_M)
     must = stale or stuck or planner.blocked(g, list(path), near, BLOCK_HORIZON_M, hard)
+    partial = state.partial
     if must or t_s - plan_t >= PLAN_PERIOD_S - 1e-9:
-        region = planner.search_region(g, (own.x_m, own.y_m), (gx, gy))  # a far goal: the window's cells only
-        path, plan_t = _replan(g, planner.cost_map(g, lethal, tabu, hard, region), own, (gx, gy), path, must), t_s
-    fields.update(grid=g, path=path, plan_t_s=plan_t, tabu=tabu)
+        path, tabu, partial = _replan_all(g, own, (gx, gy), path, tabu, must or partial, (lethal, hard),
+                                          cfg.robot_radius_m - FORBID_UNDER_R_M)
+        plan_t = t_s
+    fields.update(grid=g, path=path, plan_t_s=plan_t, tabu=tabu, partial=partial)
     if not path or math.hypot(gx - own.x_m, gy - own.y_m) <= LOOKAHEAD_M:
         return fields, target
     cx, cy, _ = planner.carrot(list(path), own.x_m, own.y_m, LOOKAHEAD_M)
     return fields, (cx, cy, False)
+
+
+ARRIVE_M = 0.3
+"""A leader this close to the end of a path that stops short of its target (no way in the map that does
+not cross an echo) marks that end as a tabu point: the next re-plan's reachable cell nearest the target
+is elsewhere, and the scans on the way there are fresh evidence on the way the map shut."""
+
+
+def _replan_all(
+    g: mapping.Grid, own: Pose, goal: tuple[float, float], path: tuple[tuple[float, float], ...],
+    tabu: tuple[tuple[float, float], ...], must: bool, margins: tuple[float, float], forbid_m: float,
+) -> tuple[tuple[tuple[float, float], ...], tuple[tuple[float, float], ...], bool]:
+    """Re-plan to ``goal``: (the path, the tabu points, whether the path is partial)."""
+    lethal, hard = margins
+    cost = planner.cost_map(g, lethal, tabu, hard, planner.search_region(g, (own.x_m, own.y_m), goal))
+    new = _replan(g, cost, own, goal, path, must, forbid_m)
+    if not planner.partial(list(new), g, goal):
+        return new, tabu, False
+    if math.hypot(new[-1][0] - own.x_m, new[-1][1] - own.y_m) <= ARRIVE_M:
+        tabu = (*tabu[-TABU_KEEP + 1:], new[-1])
+    return new, tabu, True
 
 
 FACING_RAD = math.radians(60.0)
@@ -177,9 +208,11 @@ TABU_KEEP = 4
 
 def _replan(
     g: mapping.Grid, cost: np.ndarray, own: Pose, goal: tuple[float, float],
-    path: tuple[tuple[float, float], ...], must: bool,
+    path: tuple[tuple[float, float], ...], must: bool, forbid_m: float = 0.15,
 ) -> tuple[tuple[float, float], ...]:
-    found = planner.plan(g, cost, (own.x_m, own.y_m), goal)
+    found = planner.plan(g, cost, (own.x_m, own.y_m), goal, forbid_m)
+    if planner.partial(found, g, goal):  # no way there: a new path (the old one must have been one too)
+        return tuple(found)
     new = (*tuple(found[:-1]), goal) if found else ()
     if must or not new or not path:
         return new
@@ -190,6 +223,9 @@ def _replan(
     return tuple(rest)
 
 
+FORBID_UNDER_R_M = 0.1
+"""The planner never enters a cell closer than the body radius less this to an occupied cell's centre
+(ring distances 0, 0.1, 0.14 m for R = 0.25 m: the body would hold the echo; planner.plan)."""
 LETHAL_MARGIN_M = 0.08
 HARD_MARGIN_M = 0.04
 """The planner's comfort margin (keep this much more than the body radius off remembered echoes
@@ -272,12 +308,95 @@ def _step_modes(
     clusters = cluster_nearest(x, y, mx, my, lp.cluster_gap_m, cfg.robot_radius_m + rho0)
     v, w, latch, clear, active = _apf(state, dt_s, own, clusters, target, cfg, robots)
     fields: dict[str, object] = {"history": hist, "mode": "apf", "vortex_side": latch, "vortex_clear_s": clear}
+    if lp.planner:
+        creep = _creeping(state, t_s, dt_s, own, mx, my, target, cfg, active and v < HELD_MPS)
+        fields.update(creep[0])
+        if creep[1] is not None:
+            return creep[1][0], creep[1][1], "avoid", fields
     if escape and active and dg > 3.0 * lp.goal_tolerance_m and is_stuck(hist, lp):
         side = choose_side(own.theta_rad, x, y, gx, gy)
         fields.update(mode="wall", d_hit_m=dg, wall_side=side, wall_entered_s=t_s, history=((t_s, x, y),))
         v, w = _wall_command(own, mx, my, side, cfg)
         return v, w, "escape", fields
     return v, w, ("avoid" if active else "goal"), fields
+
+
+HELD_MPS = 0.1
+CREEP_AFTER_S = 3.0
+"""A leader the APF has held below HELD_MPS in ``avoid`` this long (the repulsion of both sides of a gap
+balancing the pull through it: it would stay there) creeps toward its carrot when the way is free
+(:func:`swept_free`, CREEP_M ahead): it turns in place to face it, then drives at CREEP_MPS, for up to
+CREEP_S while the way stays free."""
+CREEP_MPS = 0.1
+CREEP_S = 8.0
+CREEP_M = 0.6
+CREEP_TURN_RAD = math.radians(20.0)
+CREEP_ECHO_M = 0.03
+"""The swept capsule keeps this much more than the body radius off every remembered echo."""
+CREEP_MAP_M = 0.2
+"""... and this far off every occupied map cell centre (cells are 0.1 m: a surface lies within 0.07 m of
+its cell's centre, so closer than R - 0.05 would be through it)."""
+
+
+def swept_free(
+    x: float, y: float, tx: float, ty: float, length_m: float, mx: np.ndarray, my: np.ndarray,
+    g: mapping.Grid, radius_m: float,
+) -> bool:
+    """Whether the robot can drive ``length_m`` from (x, y) toward (tx, ty): no remembered echo within
+    ``radius_m`` + CREEP_ECHO_M of that segment, no occupied cell centre of the map within CREEP_MAP_M."""
+    ex, ey = tx - x, ty - y
+    d = math.hypot(ex, ey)
+    if d == 0.0:
+        return False
+    L = min(length_m, d)
+    ux, uy = ex / d, ey / d
+
+    def near(px: np.ndarray, py: np.ndarray, r: float) -> bool:
+        s = np.clip((px - x) * ux + (py - y) * uy, 0.0, L)
+        qx, qy = px - x - s * ux, py - y - s * uy
+        return bool((qx * qx + qy * qy < r * r).any())
+
+    if mx.size and near(mx, my, radius_m + CREEP_ECHO_M):
+        return False
+    k = math.ceil((L + CREEP_MAP_M) / mapping.CELL_M) + 1
+    iy, ix = mapping.cell_of(g, x, y)
+    occ = mapping.window(g, iy - k, iy + k + 1, ix - k, ix + k + 1) > mapping.OCCUPIED
+    if not occ.any():
+        return True
+    ys, xs = occ.nonzero()
+    cx = g.x0_m + (xs + max(0, ix - k) + 0.5) * mapping.CELL_M
+    cy = g.y0_m + (ys + max(0, iy - k) + 0.5) * mapping.CELL_M
+    return not near(cx, cy, CREEP_MAP_M)
+
+
+def _creeping(
+    state: LeaderState, t_s: float, dt_s: float, own: Pose, mx: np.ndarray, my: np.ndarray, target: Target,
+    cfg: AgentConfig, held: bool,
+) -> tuple[dict[str, object], tuple[float, float] | None]:
+    """The creep (CREEP_AFTER_S): (changed state fields, its (v, w) or None when the APF drives). A creep
+    runs for CREEP_S while the swept way stays free; its start restarts the stuck window."""
+    on = t_s - state.creep_s < CREEP_S - 1e-9
+    held_s = state.held_s + dt_s if held else 0.0
+    if (not on and held_s < CREEP_AFTER_S - 1e-9) or state.grid is None:
+        return {"held_s": held_s}, None
+    cmd = _creep(own, mx, my, state.grid, target[0], target[1], cfg)
+    if cmd is None:
+        return {"held_s": held_s, "creep_s": -1e9}, None
+    if on:
+        return {"held_s": 0.0}, cmd
+    return {"held_s": 0.0, "creep_s": t_s, "history": ((t_s, own.x_m, own.y_m),)}, cmd
+
+
+def _creep(
+    own: Pose, mx: np.ndarray, my: np.ndarray, g: mapping.Grid, gx: float, gy: float, cfg: AgentConfig,
+) -> tuple[float, float] | None:
+    """The creep's (v, w) toward (gx, gy), or None when the swept way there is not free."""
+    if not swept_free(own.x_m, own.y_m, gx, gy, CREEP_M, mx, my, g, cfg.robot_radius_m):
+        return None
+    lp = cfg.leader
+    e = wrap(trig.atan2(gy - own.y_m, gx - own.x_m) - own.theta_rad)
+    w = min(max(lp.k_theta_ps * e, -lp.w_lead_max_radps), lp.w_lead_max_radps)
+    return (0.0 if abs(e) > CREEP_TURN_RAD else CREEP_MPS), w
 
 
 def _stall(
@@ -347,7 +466,7 @@ def leader_step(
     measured, own = own, predict_own(own, inflight, cfg.dt_s)
     target, wp = next_target(state, own, cfg)
     if wp != state.waypoint:  # a new target: any wall following was about the old one
-        state = msgspec.structs.replace(state, waypoint=wp, mode="apf", history=())
+        state = msgspec.structs.replace(state, waypoint=wp, mode="apf", history=(), partial=False)
     if lp.planner:
         plan_fields, target = _planned(state, t_s, own, measured, sonar, others, target, cfg)
         state = msgspec.structs.replace(state, **plan_fields)

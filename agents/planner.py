@@ -13,9 +13,11 @@ are free but cost ``UNKNOWN_GAIN`` times more.
 from __future__ import annotations
 
 import heapq
+import itertools
 import math
 from collections.abc import Iterator
 
+import msgspec
 import numpy as np
 
 from agents.mapping import CELL_M, OCCUPIED, Grid, cell_of, centre_of, window
@@ -135,10 +137,19 @@ def search_region(g: Grid, start: tuple[float, float], goal: tuple[float, float]
     return max(0, y0 - p), min(g.ny, y1 + p), max(0, x0 - p), min(g.nx, x1 + p)
 
 
-def plan(g: Grid, cost: np.ndarray, start: tuple[float, float], goal: tuple[float, float]) -> list[tuple[float, float]]:
+def plan(
+    g: Grid, cost: np.ndarray, start: tuple[float, float], goal: tuple[float, float], forbid_m: float = 0.15,
+) -> list[tuple[float, float]]:
     """Cell-centre waypoints from ``start`` to ``goal`` [m] (weighted A*, 8-connected); [] if none
     within the expansion budget. The first point is ``start`` itself, the last the goal's cell centre;
-    for a far goal (:func:`far_goal`) the one before it is where the path leaves the search window."""
+    for a far goal (:func:`far_goal`) the one before it is where the path leaves the search window.
+
+    Never through an obstacle: the cells closer than ``forbid_m`` (centre to centre) to an occupied
+    cell of ``g`` are forbidden, but for those within ESCAPE_M of the start (the way out for a robot
+    pressed against an obstacle). A path the search finds over ``cost`` alone is kept when it enters no
+    forbidden cell (then the search is as it always was); otherwise it searches again with them
+    forbidden, and if there is no way, the path ends at the reached cell nearest the goal
+    (:func:`partial`)."""
     s, t = cell_of(g, *start), cell_of(g, *goal)
     win = _window(g, s, t)
     y0, y1, x0, x1 = win if win is not None else (0, g.ny, 0, g.nx)
@@ -148,23 +159,75 @@ def plan(g: Grid, cost: np.ndarray, start: tuple[float, float], goal: tuple[floa
     cl = padded.reshape(-1).tolist()
     src = (s[0] - y0 + 1) * w + s[1] - x0 + 1
     ty, tx = t[0] - y0 + 1, t[1] - x0 + 1  # the goal in padded cells (outside them when far)
-    dst = ty * w + tx if win is None else -1
     # a far goal: the window's edges that are not the grid's own (padded rows and columns)
     edge_rows = {r for r, inner in ((1, y0 > 0), (y1 - y0, y1 < g.ny)) if inner} if win is not None else set()
     edge_cols = {q for q, inner in ((1, x0 > 0), (x1 - x0, x1 < g.nx)) if inner} if win is not None else set()
+    box = _Box(w=w, src=src, ty=ty, tx=tx, dst=ty * w + tx if win is None else -1, rows=edge_rows, cols=edge_cols)
+    found = _search(cl, box)
+    if found is None or found[0] < 0:
+        return []
+    end, came, _ = found
+    pulled = _shortcut(_cells(came, end), w, cl)
+    esc = _escape(src, w)
+    if not _crosses(pulled, w, cl, LETHAL_COST * CELL_M - 1e-9, esc):  # no lethal cell at all: the common case
+        return _polyline(g, pulled, w, start, (y0, x0), win is not None, t)
+    deep = np.zeros(padded.shape, dtype=bool)
+    deep[1:-1, 1:-1] = distance_map(window(g, y0, y1, x0, x1) > OCCUPIED) < forbid_m
+    safe = [-1.0 if d and i not in esc else k for i, (k, d) in enumerate(zip(cl, deep.reshape(-1).tolist(),
+                                                                            strict=True))]
+    if not _crosses(pulled, w, safe, math.inf, esc):  # through a gap the margins shut, not an echo: as always
+        return _polyline(g, pulled, w, start, (y0, x0), win is not None, t)
+    found = _search(safe, box)
+    if found is None:  # the budget ran out
+        return []
+    end, came, best = found
+    reached = end >= 0
+    if not reached:  # no way to the goal: to the reached cell nearest it
+        end = min((i for i, b in enumerate(best) if b < math.inf),
+                  key=lambda i: (math.hypot(ty - i // w, tx - i % w), best[i], i))
+    return _polyline(g, _shortcut(_cells(came, end), w, safe), w, start, (y0, x0), win is not None and reached, t)
+
+
+ESCAPE_M = 0.4
+"""Forbidden cells this close to the start (cell to cell) may be crossed: the way out for a robot with an
+echo in or next to its own cell. Too short to cross an obstacle to its far side."""
+
+
+def partial(path: list[tuple[float, float]], g: Grid, goal: tuple[float, float]) -> bool:
+    """Whether ``path`` (from :func:`plan`) stops short of ``goal``: no way to it that does not cross
+    an echo (its end is the reachable cell nearest the goal)."""
+    return bool(path) and cell_of(g, *path[-1]) != cell_of(g, *goal)
+
+
+class _Box(msgspec.Struct, frozen=True):
+    """A search's flat padded grid: row width, start, goal row and column, goal cell (-1: far), window edges."""
+
+    w: int
+    src: int
+    ty: int
+    tx: int
+    dst: int
+    rows: set[int]
+    cols: set[int]
+
+
+def _search(cl: list[float], box: _Box) -> tuple[int, list[int], list[float]] | None:
+    """Weighted A* over the flat costs ``cl`` (negative: never entered): (the cell reached, the parents,
+    the costs so far). The cell is the goal's, or a window edge's (a far goal), or -1 when the open set ran
+    out first; None when the expansion budget did."""
+    w, ty, tx = box.w, box.ty, box.tx
     steps = tuple((dy * w + dx, d) for dy, dx, d in _STEPS)
     best = [math.inf] * len(cl)
     came = [-1] * len(cl)
-    best[src] = 0.0
-    heap = [(0.0, 0, src)]
+    best[box.src] = 0.0
+    heap = [(0.0, 0, box.src)]
     pushed = expanded = 0
     hw = HEURISTIC_WEIGHT * CELL_M
+    far = box.dst < 0
     while heap and expanded < MAX_EXPANSIONS:
         _, _, c = heapq.heappop(heap)
-        if c == dst:
-            return _trace(g, came, c, w, start, cl, (y0, x0))
-        if win is not None and (c // w in edge_rows or c % w in edge_cols):
-            return [*_trace(g, came, c, w, start, cl, (y0, x0)), centre_of(g, *t)]
+        if c == box.dst or (far and (c // w in box.rows or c % w in box.cols)):
+            return c, came, best
         gc = best[c]
         expanded += 1
         for off, d in steps:
@@ -179,18 +242,46 @@ def plan(g: Grid, cost: np.ndarray, start: tuple[float, float], goal: tuple[floa
                 ny, nx = divmod(n, w)
                 pushed += 1
                 heapq.heappush(heap, (ng + hw * math.hypot(ty - ny, tx - nx), pushed, n))
-    return []
+    return (-1, came, best) if not heap else None
 
 
-def _trace(
-    g: Grid, came: list[int], c: int, w: int, start: tuple[float, float], cl: list[float], origin: tuple[int, int],
-) -> list[tuple[float, float]]:
+def _cells(came: list[int], c: int) -> list[int]:
     cells = [c]
     while came[cells[-1]] >= 0:
         cells.append(came[cells[-1]])
     cells.reverse()
+    return cells
+
+
+def _escape(src: int, w: int) -> set[int]:
+    """The flat cells within ESCAPE_M of ``src``."""
+    k = math.floor(ESCAPE_M / CELL_M + 1e-9)
+    return {src + dy * w + dx for dy in range(-k, k + 1) for dx in range(-k, k + 1) if dy * dy + dx * dx <= k * k}
+
+
+def _crosses(cells: list[int], w: int, cl: list[float], lethal: float, allowed: set[int]) -> bool:
+    """Whether the polyline through the flat ``cells`` enters a cell costing ``lethal`` or more (or a
+    forbidden one) outside ``allowed``."""
+    for a, b in itertools.pairwise(cells):
+        ay, ax = divmod(a, w)
+        by, bx = divmod(b, w)
+        n = max(1, 2 * max(abs(by - ay), abs(bx - ax)))
+        for k in range(n + 1):
+            c = math.floor(ay + (by - ay) * k / n + 0.5) * w + math.floor(ax + (bx - ax) * k / n + 0.5)
+            if (cl[c] >= lethal or cl[c] < 0.0) and c not in allowed:
+                return True
+    return False
+
+
+def _polyline(
+    g: Grid, cells: list[int], w: int, start: tuple[float, float], origin: tuple[int, int], edge: bool,
+    t: tuple[int, int],
+) -> list[tuple[float, float]]:
+    """World points of the pulled flat ``cells`` from ``start`` on; the goal cell's centre appended when the
+    last cell is a far goal's window edge (``edge``: the search stopped there)."""
     y0, x0 = origin
-    return [start] + [centre_of(g, f // w - 1 + y0, f % w - 1 + x0) for f in _shortcut(cells, w, cl)[1:]]
+    pts = [start] + [centre_of(g, f // w - 1 + y0, f % w - 1 + x0) for f in cells[1:]]
+    return [*pts, centre_of(g, *t)] if edge else pts
 
 
 SHORTCUT_CELLS = 40
@@ -205,7 +296,8 @@ def _line_ok(a: int, b: int, w: int, cl: list[float], limit: float) -> bool:
     for k in range(1, n):
         y = ay + (by - ay) * k / n
         x = ax + (bx - ax) * k / n
-        if cl[math.floor(y + 0.5) * w + math.floor(x + 0.5)] > limit:
+        k = cl[math.floor(y + 0.5) * w + math.floor(x + 0.5)]
+        if k > limit or k < 0.0:  # dearer, or never entered (a forbidden cell: only in the second search)
             return False
     return True
 

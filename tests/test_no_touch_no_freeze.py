@@ -1,0 +1,97 @@
+"""Never plan through an obstacle, never freeze: the planner forbids the cells where the body would hold
+an echo once its own path would cross one (a gap the margins shut stays a way), and the leader creeps
+through a gap the APF holds it in front of."""
+
+from __future__ import annotations
+
+import math
+
+import msgspec
+import numpy as np
+import pytest
+
+from agents import leader, mapping, planner
+from engine.lockstep import run_in_process
+from evaluate.suites import world_of
+
+
+def _grid(wall_ys: np.ndarray, x: float = 4.0) -> mapping.Grid:
+    """A map of (0, 0) .. (8, 0) with a one-cell wall at ``x`` over ``wall_ys``."""
+    g = mapping.new_grid([(0.0, 0.0), (8.0, 0.0)])
+    lo = np.zeros((g.ny, g.nx))
+    for y in wall_ys:
+        lo[mapping.cell_of(g, x, float(y))] = 3.0
+    lo.setflags(write=False)
+    return mapping.with_logodds(g, lo)
+
+
+def _cells_of(g: mapping.Grid, path: list[tuple[float, float]]) -> list[tuple[int, int]]:
+    return [mapping.cell_of(g, x, y) for x, y, _ in planner._along(path, 0)]
+
+
+def _min_echo_distance(g: mapping.Grid, path: list[tuple[float, float]]) -> float:
+    occ = np.argwhere(mapping.occupied(g))
+    return min(min(math.hypot(x - (g.x0_m + (j + 0.5) * 0.1), y - (g.y0_m + (i + 0.5) * 0.1)) for i, j in occ)
+               for x, y, _ in planner._along(path, 0))
+
+
+def test_a_wall_across_the_whole_map_is_not_planned_through() -> None:
+    """The wall spans the grid: the old search (lethal cells merely dear) went through it. Now the path
+    stops at the reachable cell nearest the goal, in front of the wall, never within the forbidden
+    distance of an echo."""
+    g = _grid(np.arange(-6.0, 6.0, 0.05))
+    cost = planner.cost_map(g, 0.33, (), 0.29)
+    path = planner.plan(g, cost, (0.0, 0.0), (8.0, 0.0))
+    assert path and planner.partial(path, g, (8.0, 0.0))
+    assert _min_echo_distance(g, path) >= 0.15
+    assert 3.6 < path[-1][0] < 4.0 and abs(path[-1][1]) < 0.2  # just short of the wall, facing the goal
+    assert not planner.partial(planner.plan(g, cost, (0.0, 0.0), (2.0, 0.0)), g, (2.0, 0.0))
+
+
+def test_a_robot_pressed_against_a_wall_still_gets_a_path() -> None:
+    """Its own cell is lethal (0.2 m from the wall's cells): it may leave through the lethal cells near it."""
+    g = _grid(np.arange(-3.0, 3.0, 0.05))
+    cost = planner.cost_map(g, 0.33, (), 0.29)
+    assert cost[mapping.cell_of(g, 3.8, 0.0)] == planner.LETHAL_COST
+    path = planner.plan(g, cost, (3.8, 0.0), (8.0, 0.0))
+    assert path and not planner.partial(path, g, (8.0, 0.0))
+    assert path[-1][0] > 7.9 and max(abs(y) for _, y in path) > 3.0  # round the wall's end, not through it
+
+
+def test_a_gap_the_margins_shut_stays_a_way_a_wall_does_not() -> None:
+    """A 0.5 m opening in a wall across the map (centre cells 0.25 m from the jambs' cells): shut under the
+    hard margin (0.29 m) but no echo in the way, so the path goes through (at the lethal cost, as it
+    always did), never within the forbidden 0.15 m of an echo; a whole wall is not gone through."""
+    ys = np.arange(-6.0, 6.0, 0.05)
+    g = _grid(ys[np.abs(ys) > 0.2])
+    cost = planner.cost_map(g, 0.33, (), 0.29)
+    path = planner.plan(g, cost, (0.0, 0.0), (8.0, 0.0))
+    assert not planner.partial(path, g, (8.0, 0.0))
+    assert any(cost[c] == planner.LETHAL_COST for c in _cells_of(g, path))
+    assert _min_echo_distance(g, path) >= 0.15
+    whole = _grid(ys)
+    assert planner.partial(planner.plan(whole, planner.cost_map(whole, 0.33, (), 0.29), (0.0, 0.0), (8.0, 0.0)),
+                           whole, (8.0, 0.0))
+
+
+def test_swept_free_sees_remembered_echoes_and_map_cells() -> None:
+    g = _grid(np.arange(-0.3, 0.3, 0.05), x=1.0)
+    none = np.zeros(0)
+    assert not leader.swept_free(0.0, 0.0, 2.0, 0.0, 1.2, none, none, g, 0.25)  # the map's wall ahead
+    assert leader.swept_free(0.0, 0.0, 2.0, 0.0, 0.6, none, none, g, 0.25)  # short of it
+    echo = np.array([0.5]), np.array([0.27])
+    assert not leader.swept_free(0.0, 0.0, 2.0, 0.0, 0.6, *echo, g, 0.25)  # an echo beside the swept capsule
+    assert leader.swept_free(0.0, 0.0, 0.0, 2.0, 0.2, *echo, g, 0.25)
+
+
+@pytest.mark.parametrize("creep", [True, False])
+def test_a_leader_held_in_a_fence_gap_creeps_through(creep: bool, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Walled arena world (seed 11, world 32): a 0.75 m gap in a fence of posts. Without the creep the
+    leader stops in the gap, the two posts' repulsion against the pull through it (0 m/s in avoid), and
+    is short of the goal after 80 s; with it, it reaches the goal without a contact."""
+    if not creep:
+        monkeypatch.setattr(leader, "CREEP_AFTER_S", math.inf)
+    scn = msgspec.structs.replace(world_of("walled", 11, 32).scenario, duration_s=80.0)
+    s = run_in_process(scn).summary
+    assert s["collisions"] == 0
+    assert bool(s["success"]) is creep, s
