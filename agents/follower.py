@@ -25,7 +25,7 @@ import numpy as np
 from agents import breadcrumbs
 from agents.geometry import wrap
 from agents.predict import Inflight, extrapolate, horizon, pending, predict_own, push
-from agents.safety import cbf_filter, nearest_point, shell_shift
+from agents.safety import body_guard, cbf_filter, nearest_point, shell_shift
 from agents.sighting import Fixes, shifted, sight_others
 from agents.sonar import ALL_SONAR_IDS, EMPTY_MEMORY, beam_points, update_memory
 from fleetmath import trig
@@ -293,6 +293,8 @@ def follower_step(
         ux, uy, filt = cbf_filter(hx, hy, k * ux, k * uy, mx, my, others, ffp)
     v, w = command(state.v_prev_mps, state.w_prev_radps, ux * cf + uy * sf, (uy * cf - ux * sf) / ell, cfg.dt_s,
                    cfg.limits)
+    if fp.cbf:  # the body, not only h: at the pose this command acts from
+        v = body_guard(v, own.x_m, own.y_m, own.theta_rad, mx, my, cfg.robot_radius_m)
     shell_on = sign != 0 or shift != 0.0
     behaviour = "trail" if tr.trail else "filter" if filt else "shell" if shell_on else "reverse" if reverse \
         else "follow"

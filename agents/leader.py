@@ -156,11 +156,11 @@ def _planned(
             fields["history"] = ((t_s, own.x_m, own.y_m),)
     stale = not path or (not state.partial and path[-1] != (gx, gy) and
                          math.hypot(path[-1][0] - gx, path[-1][1] - gy) > mapping.CELL_M)
+    forbid = cfg.robot_radius_m - FORBID_UNDER_R_M
     must = stale or stuck or planner.blocked(g, list(path), near, BLOCK_HORIZON_M, hard)
     partial = state.partial
     if must or t_s - plan_t >= PLAN_PERIOD_S - 1e-9:
-        path, tabu, partial = _replan_all(g, own, (gx, gy), path, tabu, must or partial, (lethal, hard),
-                                          cfg.robot_radius_m - FORBID_UNDER_R_M)
+        path, tabu, partial = _replan_all(g, own, (gx, gy), path, tabu, must or partial, (lethal, hard), forbid)
         plan_t = t_s
     fields.update(grid=g, path=path, plan_t_s=plan_t, tabu=tabu, partial=partial)
     if not path or math.hypot(gx - own.x_m, gy - own.y_m) <= LOOKAHEAD_M:
@@ -181,7 +181,7 @@ def _replan_all(
 ) -> tuple[tuple[tuple[float, float], ...], tuple[tuple[float, float], ...], bool]:
     """Re-plan to ``goal``: (the path, the tabu points, whether the path is partial)."""
     lethal, hard = margins
-    cost = planner.cost_map(g, lethal, tabu, hard, planner.search_region(g, (own.x_m, own.y_m), goal))
+    cost = planner.cost_map(g, lethal, tabu, hard, planner.search_region(g, (own.x_m, own.y_m), goal), forbid_m)
     new = _replan(g, cost, own, goal, path, must, forbid_m)
     if not planner.partial(list(new), g, goal):
         return new, tabu, False

@@ -26,6 +26,10 @@ SOFT_M = 0.7
 SOFT_GAIN = 4.0
 LETHAL_COST = 200.0
 NARROW_COST = 5.0
+TIGHT_COST = 25.0
+"""Per metre, a cell inside the hard margin with no echo within the body less 0.1 m (``cost_map``'s
+``tight_m``): dear enough that a real way round is taken, cheap enough that a gap the map's margins shut
+(a cone's wing evidence on its jambs) is tried before a long way through unseen cells."""
 UNKNOWN_GAIN = 1.0
 """A cell no scan has seen costs this times its distance cost. 1.5 kept ways through the map's
 holes (walls the sonar saw edge on) from being preferred to a known passage, but bent paths in the
@@ -59,7 +63,7 @@ def distance_map(occ: np.ndarray) -> np.ndarray:
 
 def cost_map(
     g: Grid, lethal_m: float, tabu: tuple[tuple[float, float], ...] = (), hard_m: float | None = None,
-    region: tuple[int, int, int, int] | None = None,
+    region: tuple[int, int, int, int] | None = None, tight_m: float | None = None,
 ) -> np.ndarray:
     """Per-metre cost of entering each cell; the cells within TABU_M of a ``tabu`` point (where the
     leader got stuck) count as occupied. ``hard_m`` (default ``lethal_m``): closer than this is
@@ -86,6 +90,8 @@ def cost_map(
     hard = lethal_m if hard_m is None else min(hard_m, lethal_m)
     soft = np.where(lo == 0.0, UNKNOWN_GAIN * soft, soft)
     cost = np.where(dist < hard, LETHAL_COST, np.where(dist < lethal_m, NARROW_COST, soft))
+    if tight_m is not None:
+        cost = np.where((dist < hard) & (dist >= tight_m), TIGHT_COST, cost)
     if region is None:
         return cost
     out = np.full((g.ny, g.nx), LETHAL_COST)

@@ -163,3 +163,34 @@ def cbf_filter(
     if not violated:
         return ux, uy, False
     return _project(ux, uy, cons, sweeps)
+
+
+BODY_MARGIN_M = 0.03
+BODY_TAU_S = 0.2
+"""The body guard (:func:`body_guard`): the robot centre approaches a remembered sonar point at most at
+(d - R - BODY_MARGIN_M) / BODY_TAU_S. The h-point filter keeps h, ahead of the axle, off the points; the
+body beside and behind it (a door jamb as a follower on the trail turns past it) is this guard's."""
+
+
+def body_guard(v_mps: float, x: float, y: float, theta_rad: float, mx: np.ndarray, my: np.ndarray,
+               radius_m: float) -> float:
+    """The forward speed ``v_mps`` limited so that the body (centre (x, y), heading ``theta_rad``, radius
+    ``radius_m``) does not close on any remembered point (mx, my) faster than the BODY_TAU_S rule allows
+    (or at all within BODY_MARGIN_M of it); a rotation moves no part of a round body and is never limited."""
+    if mx.size == 0 or v_mps == 0.0:
+        return v_mps
+    dx, dy = mx - x, my - y
+    d = np.sqrt(dx * dx + dy * dy)
+    reach = radius_m + BODY_MARGIN_M + abs(v_mps) * BODY_TAU_S
+    sel = (d < reach) & (d > 1e-9)
+    if not sel.any():
+        return v_mps
+    c, s = trig.cos(theta_rad), trig.sin(theta_rad)
+    sign = 1.0 if v_mps > 0.0 else -1.0
+    closing = sign * (dx[sel] * c + dy[sel] * s) / d[sel]  # > 0: driving toward the point
+    room = np.maximum(0.0, d[sel] - radius_m - BODY_MARGIN_M) / BODY_TAU_S
+    ok = closing > 1e-9
+    if not ok.any():
+        return v_mps
+    cap = float((room[ok] / closing[ok]).min())
+    return sign * min(abs(v_mps), cap)
