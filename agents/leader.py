@@ -420,7 +420,11 @@ def _stall(
     dist = np.sqrt(dx * dx + dy * dy)
     if rec.count == 0:
         rec = stall_start(rec, t_s, own.theta_rad, rel, dist)
-    rec, v, w = stall_step(rec, t_s, heading_rad, rel, dist, cfg.robot_radius_m, cfg.leader.w_lead_max_radps)
+    mx, my = state.memory[0], state.memory[1]  # the remembered echoes too: the swept way, not only this scan's
+    mdx, mdy = mx - own.x_m, my - own.y_m
+    mb = np.array([trig.atan2(b, a) for a, b in zip(mdx.tolist(), mdy.tolist(), strict=True)])
+    near = (np.mod(mb - own.theta_rad + math.pi, TWO_PI) - math.pi, np.sqrt(mdx * mdx + mdy * mdy))
+    rec, v, w = stall_step(rec, t_s, heading_rad, rel, dist, cfg.robot_radius_m, cfg.leader.w_lead_max_radps, near)
     return rec, v, w
 
 

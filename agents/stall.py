@@ -23,6 +23,9 @@ CYCLES = 50
 SPEED_MPS = 0.15
 TURN_RAD = math.radians(45.0)
 OBSTACLE_M = 0.225
+HARD_M = 0.03
+"""Whatever the cycle, the translation stops when a remembered echo (``near``) in the direction of travel
+is within this of the hull: the first half of a manoeuvre drives blind in ARIA, not here."""
 REFIRE_S = 5.0
 HEADING_TOL_RAD = math.radians(3.0)
 TURN_GAIN_PS = 2.0
@@ -83,6 +86,7 @@ def step(
     dist: np.ndarray,
     radius_m: float,
     w_max_radps: float,
+    near: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> tuple[Recovery, float, float]:
     """One cycle of a running manoeuvre (ARIA's doit()). Returns (new recovery, v [m/s], w [rad/s]).
 
@@ -90,7 +94,8 @@ def step(
     the cycles, while the closest reading in the direction of travel (front -120..120 deg when
     going forward, the rear sector when backing) is 0-225 mm beyond the hull; the rotation
     stops within 3 deg of the target. The manoeuvre ends when the cycles run out or neither
-    part is active.
+    part is active. ``near``: (bearings, distances) of the leader's remembered echoes (its sonar
+    memory), checked on every cycle against HARD_M.
     """
     if rec.count <= 0:
         return msgspec.structs.replace(rec, count=0), 0.0, 0.0
@@ -100,6 +105,11 @@ def step(
         front = math.radians(120.0)
         d = _closest(rel, dist, -front, front, inside=trans > 0)
         if 0.0 < d - radius_m < OBSTACLE_M:
+            trans = 0
+    if trans != 0 and near is not None:
+        front = math.radians(120.0)
+        d = _closest(near[0], near[1], -front, front, inside=trans > 0)
+        if 0.0 <= d < radius_m + HARD_M:
             trans = 0
     err = wrap(rec.target_rad - theta_rad)
     rot = rec.turning and abs(err) >= HEADING_TOL_RAD

@@ -10,9 +10,10 @@ import msgspec
 import numpy as np
 import pytest
 
-from agents import leader, mapping, planner
+from agents import leader, mapping, planner, stall
 from engine.lockstep import run_in_process
 from evaluate.suites import world_of
+from schemas.messages import Circle
 
 
 def _grid(wall_ys: np.ndarray, x: float = 4.0) -> mapping.Grid:
@@ -85,13 +86,30 @@ def test_swept_free_sees_remembered_echoes_and_map_cells() -> None:
 
 
 @pytest.mark.parametrize("creep", [True, False])
-def test_a_leader_held_in_a_fence_gap_creeps_through(creep: bool, monkeypatch: pytest.MonkeyPatch) -> None:
-    """Walled arena world (seed 11, world 32): a 0.75 m gap in a fence of posts. Without the creep the
-    leader stops in the gap, the two posts' repulsion against the pull through it (0 m/s in avoid), and
-    is short of the goal after 80 s; with it, it reaches the goal without a contact."""
+def test_a_leader_held_in_a_gap_creeps_through(creep: bool, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The leader starts in a 0.75 m gap between two posts 0.1 m ahead of its axle (the walled arena's
+    walls round it, nothing else). Without the creep the two posts' repulsion holds it against the pull
+    through the gap (0 m/s in avoid) and it is still at the start after 60 s; with it, it reaches the goal
+    without a contact."""
     if not creep:
         monkeypatch.setattr(leader, "CREEP_AFTER_S", math.inf)
-    scn = msgspec.structs.replace(world_of("walled", 11, 32).scenario, duration_s=80.0)
+    w = world_of("walled", 11, 32).scenario
+    posts = (Circle(x_m=0.1, y_m=0.45, r_m=0.075), Circle(x_m=0.1, y_m=-0.45, r_m=0.075))
+    scn = msgspec.structs.replace(w, obstacles=msgspec.structs.replace(w.obstacles, circles=posts), duration_s=60.0)
     s = run_in_process(scn).summary
     assert s["collisions"] == 0
     assert bool(s["success"]) is creep, s
+    if not creep:
+        assert s["goal_distance_m"] > 13.5  # held where it started
+
+
+def test_stall_recovery_does_not_drive_into_a_remembered_echo() -> None:
+    """A forward manoeuvre (ARIA's drives blind for its first 25 cycles) stops at once when a remembered
+    echo ahead is within HARD_M of the hull; without the memory it drives on."""
+    rec = stall.start(stall.Recovery(index=2, fired_s=0.0), 1.0, 0.0, np.zeros(0), np.zeros(0))  # entry 3: (1, 0)
+    assert stall.SEQUENCE[rec.index] == (1, 0)
+    near = (np.array([0.0]), np.array([0.25 + stall.HARD_M - 0.01]))
+    _, v, _ = stall.step(rec, 1.0, 0.0, np.zeros(0), np.zeros(0), 0.25, 0.8, near)
+    assert v == 0.0
+    _, v, _ = stall.step(rec, 1.0, 0.0, np.zeros(0), np.zeros(0), 0.25, 0.8)
+    assert v == stall.SPEED_MPS
