@@ -89,6 +89,9 @@ class _Observer:
             self.arrived_s = run.tick * run.scn.dt_s
         if math.isnan(self.reached_s):
             self._reach(run)
+        # the contact now was driven by the commands of the tick before: the behaviours then (this tick's
+        # reports may already be the reaction to it, a stall recovery)
+        drove = dict(self.behaviour)
         for rid, st in reports.items():
             b = st.behaviour
             if b != self.prev.get(rid):
@@ -100,11 +103,12 @@ class _Observer:
         now = run.state.in_contact
         for i, (was, is_) in enumerate(zip(self.in_contact or (False,) * len(now), now, strict=True)):
             if is_ and not was:  # a contact episode begins (the world counts these as collisions)
-                self.contacts.append(self._contact(run, i))
+                self.contacts.append(self._contact(run, i, drove))
         self.in_contact = now
 
-    def _contact(self, run: WorldRun, i: int) -> str:
-        """``12.3s r1 (follower:keep) post (4.00, 1.50) 0.002 m`` for robot ``i``'s contact now."""
+    def _contact(self, run: WorldRun, i: int, drove: dict[str, str]) -> str:
+        """``12.3s r1 (follower:keep) post (4.00, 1.50) 0.002 m`` for robot ``i``'s contact now (``drove``: the
+        behaviours whose commands moved the robots into this tick's state)."""
         r, radius = run.state.robots[i], run.scn.robot_radius_m
         best = (math.inf, "nothing within 5 cm")
         for sh in near_shapes(r.x_m, r.y_m, radius + 0.05, run.obstacles):
@@ -118,7 +122,7 @@ class _Observer:
             d = math.hypot(o.x_m - r.x_m, o.y_m - r.y_m) - 2.0 * radius
             if o.id != r.id and d < best[0]:
                 best = (d, f"robot {o.id}")
-        doing = f"{self.role.get(r.id, '?')}:{self.behaviour.get(r.id, '?')}"
+        doing = f"{self.role.get(r.id, '?')}:{drove.get(r.id, self.behaviour.get(r.id, '?'))}"
         gap = f" {best[0]:.3f} m" if math.isfinite(best[0]) else ""
         return f"{run.tick * run.scn.dt_s:.1f}s {r.id} ({doing}) {best[1]}{gap}"
 
