@@ -18,7 +18,7 @@ from schemas.keys import DEFAULT_NS as NS
 from schemas.messages import AgentInputs, Command, SonarScan
 from tests.conftest import SCENARIOS, popen_fleet, run_fleet, wait_listening, wait_until
 from tests.test_hostile import _wait_commanding
-from transport.bus import BusOptions, free_port, make_config
+from transport.bus import MAX_MESSAGE_BYTES, BusOptions, free_port, make_config
 from transport.ratelog import RateLimitedLog
 
 
@@ -82,7 +82,8 @@ def _far(tmp_path: Path) -> Path:
 
 def test_a_flood_of_huge_forgeries_costs_a_few_log_lines(tmp_path: Path) -> None:
     """300 commands with a 1 MB robot id, 300 input frames likewise and 10,000 undecodable commands: each
-    process's log grows by a line a second per kind, and every one of them is still counted."""
+    process's log grows by a line a second per kind, and every one of them is still counted. The huge ones
+    are dropped as they arrive, before they wait in a queue (transport.bus.MAX_MESSAGE_BYTES)."""
     ep = f"tcp/127.0.0.1:{free_port()}"
     world = popen_fleet("world", str(_far(tmp_path)), "--listen", ep, "--clock", "realtime",
                         "--summary", str(tmp_path / "w.json"))
@@ -121,6 +122,6 @@ def test_a_flood_of_huge_forgeries_costs_a_few_log_lines(tmp_path: Path) -> None
     s = json.loads((tmp_path / "w.json").read_text())
     assert s["bad_messages"] >= 10_300, s["bad_messages"]
     assert len(world_err) < 100_000, f"world log grew by {len(world_err)} bytes"
-    assert "more like it" in world_err and "(1000002 chars)" in world_err  # the quoted id
+    assert f"bytes, over the {MAX_MESSAGE_BYTES} a message may have" in world_err
     assert len(errs["r1"]) < 100_000, f"r1's log grew by {len(errs['r1'])} bytes"
-    assert "(1000002 chars)" in errs["r1"] and "more like it" in errs["r1"]
+    assert f"over the {MAX_MESSAGE_BYTES} a message may have" in errs["r1"] and "dropped 300 bad" in errs["r1"]

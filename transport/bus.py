@@ -20,7 +20,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from queue import Empty, SimpleQueue
-from typing import Any
+from typing import Any, NamedTuple
 
 import zenoh
 
@@ -38,6 +38,11 @@ CONNECT_TIMEOUT_MS = 2000
 """How long a client or peer tries to reach its endpoints before it gives up [ms]."""
 KEY_CACHE = 4096
 """How many keys' message types an Inbox remembers."""
+MAX_MESSAGE_BYTES = 256 * 1024
+"""An Inbox drops a message larger than this as it arrives, before it waits in the queue (counted as
+bad): a flood of huge forgeries cannot pile up in memory. The fleet's own messages stay far below it
+(a 60-robot frame is some 15 kB); the world's map (``world/map``) may be as large as MAX_MAP_BYTES."""
+MAX_MAP_BYTES = 64 * 1024 * 1024
 _RUST_PATH = re.compile(r"\s+at\s+\S+\.rs:\d+\.?")
 
 
@@ -52,6 +57,7 @@ class BusOptions:
     ns: str = "fleet/default"
     config_json: str = ""
     """A config's text instead of a file (what ``fleet up`` hands a process: ``transport.handover``)."""
+
 
 
 def free_port() -> int:
@@ -117,6 +123,13 @@ def open_session(opts: BusOptions) -> Iterator[zenoh.Session]:
             log.warning("zenoh session did not close cleanly: %s", _RUST_PATH.sub("", str(exc)).strip())
 
 
+class _Oversize(NamedTuple):
+    """What an Inbox queues instead of a message too large to take."""
+
+    key: str
+    size: int
+
+
 @dataclass
 class Inbox:
     """A FIFO subscriber whose messages are decoded by key; bad messages are counted and dropped."""
@@ -135,7 +148,15 @@ class Inbox:
         # blocks): zenoh-python's channels have no receive-with-timeout, which the lockstep
         # barrier needs. All key expressions share one queue, so arrival order is kept.
         self.queue = SimpleQueue()
-        self.subs = [self.session.declare_subscriber(k, self.queue.put) for k in self.key_exprs]
+        put, map_key = self.queue.put, keys.map_key(self.ns)
+
+        def take(sample: zenoh.Sample) -> None:
+            n = len(sample.payload)
+            if n > MAX_MESSAGE_BYTES and (n > MAX_MAP_BYTES or str(sample.key_expr) != map_key):
+                put(_Oversize(str(sample.key_expr), n))  # a marker, without the payload
+            else:
+                put(sample)
+        self.subs = [self.session.declare_subscriber(k, take) for k in self.key_exprs]
 
     def _type(self, key: str) -> type[Stamped]:
         """The message type of ``key`` (known keys are remembered: matching patterns costs more than decoding).
@@ -150,7 +171,12 @@ class Inbox:
             self._types[key] = typ
         return typ
 
-    def _decode(self, sample: zenoh.Sample) -> tuple[str, Stamped, bytes] | None:
+    def _decode(self, sample: zenoh.Sample | _Oversize) -> tuple[str, Stamped, bytes] | None:
+        if isinstance(sample, _Oversize):
+            self.bad += 1
+            self._log.warning("oversize", "dropped bad message #%d on %s: %d bytes, over the %d a message may have",
+                              self.bad, sample.key, sample.size, MAX_MESSAGE_BYTES)
+            return None
         key = str(sample.key_expr)
         data = sample.payload.to_bytes()
         try:
