@@ -17,6 +17,12 @@ whole ticks, saturation, quantisation, acceleration limits and instant reversal.
    quantisation are kept or flipped by which fits better (quantisation over ``LONG_WINDOW`` ticks).
    A parameter the log does not excite (a limit never reached) keeps the log's own value.
 
+The delay fitted and written is the robot's: a log of the realtime ``arcos`` backend shows a command one
+tick later than the robot acts on it (``replay.compare_sim.PATH_TICKS``: the world sends a tick's commands
+at its end), so that tick is the path's, taken from the log's run metadata, and not part of ``[limits]``.
+Then ``fleet pioneer-sim`` serving the written table answers over the same path as the robot did, and the
+agents are told what they are told of the robot itself.
+
 The pose-prediction residuals are what an agent's delay predictor gets from the model: from each
 measured pose, the model's speeds integrated 0.1, 0.5 and 1 s ahead, against the measured pose then.
 Analysis, not recorded behaviour: numpy and scipy freely (the ``fleet`` package is outside the
@@ -35,7 +41,7 @@ import msgspec
 import numpy as np
 
 from fleetmath.drive import STOP, VelocityCommand, execute
-from replay.compare_sim import RobotLog, load_limits, read_robot_logs
+from replay.compare_sim import RobotLog, load_limits, path_ticks, read_robot_logs
 from schemas.config import DriveLimits, Scenario
 from schemas.errors import FleetError
 from world.kinematics import unicycle_step
@@ -73,6 +79,8 @@ class Dataset(NamedTuple):
     """Measured turn rate over tick k [rad/s]."""
     ok: np.ndarray
     """Tick k is usable (the robot was not stalled at its end)."""
+    path: int = 0
+    """Ticks the log's backend adds between a command and the pose that shows it (``path_ticks``)."""
 
 
 def _measured(x: np.ndarray, y: np.ndarray, th: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
@@ -87,8 +95,9 @@ def _measured(x: np.ndarray, y: np.ndarray, th: np.ndarray, dt: float) -> tuple[
     return along * arc / dt, dth / dt
 
 
-def _dataset(name: str, rlog: RobotLog, dt: float, window: int = 32) -> Dataset | None:
-    """The longest stretch of consecutive poses of ``rlog`` as a :class:`Dataset` (None: too short)."""
+def _dataset(name: str, rlog: RobotLog, dt: float, window: int = 32, path: int = 0) -> Dataset | None:
+    """The longest stretch of consecutive poses of ``rlog`` as a :class:`Dataset` (None: too short);
+    ``path``: the ticks its backend adds to the robot's delay."""
     ticks = rlog.ticks
     if len(ticks) < 2:
         return None
@@ -106,10 +115,11 @@ def _dataset(name: str, rlog: RobotLog, dt: float, window: int = 32) -> Dataset 
     th = np.unwrap(np.array([p.theta_rad for p in poses]))
     vm, wm = _measured(x, y, th, dt)
     t0 = best[0]
-    inflight = tuple(rlog.cmds.get(t0 - MAX_DELAY_TICKS - 1 + i, STOP) for i in range(MAX_DELAY_TICKS + 1))
+    depth = MAX_DELAY_TICKS + 1 + path
+    inflight = tuple(rlog.cmds.get(t0 - depth + i, STOP) for i in range(depth))
     return Dataset(name=name, dt_s=dt, x=x, y=y, theta=th, cmd=[rlog.cmds.get(t, STOP) for t in best],
                    inflight=inflight, v0=poses[0].v_mps, w0=poses[0].w_radps, vm=vm, wm=wm,
-                   ok=np.array([not p.stalled for p in poses[1:]]))
+                   ok=np.array([not p.stalled for p in poses[1:]]), path=path)
 
 
 def datasets(logs: Sequence[str | Path], robots: Sequence[str] = ()) -> tuple[list[Dataset], DriveLimits]:
@@ -126,7 +136,7 @@ def datasets(logs: Sequence[str | Path], robots: Sequence[str] = ()) -> tuple[li
         for rid, rl in rlogs.items():
             if robots and rid not in robots:
                 continue
-            ds = _dataset(f"{Path(log).name}:{rid}", rl, spec.scenario.dt_s)
+            ds = _dataset(f"{Path(log).name}:{rid}", rl, spec.scenario.dt_s, path=path_ticks(spec.meta))
             if ds is not None:
                 out.append(ds)
     if not out or base is None:
@@ -142,7 +152,8 @@ _CACHE: dict[tuple[int, DriveLimits, int], tuple[np.ndarray, np.ndarray]] = {}
 
 
 def model_speeds(ds: Dataset, lim: DriveLimits, n: int) -> tuple[np.ndarray, np.ndarray]:
-    """The model's executed (v, w) over each tick of ``ds`` with a delay of ``n`` whole ticks."""
+    """The model's executed (v, w) over each tick of ``ds`` with a robot delay of ``n`` whole ticks (and
+    the ``ds.path`` ticks of its backend's path on top)."""
     key = (id(ds), lim, n)
     if key not in _CACHE:
         if len(_CACHE) > 256:
@@ -152,6 +163,7 @@ def model_speeds(ds: Dataset, lim: DriveLimits, n: int) -> tuple[np.ndarray, np.
 
 
 def _model_speeds(ds: Dataset, lim: DriveLimits, n: int) -> tuple[np.ndarray, np.ndarray]:
+    n = max(0, n + ds.path)
     queue = list(ds.inflight[len(ds.inflight) - n:]) if n else []
     v, w = ds.v0, ds.w0
     m = len(ds.cmd) - 1
@@ -246,8 +258,8 @@ def _plateau(data: list[Dataset], n: int, axis: int, limit: float) -> tuple[floa
     for ds in data:
         meas = np.abs(ds.vm if axis == 0 else ds.wm)
         due = np.abs(np.array([c[axis] for c in ds.cmd[:-1]]))
-        if n:
-            due = np.concatenate([np.zeros(n), due[:-n]])
+        if (shift := n + ds.path) > 0:
+            due = np.concatenate([np.zeros(shift), due[:-shift]])
         steady = np.abs(np.diff(meas, prepend=meas[0])) < 0.02 * max(limit, 1e-3)
         held = steady & np.roll(steady, 1) & np.roll(steady, -1)
         pick = held & (due > 1.05 * meas) & (meas > 0.5 * limit) & ds.ok
@@ -267,11 +279,14 @@ class Fit(msgspec.Struct, frozen=True, kw_only=True):
     params: dict[str, tuple[float, float, bool]]
     """name -> (value, sigma, observed) of the continuous parameters and the delay [s]."""
     delay_ticks: float
-    """The fitted delay in ticks, n + f (sub-tick part included)."""
+    """The fitted delay of the robot in ticks, n + f (sub-tick part included), without the path's."""
     flags: dict[str, str]
     """instant_reversal, quantise -> how the log decided it."""
     ticks: int
     logs: list[str]
+    path: tuple[int, ...] = (0,)
+    """The path ticks of the logs' backends (``path_ticks``), each once: the delay from a command to the
+    pose that shows it is ``delay_ticks`` plus these."""
 
 
 def _uncertainty(s: _Solved) -> np.ndarray:
@@ -353,7 +368,7 @@ def fit(data: list[Dataset], base: DriveLimits, logs: Sequence[str] = (), start:
     out = msgspec.structs.replace(lim, **values, delay_s=round(whole * dt, 6))
     _CACHE.clear()
     return Fit(limits=out, base=base, params=params, delay_ticks=s.n + f, flags=flags,
-               ticks=sum(len(d.cmd) for d in data), logs=list(logs))
+               ticks=sum(len(d.cmd) for d in data), logs=list(logs), path=tuple(sorted({d.path for d in data})))
 
 
 def prediction_errors(ds: Dataset, lim: DriveLimits, horizons_s: Sequence[float] = HORIZONS_S,
@@ -364,7 +379,7 @@ def prediction_errors(ds: Dataset, lim: DriveLimits, horizons_s: Sequence[float]
     delay predictor has them; ``sub_tick``: a fractional delay part on top of the limits') are
     integrated h / dt ticks (``world.kinematics.unicycle_step``) and compared with the pose at k + h.
     """
-    n = round(lim.delay_s / ds.dt_s)
+    n = round(lim.delay_s / ds.dt_s)  # the robot's; model_speeds adds the path's
     v, w = blended_speeds(ds, lim, n, sub_tick)
     out = {}
     for h_s in horizons_s:
@@ -409,6 +424,10 @@ def report_lines(result: Fit, data: list[Dataset]) -> list[str]:
     n = round(result.limits.delay_s / dt)
     out.append(f"  delay            {result.delay_ticks:.2f} ticks: {n} whole ({result.limits.delay_s} s) + "
                f"{result.delay_ticks - n:+.2f} sub-tick")
+    for path in (p for p in result.path if p):
+        out.append(f"  link             + {path} tick(s) on the log's backend's path (the world sends a tick's "
+                   f"commands at its end): {result.delay_ticks + path:.2f} ticks from a command to the pose "
+                   f"that shows it; the written delay is the robot's")
     for name, how in result.flags.items():
         out.append(f"  {name:16s} {how}")
     rows = (("the log's own [limits]", result.base, 0.0), ("fitted, whole-tick delay", result.limits, 0.0),
@@ -428,7 +447,9 @@ def limits_toml(result: Fit) -> str:
     dt_note = "; ".join(f"{k} {v[0]:.5g} +- {v[1]:.2g}" for k, v in result.params.items())
     lines = [f"# fleet calibrate: the response model fitted to {', '.join(result.logs) or 'a log'} "
              f"({result.ticks} ticks)",
-             f"# fitted delay {result.delay_ticks:.2f} ticks (the model runs whole ticks); {dt_note}",
+             f"# fitted delay {result.delay_ticks:.2f} ticks (the model runs whole ticks)"
+             + "".join(f", + {p} tick(s) of the backend's path in the log" for p in result.path if p)
+             + f"; {dt_note}",
              "[limits]"]
     for f in msgspec.structs.fields(DriveLimits):
         value = getattr(lim, f.name)

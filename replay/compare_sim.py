@@ -36,8 +36,22 @@ from schemas.messages import Command, Pose
 from world.geometry import wrap_angle
 from world.kinematics import unicycle_step
 
-__all__ = ["Divergence", "RobotLog", "RobotReport", "compare", "load_limits", "plot_compare", "read_robot_logs",
-           "replay_robot"]
+__all__ = ["PATH_TICKS", "Divergence", "RobotLog", "RobotReport", "compare", "load_limits", "path_ticks",
+           "plot_compare", "read_robot_logs", "replay_robot"]
+
+PATH_TICKS = {"sim": 0, "arcos": 1, "bridges": 1}
+"""Whole ticks a world backend's path adds between a command and the pose that shows it, over the ``sim``
+backend's, where the command for tick k enters the robot's delay FIFO in that tick's step. On the realtime
+``arcos`` (and ``bridges``) world the command for tick k leaves for the robot at the end of tick k, when
+the world has collected it, and the pose of a tick is the robot's last SIP before the tick: a robot that
+acts n ticks after a command reaches it (``fleet pioneer-sim`` with ``delay_s`` = n ticks) shows it in
+the world's pose n + 1 ticks later than the ``sim`` backend's would show it n ticks later
+(docs/CALIBRATION.md, measured). The ``[limits]`` delay is the robot's, without the path."""
+
+
+def path_ticks(meta: dict[str, str]) -> int:
+    """The path ticks (:data:`PATH_TICKS`) of a log's run metadata (its ``backend``; a log without one: sim)."""
+    return PATH_TICKS.get(meta.get("backend", "sim"), 0)
 
 
 class RobotLog(NamedTuple):
@@ -122,7 +136,8 @@ def _in_flight(rlog: RobotLog, t0: int, n: int) -> tuple[VelocityCommand, ...]:
     return tuple(rlog.cmds.get(t0 - n + i, STOP) for i in range(n))
 
 
-def replay_robot(rlog: RobotLog, limits: DriveLimits, dt_s: float, reanchor_ticks: int = 0) -> list[Divergence]:
+def replay_robot(rlog: RobotLog, limits: DriveLimits, dt_s: float, reanchor_ticks: int = 0,
+                 path: int = 0) -> list[Divergence]:
     """The model's motion under the log's commands from its first pose, tick by tick, against the log.
 
     Args:
@@ -130,6 +145,7 @@ def replay_robot(rlog: RobotLog, limits: DriveLimits, dt_s: float, reanchor_tick
         limits: the response model to replay with.
         dt_s: the tick [s].
         reanchor_ticks: every this many ticks (0: never) the model takes the log's pose and speeds.
+        path: ticks the log's backend adds to the model's delay (:func:`path_ticks`).
 
     Returns:
         One :class:`Divergence` per tick that has a pose after it (the replay stops at a gap).
@@ -140,7 +156,7 @@ def replay_robot(rlog: RobotLog, limits: DriveLimits, dt_s: float, reanchor_tick
     t0 = ticks[0]
     p = rlog.poses[t0]
     x, y, th, v, w = p.x_m, p.y_m, p.theta_rad, p.v_mps, p.w_radps
-    queue = _in_flight(rlog, t0, delay_ticks(limits, dt_s))
+    queue = _in_flight(rlog, t0, delay_ticks(limits, dt_s) + path)
     out: list[Divergence] = []
     k = t0
     while k + 1 in rlog.poses:
@@ -203,11 +219,14 @@ class Comparison(NamedTuple):
     dt_s: float
     rows: dict[str, list[Divergence]]
     reports: dict[str, RobotReport]
+    path: int = 0
+    """Ticks the log's backend added to the model's delay (:func:`path_ticks`)."""
 
 
 def compare(log: str | Path, limits: DriveLimits | None = None, reanchor_s: float = 0.0, threshold_m: float = 0.05,
             robots: Iterable[str] = ()) -> Comparison:
-    """Replay every robot of ``log`` through the model (``limits``; default: the log's own ``[limits]``).
+    """Replay every robot of ``log`` through the model (``limits``; default: the log's own ``[limits]``),
+    with the delay its backend's path adds (:func:`path_ticks`).
 
     Raises:
         FleetError: an unreadable log or an unknown robot.
@@ -216,8 +235,9 @@ def compare(log: str | Path, limits: DriveLimits | None = None, reanchor_s: floa
     dt = spec.scenario.dt_s
     lim = limits if limits is not None else spec.scenario.limits
     every = max(0, round(reanchor_s / dt)) if reanchor_s > 0 else 0
-    rows = {rid: replay_robot(rl, lim, dt, every) for rid, rl in logs.items()}
-    return Comparison(lim, dt, rows, {rid: summarise(rid, r, threshold_m) for rid, r in rows.items()})
+    path = path_ticks(spec.meta)
+    rows = {rid: replay_robot(rl, lim, dt, every, path) for rid, rl in logs.items()}
+    return Comparison(lim, dt, rows, {rid: summarise(rid, r, threshold_m) for rid, r in rows.items()}, path)
 
 
 def report_lines(cmp: Comparison, per_tick: bool = False) -> list[str]:
@@ -279,7 +299,8 @@ def cmd_compare_sim(a: argparse.Namespace) -> int:
     cmp = compare(a.log, limits, a.reanchor, a.threshold, a.robot)
     source = a.limits or "the log's own [limits]"
     anchor = f", re-anchored every {a.reanchor} s" if a.reanchor else ""
-    print(f"compare-sim: {a.log} against the model of {source}{anchor} (threshold {a.threshold} m)")
+    path = f", + {cmp.path} tick of delay on the log's backend's path" if cmp.path else ""
+    print(f"compare-sim: {a.log} against the model of {source}{anchor}{path} (threshold {a.threshold} m)")
     print("\n".join(report_lines(cmp, a.per_tick)))
     if not a.no_plot:
         out = Path(a.plot) if a.plot else Path(a.log).with_suffix(".compare.png")

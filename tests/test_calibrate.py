@@ -16,9 +16,18 @@ import msgspec
 import pytest
 
 from agents.steptest import DEFAULT_SCRIPT, StepTestParams, command_at, script_ticks
-from fleet.calibrate import Dataset, _dataset, calibrate, fit, limits_toml, prediction_errors, scenario_with_limits
+from fleet.calibrate import (
+    Dataset,
+    _dataset,
+    calibrate,
+    fit,
+    limits_toml,
+    prediction_errors,
+    report_lines,
+    scenario_with_limits,
+)
 from fleet.cli import main
-from replay.compare_sim import RobotLog, load_limits, read_robot_logs
+from replay.compare_sim import RobotLog, load_limits, path_ticks, read_robot_logs
 from replay.resim import resim
 from replay.spec import spec_from_scenario
 from schemas.codec import decode_as
@@ -133,6 +142,25 @@ def test_calibrate_recovers_the_parameters_from_sip_poses(logs: dict[str, Path],
     assert errs[1.0] < 0.005 and errs[0.1] < 0.002, errs
 
 
+def test_a_log_of_the_arcos_path_calibrates_to_the_robots_delay_not_the_paths(logs: dict[str, Path],
+                                                                              tmp_path: Path) -> None:
+    """The realtime arcos world shows a command one tick later than the robot acts on it (pioneer-sim acting
+    n ticks after a command reaches it shows it n + 1 ticks later in the log): that tick is the path's, known
+    from the log's backend, and the fit writes the robot's n. The slow-long log (5 ticks from a command to the
+    pose that shows it) read as a log of that path: a robot of 4 ticks, everything else as fitted without it."""
+    assert (path_ticks({"backend": "arcos"}), path_ticks({"backend": "sim"}), path_ticks({})) == (1, 0, 0)
+    ds, base = sip_dataset(logs["slow-long"])
+    plain = fit([ds], base)
+    behind = fit([ds._replace(path=1)], base)
+    assert plain.limits.delay_s == 0.5 and behind.limits.delay_s == 0.4
+    assert abs(behind.delay_ticks - 4.0) < 0.05 and behind.path == (1,) and plain.path == (0,)
+    assert behind.limits == msgspec.structs.replace(plain.limits, delay_s=0.4)
+    assert prediction_errors(ds._replace(path=1), behind.limits) == prediction_errors(ds, plain.limits)
+    text = "\n".join(report_lines(behind, [ds._replace(path=1)]))
+    assert "+ 1 tick(s) on the log's backend's path" in text and "5.00 ticks from a command" in text, text
+    assert "+ 1 tick(s) of the backend's path" in limits_toml(behind)
+
+
 def test_a_limit_the_log_never_reaches_keeps_the_logs_value(tmp_path: Path) -> None:
     slow = [{"t_s": 1.0}, {"t_s": 3.0, "v_mps": 0.3}, {"t_s": 3.0}, {"t_s": 3.0, "w_degps": 40.0}, {"t_s": 3.0}]
     text = CALIBRATION.read_text().split("[leader.controller_params]")[0]
@@ -234,8 +262,10 @@ def test_the_arcos_path_records_a_calibration_log_from_pioneer_sim_and_calibrate
     proc = run_fleet("calibrate", str(out / "run.mcap"), "-o", str(limits))
     assert proc.returncode == 0, proc.stderr[-2000:]
     got = load_limits(limits)
-    # pioneer-sim acts 3 ticks after a command reaches it; the arcos link adds up to about a tick
-    assert 0.3 <= got.delay_s <= 0.5, proc.stdout
+    # pioneer-sim acts 3 ticks after a command reaches it; the arcos path's tick is not the robot's: the fit
+    # writes 0.3 s (0.2 s if the robot's SIP cycle fell between the world's send and its read of the SIPs)
+    assert 0.2 <= got.delay_s <= 0.3, proc.stdout
+    assert "+ 1 tick(s) on the log's backend's path" in proc.stdout
     assert abs(got.accel_mps2 - 0.5) <= 0.1 and abs(got.decel_mps2 - 0.4) <= 0.08, proc.stdout
     assert abs(got.w_accel_radps2 - 2.5) <= 0.5 and abs(got.w_decel_radps2 - 1.74) <= 0.35, proc.stdout
     assert "pose prediction RMS error" in proc.stdout

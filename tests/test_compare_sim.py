@@ -47,6 +47,17 @@ def fast_slow(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return record(scn, tmp / "line.mcap")
 
 
+def test_a_path_of_one_tick_is_one_tick_more_delay(fast_slow: Path) -> None:
+    """replay_robot with a path of one tick (the arcos backend's, ``path_ticks``) is the model of one tick more
+    delay: the same bits. compare() takes the path from the log's backend (this sim log: none)."""
+    _, logs = read_robot_logs(fast_slow)
+    lim = msgspec.structs.replace(DriveLimits(), **SETTINGS["fast-slow"])
+    robot = msgspec.structs.replace(lim, delay_s=lim.delay_s - 0.1)
+    for rl in logs.values():
+        assert replay_robot(rl, robot, 0.1, path=1) == replay_robot(rl, lim, 0.1)
+    assert compare(fast_slow, lim).path == 0
+
+
 def test_compare_sim_is_exact_on_a_sim_log_of_other_limits_and_catches_the_defaults(
         fast_slow: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     right = _limits_file(tmp_path / "right.toml", msgspec.structs.replace(DriveLimits(), **SETTINGS["fast-slow"]))
