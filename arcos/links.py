@@ -4,8 +4,11 @@ A worker connects (SYNC0/1/2, OPEN, ENABLE 1, SONAR 1; with a MobileSim peer als
 the true pose to anchor the session at, then SIM_STAT 2 for a true pose with every SIP), then
 loops: read SIPs (kept with their odometry for the coordinator's next ``take``), send the newest
 command as VEL + RVEL, apply ARIA's 500 ms keep-alive (VEL/RVEL re-sent, PULSE when held), and
-hold the robot stopped if no fresh command came for ``hold_after_s``. A lost link (read/write
-error, peer closed, no SIP for ``sip_timeout_s``: a dead serial line is silent) is reported as a
+hold the robot stopped if no fresh command came for ``hold_after_s``. A new command is sent at once,
+from the coordinator's thread (under the link's write lock), not at the worker's next poll: a poll's
+wait (up to ``poll_s``) would make a command miss the robot's next SIP cycle for some phases of the
+world's tick against the robot's cycle, a whole tick more delay for the whole run (docs/CALIBRATION.md).
+A lost link (read/write error, peer closed, no SIP for ``sip_timeout_s``: a dead serial line is silent) is reported as a
 ``link-lost`` event, closed, and retried with exponential back-off; the robot is held stopped
 until the coordinator's next command after the new session. Nothing the robot sends can crash a worker: bad bytes are
 resynchronised and counted by the link, anything else ends the session as a lost link.
@@ -71,6 +74,9 @@ class RobotLink:
         self._cmd: tuple[int, float, float, float] | None = None  # (seq, v, w, monotonic time)
         self._seq = 0  # command sequence number, never reused
         self._base = (0, 0)  # bad_checksum, bad_sips of the sessions before the current one
+        self._io = threading.Lock()  # every send on the session, from the worker or command()
+        self._live: ArcosLink | None = None  # the session being served (under _io)
+        self._sent_seq, self._held = 0, True  # the last command sent on it, held stopped (under _io)
         self.counters = {"sessions": 0, "sips": 0, "bad_checksum": 0, "bad_sips": 0, "failed_connects": 0}
         self.last_error = ""
         self.robot_name = ""
@@ -81,10 +87,14 @@ class RobotLink:
         self._thread.start()
 
     def command(self, v_mps: float, w_radps: float) -> None:
-        """The newest velocity command; the worker sends it within ``poll_s``."""
+        """The newest velocity command, sent at once on the open session (else by the worker once up)."""
         with self._lock:
             self._seq += 1
             self._cmd = (self._seq, v_mps, w_radps, time.monotonic())
+        try:
+            self._drive_live()
+        except Exception:  # a broken link: the worker's next read or write reports it
+            log.debug("robot %s: command not sent now; the worker will find the link's fault", self.robot_id)
 
     def hold(self) -> None:
         """Hold the robot stopped (VEL 0, RVEL 0, then PULSEs)."""
@@ -181,7 +191,8 @@ class RobotLink:
     def _serve(self, link: ArcosLink) -> None:
         """Run one session until it is lost (reported, then closed) or the worker stops."""
         last_sip = time.monotonic()
-        sent_seq, held = 0, True
+        with self._io:
+            self._live, self._sent_seq, self._held = link, 0, True
         try:
             while not self._stop.is_set():
                 sips = link.poll(self.poll_s)
@@ -191,14 +202,16 @@ class RobotLink:
                     self._keep(link, sips)
                 elif now - last_sip > self.sip_timeout_s:
                     raise ArcosError(f"no SIP for {self.sip_timeout_s:.1f} s")
-                sent_seq, held = self._drive(link, now, sent_seq, held)
+                self._drive_live()
         except Exception as exc:  # a lost link, or anything else: the bridge goes on
             with self._lock:
                 self.last_error = str(exc) or type(exc).__name__
             self._note("link-lost", f"{self.address.url}: {self.last_error}; robot held stopped, reconnecting",
                        up=False)
         finally:
-            link.close()  # E-STOP then CLOSE, best effort
+            with self._io:
+                self._live = None
+                link.close()  # E-STOP then CLOSE, best effort
 
     def _keep(self, link: ArcosLink, sips: list[Sip]) -> None:
         session = self.counters["sessions"]
@@ -210,6 +223,12 @@ class RobotLink:
             self.counters["sips"] += len(sips)
             self.counters["bad_checksum"] = self._base[0] + link.reader.bad_checksum
             self.counters["bad_sips"] = self._base[1] + link.bad_sips
+
+    def _drive_live(self) -> None:
+        """:meth:`_drive` on the session being served, if any (from either thread)."""
+        with self._io:
+            if self._live is not None:
+                self._sent_seq, self._held = self._drive(self._live, time.monotonic(), self._sent_seq, self._held)
 
     def _drive(self, link: ArcosLink, now: float, sent_seq: int, held: bool) -> tuple[int, bool]:
         """Send a new command, or hold when none is fresh; then the keep-alive rule."""

@@ -79,6 +79,7 @@ def test_drive_then_hold_with_pulses(links) -> None:
         assert link.up_once.wait(3.0)
         link.command(0.3, math.radians(-15))
         assert _until(lambda: (srv.session.cmd_v, srv.session.cmd_w) == (0.3, math.radians(-15)))
+        assert _until(lambda: link.stats()["sips"] > 0)  # the command went out at once, maybe before a SIP came
         report = link.take()
         assert report.up and report.samples and report.events[0][0] == "link-up"
         link.hold()
@@ -91,6 +92,16 @@ def test_drive_then_hold_with_pulses(links) -> None:
         after = srv.session.received[n:]
         assert after and set(after) == {P.PULSE}  # the watchdog is fed by PULSEs only
         assert srv.session.received[:6] == [0, 1, 2, P.OPEN, P.ENABLE, P.SONAR]
+
+
+def test_a_command_goes_out_at_once_not_at_the_workers_next_poll(links) -> None:
+    """The worker waits for SIPs up to poll_s (here 10 s, SIPs every 5 s); a command does not wait with it.
+    (A poll's wait made a command miss the robot's next SIP cycle: a tick more delay, docs/CALIBRATION.md.)"""
+    with ArcosServer(cycle_s=5.0) as srv:
+        link = links(f"tcp://127.0.0.1:{srv.start()}", poll_s=10.0, sip_timeout_s=60.0)
+        assert link.up_once.wait(3.0)
+        link.command(0.2, 0.0)
+        assert _until(lambda: srv.session.cmd_v == 0.2, 2.0)
 
 
 def test_refused_then_up_then_dropped_and_reconnected(links) -> None:
