@@ -110,7 +110,11 @@ def sweep(delay: float, told: list[float], runs: int, tmp: Path, fitted: Path | 
             out = tmp / f"run-{delay}-{name.replace(' ', '')}-{i}"
             load = _load()
             s = on_pioneer_sim(scn, out, "--limits", str(lim))
-            rt = s.get("realtime", {})
+            rt = s.get("realtime") or {}
+            if s.get("formation_rms_m") is None:  # the run failed (e.g. an agent that did not start in time)
+                print(json.dumps({"pioneer_sim_delay_s": delay, "agents": name, "run": i, "load": load,
+                                  "failed": s.get("end_reason"), "why": s.get("world_last_log_line")}), flush=True)
+                continue
             rms[name].append(float(s["formation_rms_m"]))
             print(json.dumps({"pioneer_sim_delay_s": delay, "agents": name, "run": i, "load": load,
                               "rms_m": round(float(s["formation_rms_m"]), 4), "goal": s.get("end_reason"),
