@@ -4,10 +4,12 @@ A worker connects (SYNC0/1/2, OPEN, ENABLE 1, SONAR 1; with a MobileSim peer als
 the true pose to anchor the session at, then SIM_STAT 2 for a true pose with every SIP), then
 loops: read SIPs (kept with their odometry for the coordinator's next ``take``), send the newest
 command as VEL + RVEL, apply ARIA's 500 ms keep-alive (VEL/RVEL re-sent, PULSE when held), and
-hold the robot stopped if no fresh command came for ``hold_after_s``. A new command is sent at once,
-from the coordinator's thread (under the link's write lock), not at the worker's next poll: a poll's
-wait (up to ``poll_s``) would make a command miss the robot's next SIP cycle for some phases of the
-world's tick against the robot's cycle, a whole tick more delay for the whole run (docs/CALIBRATION.md).
+hold the robot stopped if no fresh command came for ``hold_after_s``. Over a transport that allows it
+(``concurrent_write``: TCP, a pty; not a serial port, whose write waits for the line) a new command is
+sent at once, from the coordinator's thread (under the link's write lock), not at the worker's next
+poll: a poll's wait (up to ``poll_s``) would make a command miss the robot's next SIP cycle for some
+phases of the world's tick against the robot's cycle, a whole tick more delay for the whole run
+(docs/CALIBRATION.md).
 A lost link (read/write error, peer closed, no SIP for ``sip_timeout_s``: a dead serial line is silent) is reported as a
 ``link-lost`` event, closed, and retried with exponential back-off; the robot is held stopped
 until the coordinator's next command after the new session. Nothing the robot sends can crash a worker: bad bytes are
@@ -87,12 +89,13 @@ class RobotLink:
         self._thread.start()
 
     def command(self, v_mps: float, w_radps: float) -> None:
-        """The newest velocity command, sent at once on the open session (else by the worker once up)."""
+        """The newest velocity command: sent at once on the open session if its transport allows it
+        (``concurrent_write``), else by the worker within ``poll_s``."""
         with self._lock:
             self._seq += 1
             self._cmd = (self._seq, v_mps, w_radps, time.monotonic())
         try:
-            self._drive_live()
+            self._drive_live(coordinator=True)
         except Exception:  # a broken link: the worker's next read or write reports it
             log.debug("robot %s: command not sent now; the worker will find the link's fault", self.robot_id)
 
@@ -224,11 +227,14 @@ class RobotLink:
             self.counters["bad_checksum"] = self._base[0] + link.reader.bad_checksum
             self.counters["bad_sips"] = self._base[1] + link.bad_sips
 
-    def _drive_live(self) -> None:
-        """:meth:`_drive` on the session being served, if any (from either thread)."""
+    def _drive_live(self, coordinator: bool = False) -> None:
+        """:meth:`_drive` on the session being served, if any; from the ``coordinator``'s thread only over a
+        transport that allows it."""
         with self._io:
-            if self._live is not None:
-                self._sent_seq, self._held = self._drive(self._live, time.monotonic(), self._sent_seq, self._held)
+            live = self._live
+            if live is None or (coordinator and not getattr(live.transport, "concurrent_write", False)):
+                return
+            self._sent_seq, self._held = self._drive(live, time.monotonic(), self._sent_seq, self._held)
 
     def _drive(self, link: ArcosLink, now: float, sent_seq: int, held: bool) -> tuple[int, bool]:
         """Send a new command, or hold when none is fresh; then the keep-alive rule."""

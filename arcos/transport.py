@@ -27,6 +27,10 @@ class Transport(Protocol):
 class SocketTransport:
     """Transport over a connected stream socket (TCP or a socketpair end)."""
 
+    concurrent_write = True
+    """``write`` may run in another thread while a ``read`` waits, and it returns once the bytes are buffered
+    (arcos/links.py then sends a command from the coordinator's thread at once)."""
+
     def __init__(self, sock: socket.socket) -> None:
         self.sock = sock
         self._closed = False
@@ -74,6 +78,9 @@ class SocketTransport:
 class FdTransport:
     """Transport over raw file descriptors (a pty master, a pipe pair); closes them if ``owns``."""
 
+    concurrent_write = True
+    """As :attr:`SocketTransport.concurrent_write`."""
+
     def __init__(self, read_fd: int, write_fd: int, owns: bool = True) -> None:
         self.read_fd, self.write_fd, self.owns = read_fd, write_fd, owns
         self._closed = False
@@ -111,6 +118,10 @@ class FdTransport:
 
 class SerialTransport:
     """Transport over a serial port via pyserial (a device path or any ``serial_for_url`` URL)."""
+
+    concurrent_write = False
+    """``write`` waits for the line (``flush``: about 15 ms for a VEL and an RVEL at 9600 baud) and ``read``
+    reconfigures the port's timeout: only the link's worker thread uses it."""
 
     def __init__(self, url: str, baudrate: int = 9600) -> None:
         import serial  # pyserial; imported lazily so TCP-only users need not install it
