@@ -3,7 +3,8 @@
 Logs come from scenarios/calibration.toml (the step-test leader, agents/steptest.py) run in the lockstep
 engine in process (``replay.resim``: the bytes ``fleet up`` records) under several ``[limits]``, with sonar
 noise on. The fit sees the poses as a Pioneer's SIPs report them too (whole millimetres, whole degrees).
-The ARCOS path (pioneer-sim, realtime) is tests/test_arcos_e2e.py's calibration test.
+The ARCOS path (pioneer-sim, realtime) is the last test here: its log fits to the robot's delay, without the
+path's tick.
 """
 
 from __future__ import annotations
