@@ -197,14 +197,6 @@ def new_ca(cn: str = "pioneer-fleet CA") -> tuple[object, object]:
     return key, cert
 
 
-def make_ca(d: Path, cn: str = "pioneer-fleet CA") -> tuple[object, object]:
-    """A new CA key and self-signed certificate, written to ``d/ca.key`` and ``d/ca.pem``."""
-    key, cert = new_ca(cn)
-    _write_key(d / "ca.key", key)
-    (d / "ca.pem").write_bytes(_pem_cert(cert))
-    return key, cert
-
-
 def new_cert(role: str, ca: tuple[object, object], hosts: tuple[str, ...]) -> tuple[object, object]:
     """A key and certificate for ``role`` (common name), signed by ``ca``, for servers and clients, in memory.
 
@@ -231,11 +223,26 @@ def new_cert(role: str, ca: tuple[object, object], hosts: tuple[str, ...]) -> tu
     return key, cert
 
 
-def make_cert(d: Path, role: str, ca: tuple[object, object], hosts: tuple[str, ...]) -> None:
-    """``d/role.pem`` and ``d/role.key``: ``new_cert``'s, written."""
-    key, cert = new_cert(role, ca, hosts)
-    _write_key(d / f"{role}.key", key)
-    (d / f"{role}.pem").write_bytes(_pem_cert(cert))
+def _material(scn: Scenario, ns: str, d: Path, router_hosts: tuple[str, ...]
+              ) -> tuple[tuple[object, object], list[tuple[str, object, object, dict[str, object]]]]:
+    """A fleet's CA (its certificate written to ``d/ca.pem``), the router's password dictionary (written,
+    0600) and, for the router and every role of ``scn``, its key, certificate and zenoh config (the router's
+    with the access control), in memory: what ``init`` writes out and ``issue`` hands over."""
+    ca = new_ca()
+    (d / "ca.pem").write_bytes(_pem_cert(ca[1]))
+    roles = list(grants(scn))
+    passwords = {role: secrets.token_urlsafe(24) for role in roles}
+    fd = os.open(d / "passwords.txt", os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "w") as f:
+        f.write("".join(f"{role}:{pw}\n" for role, pw in passwords.items()))
+    out = []
+    for role in ["router", *roles]:
+        key, cert = new_cert(role, ca, router_hosts if role in ("router", "world") else ())
+        conf = role_config(d, role, passwords.get(role))
+        if role == "router":
+            conf["access_control"] = access_control(scn, ns)
+        out.append((role, key, cert, conf))
+    return ca, out
 
 
 def init(scn: Scenario, out: Path, ns: str = keys.DEFAULT_NS, hosts: tuple[str, ...] = (),
@@ -251,24 +258,18 @@ def init(scn: Scenario, out: Path, ns: str = keys.DEFAULT_NS, hosts: tuple[str, 
     d = out.resolve()
     if (d / "ca.pem").exists() and not force:
         raise FleetError(f"{out} already holds a fleet CA: choose another -o, or --force to replace it")
+    router_hosts = ("127.0.0.1", "localhost", *hosts)
     try:
         d.mkdir(parents=True, exist_ok=True)
-        ca = make_ca(d)
-        router_hosts = ("127.0.0.1", "localhost", *hosts)
-        roles = list(grants(scn))
-        passwords = {role: secrets.token_urlsafe(24) for role in roles}
-        for role in ["router", *roles]:
-            make_cert(d, role, ca, router_hosts if role in ("router", "world") else ())
-        fd = os.open(d / "passwords.txt", os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-        with os.fdopen(fd, "w") as f:
-            f.write("".join(f"{role}:{pw}\n" for role, pw in passwords.items()))
-        router = role_config(d, "router", None)
-        router["access_control"] = access_control(scn, ns)
-        _write_json(d / "router.json5", router)
-        for role in roles:
-            _write_json(d / f"{role}.json5", role_config(d, role, passwords[role]), private=True)
+        ca, material = _material(scn, ns, d, router_hosts)
+        _write_key(d / "ca.key", ca[0])  # kept, 0600, to sign more hosts later
+        for role, key, cert, conf in material:
+            _write_key(d / f"{role}.key", key)
+            (d / f"{role}.pem").write_bytes(_pem_cert(cert))
+            _write_json(d / f"{role}.json5", conf, private=role != "router")
     except OSError as exc:
         raise FleetError(f"cannot write {out}: {exc.strerror or exc}") from None
+    roles = [role for role, *_ in material[1:]]
     info = {"dir": str(d), "ns": ns, "scenario": scn.name, "roles": roles, "router_hosts": list(router_hosts)}
     _write_json(d / "secure.json", info)
     return info
@@ -355,20 +356,10 @@ def issue(scn: Scenario, ns: str, d: Path) -> RunCredentials:
     keys.check_ns(ns)
     try:
         d.mkdir(mode=0o700, parents=True)
-        ca = new_ca()
+        ca, material = _material(scn, ns, d, ("127.0.0.1", "localhost"))
         ca_pem = _pem_cert(ca[1])
-        (d / "ca.pem").write_bytes(ca_pem)
-        roles = list(grants(scn))
-        passwords = {role: secrets.token_urlsafe(24) for role in roles}
-        fd = os.open(d / "passwords.txt", os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-        with os.fdopen(fd, "w") as f:
-            f.write("".join(f"{role}:{pw}\n" for role, pw in passwords.items()))
         configs: dict[str, str] = {}
-        for role in ["router", *roles]:
-            key, cert = new_cert(role, ca, ("127.0.0.1", "localhost") if role in ("router", "world") else ())
-            conf = role_config(d, role, passwords.get(role))
-            if role == "router":
-                conf["access_control"] = access_control(scn, ns)
+        for role, key, cert, conf in material:
             if role == "operator":  # the person's: on disk, 0600, for fleet formation set --out RUN
                 _write_key(d / "operator.key", key)
                 (d / "operator.pem").write_bytes(_pem_cert(cert))
