@@ -194,12 +194,19 @@ def _flat(g: Grid, own: Pose, bx: list[np.ndarray], by: list[np.ndarray]) -> tup
     return (iy[inside] * g.nx + ix[inside]).astype(np.int64), inside
 
 
+def _distinct(a: np.ndarray) -> np.ndarray:
+    """The distinct values of ``a``, ascending: ``np.unique(a)``, which numpy 2 computes with a hash table
+    (about 150 us for a scan's 2,000 cells); a sort is several times faster at this size."""
+    a = np.sort(a, kind="stable")
+    return a[np.concatenate(([True], a[1:] != a[:-1]))] if a.size else a
+
+
 def update(g: Grid, own: Pose, scan: SonarScan, min_r: float, max_r: float, others: tuple[Pose, ...] = ()) -> Grid:
     """The grid after one scan from pose ``own`` (each cell updated at most once per scan)."""
     fx, fy, ox, oy, oi = _samples(own, scan, min_r, max_r, others)
     # Only the cells the scan touched change (an untouched cell's clip(lo + 0) is lo), and only their tiles are
     # copied: the rest are shared with ``g``, which stays as it was.
-    cells = np.unique(_flat(g, own, fx, fy)[0]) if fx else np.zeros(0, dtype=np.int64)
+    cells = _distinct(_flat(g, own, fx, fy)[0]) if fx else np.zeros(0, dtype=np.int64)
     delta = np.full(cells.size, L_FREE)
     if ox:
         idx, inside = _flat(g, own, ox, oy)

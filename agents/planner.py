@@ -15,7 +15,8 @@ from __future__ import annotations
 import heapq
 import itertools
 import math
-from collections.abc import Iterator
+from array import array
+from collections.abc import Iterator, Sequence
 
 import msgspec
 import numpy as np
@@ -162,7 +163,9 @@ def plan(
     w = x1 - x0 + 2  # a padded flat grid: the border cells are never entered
     padded = np.full((y1 - y0 + 2, w), -1.0)
     padded[1:-1, 1:-1] = cost[y0:y1, x0:x1] * CELL_M
-    cl = padded.reshape(-1).tolist()
+    # An array of doubles, not a list: the search reads a few thousand of its cells, and a list of every
+    # cell of the window (up to 600 x 600) cost more to build and free than the search itself.
+    cl = array("d", padded.tobytes())
     src = (s[0] - y0 + 1) * w + s[1] - x0 + 1
     ty, tx = t[0] - y0 + 1, t[1] - x0 + 1  # the goal in padded cells (outside them when far)
     # a far goal: the window's edges that are not the grid's own (padded rows and columns)
@@ -179,8 +182,9 @@ def plan(
         return _polyline(g, pulled, w, start, (y0, x0), win is not None, t)
     deep = np.zeros(padded.shape, dtype=bool)
     deep[1:-1, 1:-1] = distance_map(window(g, y0, y1, x0, x1) > OCCUPIED) < forbid_m
-    safe = [-1.0 if d and i not in esc else k for i, (k, d) in enumerate(zip(cl, deep.reshape(-1).tolist(),
-                                                                            strict=True))]
+    forbidden = deep.reshape(-1)
+    forbidden[[i for i in esc if 0 <= i < forbidden.size]] = False
+    safe = array("d", np.where(forbidden, -1.0, padded.reshape(-1)).tobytes())
     if not _crosses(pulled, w, safe, math.inf, esc):  # through a gap the margins shut, not an echo: as always
         return _polyline(g, pulled, w, start, (y0, x0), win is not None, t)
     found = _search(safe, box)
@@ -217,14 +221,14 @@ class _Box(msgspec.Struct, frozen=True):
     cols: set[int]
 
 
-def _search(cl: list[float], box: _Box) -> tuple[int, list[int], list[float]] | None:
+def _search(cl: Sequence[float], box: _Box) -> tuple[int, Sequence[int], Sequence[float]] | None:
     """Weighted A* over the flat costs ``cl`` (negative: never entered): (the cell reached, the parents,
     the costs so far). The cell is the goal's, or a window edge's (a far goal), or -1 when the open set ran
     out first; None when the expansion budget did."""
     w, ty, tx = box.w, box.ty, box.tx
     steps = tuple((dy * w + dx, d) for dy, dx, d in _STEPS)
-    best = [math.inf] * len(cl)
-    came = [-1] * len(cl)
+    best = array("d", [math.inf]) * len(cl)
+    came = array("q", [-1]) * len(cl)
     best[box.src] = 0.0
     heap = [(0.0, 0, box.src)]
     pushed = expanded = 0
@@ -251,7 +255,7 @@ def _search(cl: list[float], box: _Box) -> tuple[int, list[int], list[float]] | 
     return (-1, came, best) if not heap else None
 
 
-def _cells(came: list[int], c: int) -> list[int]:
+def _cells(came: Sequence[int], c: int) -> list[int]:
     cells = [c]
     while came[cells[-1]] >= 0:
         cells.append(came[cells[-1]])
@@ -265,7 +269,7 @@ def _escape(src: int, w: int) -> set[int]:
     return {src + dy * w + dx for dy in range(-k, k + 1) for dx in range(-k, k + 1) if dy * dy + dx * dx <= k * k}
 
 
-def _crosses(cells: list[int], w: int, cl: list[float], lethal: float, allowed: set[int]) -> bool:
+def _crosses(cells: list[int], w: int, cl: Sequence[float], lethal: float, allowed: set[int]) -> bool:
     """Whether the polyline through the flat ``cells`` enters a cell costing ``lethal`` or more (or a
     forbidden one) outside ``allowed``."""
     for a, b in itertools.pairwise(cells):
@@ -294,7 +298,7 @@ SHORTCUT_CELLS = 40
 """String pulling looks this many cells ahead along the grid path."""
 
 
-def _line_ok(a: int, b: int, w: int, cl: list[float], limit: float) -> bool:
+def _line_ok(a: int, b: int, w: int, cl: Sequence[float], limit: float) -> bool:
     """Every cell the straight line between flat cells a and b crosses costs at most ``limit``."""
     ay, ax = divmod(a, w)
     by, bx = divmod(b, w)
@@ -308,7 +312,7 @@ def _line_ok(a: int, b: int, w: int, cl: list[float], limit: float) -> bool:
     return True
 
 
-def _shortcut(cells: list[int], w: int, cl: list[float]) -> list[int]:
+def _shortcut(cells: list[int], w: int, cl: Sequence[float]) -> list[int]:
     """The grid path with its zigzags pulled straight where the straight line costs no more per
     cell than the path it replaces (so it never cuts closer to an obstacle)."""
     out, i = [cells[0]], 0
