@@ -48,12 +48,27 @@ _OFFSETS = sorted(
 _STEPS = tuple((dy, dx, math.hypot(dy, dx)) for dy in (-1, 0, 1) for dx in (-1, 0, 1) if dy or dx)
 
 
+_OFF_D = np.array([d for d, _, _ in _OFFSETS])
+_OFF_DY = np.array([dy for _, dy, _ in _OFFSETS])
+_OFF_DX = np.array([dx for _, _, dx in _OFFSETS])
+SPARSE_CELLS = 8
+"""distance_map stamps each occupied cell's ring (a few thousand writes for a typical map) while fewer than
+one cell in this many is occupied, and shifts the whole map once per ring offset otherwise; both give the
+same distances."""
+
+
 def distance_map(occ: np.ndarray) -> np.ndarray:
     """Distance [m] from each cell centre to the nearest occupied cell centre, capped at SOFT_M + CELL_M."""
     ny, nx = occ.shape
     far = SOFT_M + CELL_M
     dist = np.full((ny, nx), far)
-    if not occ.any():
+    ys, xs = np.nonzero(occ)
+    if not ys.size:
+        return dist
+    if ys.size * SPARSE_CELLS < occ.size:  # a few echoes (the common map): the ring round each, nearest kept
+        oy, ox = ys[:, None] + _OFF_DY, xs[:, None] + _OFF_DX
+        keep = (oy >= 0) & (oy < ny) & (ox >= 0) & (ox < nx)
+        np.minimum.at(dist.reshape(-1), (oy * nx + ox)[keep], np.broadcast_to(_OFF_D, oy.shape)[keep])
         return dist
     for d, dy, dx in reversed(_OFFSETS):  # farthest first: nearer rings overwrite
         src = occ[max(0, -dy):ny - max(0, dy), max(0, -dx):nx - max(0, dx)]

@@ -304,8 +304,10 @@ def _refuse_damaged(log: str | Path) -> None:
     Raises:
         FleetError: a chunk fails its CRC or does not decompress, or the records lost their boundaries.
     """
-    from replay.recover import integrity
+    from replay.recover import intact, integrity
 
+    if intact(log):
+        return
     s = integrity(log)
     if s.bad_chunks or s.resyncs:
         raise FleetError(f"{log}: damaged: {s.bad_chunks} chunk(s) fail their CRC or do not decompress, "

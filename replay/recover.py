@@ -11,6 +11,7 @@ sequence numbers), so the result reads back with any MCAP reader.
 from __future__ import annotations
 
 import struct
+import zlib
 from collections.abc import Callable
 from dataclasses import dataclass
 from io import BytesIO
@@ -134,6 +135,57 @@ def integrity(src: str | Path) -> Salvage:
     salvage = Salvage()
     _scan(Path(src), lambda _c: None, lambda _m: None, salvage, None)
     return salvage
+
+
+_CHUNK = struct.Struct("<QQQII")  # message start and end time, uncompressed size, crc, compression name length
+
+
+def _chunk_intact(data: bytes, body: int, end: int) -> bool:
+    """Whether the Chunk record whose body is ``data[body:end]`` decompresses to its size, passes its CRC
+    and holds whole records."""
+    _start, _end, size, crc, n = _CHUNK.unpack_from(data, body)
+    at = body + _CHUNK.size
+    compression = data[at:at + n]
+    (length,) = struct.unpack_from("<Q", data, at + n)
+    raw = data[at + n + 8:at + n + 8 + length]
+    if at + n + 8 + length != end or compression not in (b"zstd", b""):
+        return False
+    records = zstandard.decompress(raw, size) if compression else raw
+    if len(records) != size or (crc and zlib.crc32(records) != crc):
+        return False
+    pos = 0
+    while pos + _HEAD.size <= size:
+        pos += _HEAD.size + _HEAD.unpack_from(records, pos)[1]
+    return pos == size
+
+
+def intact(src: str | Path) -> bool:
+    """Whether every record of ``src`` is whole and every chunk passes its CRC, through to the data end.
+
+    The quick yes of :func:`integrity` (struct and zlib over the file, no record objects): a log
+    :func:`integrity` would find neither damage nor resyncs in gives True; anything unusual (a damaged or
+    unknown record, a compression this writer does not use) gives False, and :func:`integrity` says what.
+    """
+    data = Path(src).read_bytes()
+    if data[:len(MAGIC)] != MAGIC:
+        return False
+    pos = len(MAGIC)
+    try:
+        while pos + _HEAD.size <= len(data):
+            opcode, length = _HEAD.unpack_from(data, pos)
+            end = pos + _HEAD.size + length
+            if opcode not in _KNOWN or end > len(data):
+                return False
+            if opcode == Opcode.DATA_END:
+                return True
+            if opcode == Opcode.CHUNK and not _chunk_intact(data, pos + _HEAD.size, end):
+                return False
+            if opcode == Opcode.METADATA:  # a few records: parsed as integrity parses them
+                Metadata.read(ReadDataStream(BytesIO(data[pos + _HEAD.size:end])))
+            pos = end
+    except _DAMAGE:
+        return False
+    return False
 
 
 def _summary_records(src: Path) -> tuple[dict[int, Schema], dict[int, Channel]]:

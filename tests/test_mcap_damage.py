@@ -85,3 +85,31 @@ def test_replay_check_refuses_a_damaged_log_before_checking(tmp_path: Path, k: i
     with pytest.raises(FleetError, match="damaged: 1 chunk"):
         check_log(bad, jobs=1)
     assert check_log(golden_path("diamond"), jobs=1).divergence is None  # the intact one still checks
+
+
+@settings(max_examples=200, deadline=None,
+          suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@given(pos=st.integers(min_value=0, max_value=len(SMALL) - 1), bit=st.integers(0, 7), cut=st.booleans())
+def test_the_quick_intact_walk_never_passes_what_integrity_finds_damaged(tmp_path: Path, pos: int, bit: int,
+                                                                          cut: bool) -> None:
+    """replay check's quick walk (struct and zlib, no record objects) says intact only of a log the full walk
+    finds no damage in: a flipped bit or a log cut short anywhere."""
+    from replay.recover import intact
+
+    data = bytearray(SMALL)
+    if cut:
+        del data[pos:]
+    else:
+        data[pos] ^= 1 << bit
+    bad = tmp_path / "flip.mcap"
+    bad.write_bytes(bytes(data))
+    if intact(bad):
+        s = integrity(bad)
+        assert not s.bad_chunks and not s.resyncs and s.complete, f"intact() passed damage at byte {pos}"
+
+
+def test_the_quick_intact_walk_passes_every_golden() -> None:
+    from replay.golden import GOLDEN
+    from replay.recover import intact
+
+    assert all(intact(golden_path(name)) for name in GOLDEN)
