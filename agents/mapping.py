@@ -144,6 +144,12 @@ _FREE_U = tuple(_ro(np.array([[trig.cos(a + d) for d in (-FREE_HALF_RAD, 0.0, FR
                               [trig.sin(a + d) for d in (-FREE_HALF_RAD, 0.0, FREE_HALF_RAD)]])) for _, _, a in _TABLE)
 _ARC_U = tuple(_ro(np.array([[trig.cos(a + d) for d in _ARC], [trig.sin(a + d) for d in _ARC]])) for _, _, a in _TABLE)
 _AXIS_U = tuple((trig.cos(a), trig.sin(a)) for _, _, a in _TABLE)
+# Robot-frame points of every free sample a transducer can give (its 3 rays, _N_FREE steps each), computed
+# once as _samples computed them per scan: a scan takes each transducer's first n steps of each ray.
+_FREE_X = tuple(_ro(np.array([sx + _FREE_K * u[0, j] for j in range(3)])) for (sx, _, _), u in zip(_TABLE, _FREE_U,
+                                                                                                  strict=True))
+_FREE_Y = tuple(_ro(np.array([sy + _FREE_K * u[1, j] for j in range(3)])) for (_, sy, _), u in zip(_TABLE, _FREE_U,
+                                                                                                  strict=True))
 
 
 def _masked(x: float, y: float, others: tuple[Pose, ...]) -> bool:
@@ -165,12 +171,9 @@ def _samples(
             continue
         reach = min(r - CELL_M, MAP_RANGE_M) if r < r_max else MAP_RANGE_M
         n = int(reach / STEP_M)
-        if n > 0:
-            k = _FREE_K[:n]
-            u = _FREE_U[i]
-            for j in range(3):
-                fx.append(sx + k * u[0, j])
-                fy.append(sy + k * u[1, j])
+        if n > 0:  # the 3 rays' first n samples, ray after ray
+            fx.append(_FREE_X[i][:, :n].reshape(-1))
+            fy.append(_FREE_Y[i][:, :n].reshape(-1))
         if r < r_max and r <= MAP_RANGE_M:
             ex, ey = sx + r * _AXIS_U[i][0], sy + r * _AXIS_U[i][1]
             if others and _masked(own.x_m + c * ex - s * ey, own.y_m + s * ex + c * ey, others):
