@@ -264,12 +264,29 @@ def _worker(log: str, spec: RunSpec, summary: Summary, robots: list[str], done: 
     conn.close()
 
 
+LEADER_WEIGHT = 10
+"""A leader's replay costs about ten followers' (its map and planner: 49 % of a five-robot check's time,
+the four followers 18 %)."""
+
+
+def _parts(spec: RunSpec, jobs: int) -> list[list[str]]:
+    """The robots split into ``jobs`` parts of about equal cost: the dearest first, each to the cheapest part
+    so far (a leader alone, the followers on the others, when there are two jobs)."""
+    cost = {r.id: LEADER_WEIGHT if r.role == "leader" else 1 for r in spec.scenario.robots}
+    parts: list[list[str]] = [[] for _ in range(jobs)]
+    loads = [0] * jobs
+    for rid in sorted(cost, key=lambda r: -cost[r]):  # stable: scenario order among equals
+        k = loads.index(min(loads))
+        parts[k].append(rid)
+        loads[k] += cost[rid]
+    return [p for p in parts if p]
+
+
 def _parallel(log: str, spec: RunSpec, summary: Summary, jobs: int,
               progress: Callable[[int], None] | None) -> CheckResult:
     """Split the agents over ``jobs`` forked workers; merge their results (earliest divergence wins)."""
     ctx = multiprocessing.get_context("fork")
-    robots = [r.id for r in spec.scenario.robots]
-    parts = [robots[i::jobs] for i in range(jobs)]
+    parts = _parts(spec, jobs)
     runs = []
     for part in parts:
         done, (rx, tx) = ctx.Value("q", 0, lock=False), ctx.Pipe(duplex=False)
@@ -294,7 +311,7 @@ def _parallel(log: str, spec: RunSpec, summary: Summary, jobs: int,
     divs = [r.divergence for r in results if r.divergence is not None]
     first = min(divs, key=lambda d: order((d.tick, d.robot_id, d.channel)), default=None)
     r0 = results[0]
-    return CheckResult(ticks=r0.ticks, robots=len(robots), compared=sum(r.compared for r in results),
+    return CheckResult(ticks=r0.ticks, robots=len(spec.scenario.robots), compared=sum(r.compared for r in results),
                        sim_s=r0.sim_s, divergence=first, unknown=r0.unknown, ended=r0.ended)
 
 

@@ -18,7 +18,7 @@ from replay.spec import load_spec
 from schemas.codec import decode_as
 from schemas.config import agent_config, decode_scenario
 from schemas.messages import Command, Formation, Pose, SonarScan
-from tests.conftest import run_fleet
+from tests.conftest import SCENARIOS, run_fleet
 
 NS = "fleet/default"
 
@@ -152,3 +152,15 @@ def test_parallel_check_reports_what_one_process_reports() -> None:
     # a follower gain: the first divergence is a follower's command (which follower turns first
     # depends on the fleet's motion: r3 since the planner leader and breadcrumbs, r1 before)
     assert any(f"robot {r}, channel cmd" in lines[0] for r in ("r1", "r2", "r3"))
+
+
+def test_parallel_check_puts_the_leader_alone_and_every_robot_once() -> None:
+    from replay.check import _parts
+    from replay.spec import spec_from_scenario
+
+    spec = spec_from_scenario(SCENARIOS / "diamond.toml")
+    ids = [r.id for r in spec.scenario.robots]
+    leader = next(r.id for r in spec.scenario.robots if r.role == "leader")
+    two = _parts(spec, 2)
+    assert [leader] in two and sorted(sum(two, [])) == sorted(ids)
+    assert sorted(sum(_parts(spec, 8), [])) == sorted(ids) and len(_parts(spec, 8)) == len(ids)
