@@ -162,5 +162,6 @@ def test_parallel_check_puts_the_leader_alone_and_every_robot_once() -> None:
     ids = [r.id for r in spec.scenario.robots]
     leader = next(r.id for r in spec.scenario.robots if r.role == "leader")
     two = _parts(spec, 2)
-    assert [leader] in two and sorted(sum(two, [])) == sorted(ids)
-    assert sorted(sum(_parts(spec, 8), [])) == sorted(ids) and len(_parts(spec, 8)) == len(ids)
+    assert [leader] in two and sorted(r for p in two for r in p) == sorted(ids)
+    eight = _parts(spec, 8)
+    assert sorted(r for p in eight for r in p) == sorted(ids) and len(eight) == len(ids)
