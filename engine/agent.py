@@ -14,7 +14,20 @@ from agents.core import WINDOW_TICKS, AgentCoreState, TickAssembler, TickInputs,
 from pioneer_fleet.registry import role_controllers
 from schemas import keys
 from schemas.config import AgentConfig
-from schemas.messages import AgentState, Command, ControllerReport, NamedValue, Stamped
+from schemas.messages import (
+    AgentInputs,
+    AgentState,
+    Command,
+    ControllerReport,
+    Formation,
+    NamedValue,
+    Pose,
+    Slot,
+    SonarScan,
+    SquadFormation,
+    SquadFormations,
+    Stamped,
+)
 
 __all__ = ["AgentRunner", "Answer"]
 
@@ -128,3 +141,51 @@ class AgentRunner:
         if ans.values is not None:
             out.append((self.report_key, ans.values))
         return out
+
+
+WARM_UP_TICKS = 5
+
+
+def _warm_frames(cfg: AgentConfig) -> list[object]:
+    """Made-up messages: the formation in force (a column behind the leader), then input frames of the
+    column driving toward the goal with a wall 1.5 m off to the left in the sonar; nothing of a real run."""
+    dx, dy = cfg.goal.x_m, cfg.goal.y_m
+    d = max(1e-9, (dx * dx + dy * dy) ** 0.5)
+    ux, uy = dx / d, dy / d
+    column = (cfg.leader_id, *[r for r in (cfg.squad_robots or cfg.robots) if r != cfg.leader_id])
+    slots = tuple(Slot(robot_id=rid, forward_m=-float(i), left_m=0.0, from_forward_m=-float(i), from_left_m=0.0)
+                  for i, rid in enumerate(column) if i)
+    formation = Formation(tick=0, t_ns=0, name="line", leader_id=cfg.leader_id, slots=slots)
+    out: list[object] = [SquadFormations(tick=0, t_ns=0, squads=(SquadFormation(squad=cfg.squad,
+                                                                                 formation=formation),))
+                         if cfg.squad else formation]
+    for t in range(WARM_UP_TICKS):
+        t_ns = round(t * cfg.dt_s * 1e9)
+        s = 0.1 * t
+        poses = tuple(Pose(tick=t, t_ns=t_ns, robot_id=rid, x_m=(s - i) * ux, y_m=(s - i) * uy,
+                           theta_rad=0.0, v_mps=0.1 if t else 0.0, w_radps=0.0) for i, rid in enumerate(column))
+        ranges = tuple(1.5 if 1 <= k <= 3 else 5.0 for k in range(16))
+        out.append(AgentInputs(tick=t, t_ns=t_ns, robot_id=cfg.robot_id, dt_s=cfg.dt_s, poses=poses,
+                               formation_tick=0, sonar=SonarScan(tick=t, t_ns=t_ns, robot_id=cfg.robot_id,
+                                                                 ranges_m=ranges)))
+    return out
+
+
+def warm_up(cfg: AgentConfig, ns: str) -> int:
+    """Step a scratch agent of ``cfg`` over a few made-up ticks and encode its answers; returns how many.
+
+    For a process about to join a realtime run: the first tick of a fresh process costs far more than the
+    rest (modules imported on first use, numpy's and msgspec's first calls, the leader's first map and plan),
+    and a fleet whose agents all pay it on the same tick misses its deadline. The scratch agent has its
+    own controllers and generators and is thrown away: the real one is untouched.
+    """
+    from schemas.codec import encode
+
+    scratch = AgentRunner(cfg, ns)
+    n = 0
+    for frame in _warm_frames(cfg):
+        for ans in scratch.feed(frame):
+            for _key, msg in scratch.keyed(ans):
+                encode(msg)
+            n += 1
+    return n

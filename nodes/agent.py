@@ -6,7 +6,7 @@ import logging
 import os
 import time
 
-from engine.agent import AgentRunner
+from engine.agent import AgentRunner, warm_up
 from schemas import keys
 from schemas.codec import decode_as
 from schemas.config import AgentConfig
@@ -52,6 +52,19 @@ def _closing_lines(agent: AgentRunner, bad: int, foreign: int) -> None:
                     asm.rewinds, agent.rebases, asm.gaps)
 
 
+def _warm_up(cfg: AgentConfig, ns: str) -> None:
+    """A scratch agent's few made-up ticks before the token says this one is up (``engine.agent.warm_up``): a
+    fresh process's first tick is several times dearer than the next, and a fleet pays it all at once.
+    A controller that fails on made-up inputs is only logged: the run's own inputs decide."""
+    t0 = time.monotonic()
+    try:
+        n = warm_up(cfg, ns)
+    except Exception as exc:  # a user's controller may not take made-up inputs; the real ones are what count
+        log.info("agent %s: warm-up skipped (%s: %s)", cfg.robot_id, type(exc).__name__, exc)
+        return
+    log.debug("agent %s: warmed up over %d made-up ticks in %.0f ms", cfg.robot_id, n, 1e3 * (time.monotonic() - t0))
+
+
 def run_agent(robot_id: str, bus: BusOptions, stop: StopFlag, config_timeout_s: float = 60.0,
               exit_at_tick: int = -1) -> int:
     """Run one robot's agent until the world's final tick (or the world vanishes). Returns ticks served.
@@ -69,6 +82,7 @@ def run_agent(robot_id: str, bus: BusOptions, stop: StopFlag, config_timeout_s: 
         pubs = Publishers(session)
         agent = AgentRunner(cfg, ns)
         pubs.declare(agent.cmd_key, agent.state_key, agent.report_key)  # ready before the token says so
+        _warm_up(cfg, ns)
         token = session.liveliness().declare_token(keys.alive_key(ns, "agent", robot_id))
         log.info("agent %s up as %s", robot_id, cfg.role)
         # The agent runs until the world's liveliness token goes away (the world leaves after its
