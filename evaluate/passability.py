@@ -44,14 +44,57 @@ def work(scn: Scenario, cell_m: float = CELL_M) -> float:
     return ((x1 - x0) / cell_m + 1) * ((y1 - y0) / cell_m + 1) * (len(o.circles) + len(o.boxes) + len(o.segments) + 1)
 
 
+BOTTLENECK_MAX_M = 2.0
+"""The widest bottleneck :func:`bottleneck` reports [m] (its search's upper end)."""
+BLOCK = 16
+"""clearance_grid works in blocks of this many cells a side, each against the obstacles near it only."""
+
+
+def _near(lo: np.ndarray, hi: np.ndarray, x0: float, x1: float, y0: float, y1: float, cap: float) -> np.ndarray:
+    """Which boxes [lo, hi] (rows of (x, y)) come within ``cap`` of the box [x0, x1] x [y0, y1]."""
+    gx = np.maximum(np.maximum(lo[:, 0] - x1, x0 - hi[:, 0]), 0.0)
+    gy = np.maximum(np.maximum(lo[:, 1] - y1, y0 - hi[:, 1]), 0.0)
+    return gx * gx + gy * gy <= cap * cap
+
+
 def clearance_grid(scn: Scenario, cell_m: float = CELL_M) -> tuple[np.ndarray, float, float]:
-    """Clearance [m] of every cell centre of the course's bounding box; (grid[iy, ix], x0, y0)."""
-    obs = ObstacleSet.from_map(scn.obstacles.circles, scn.obstacles.boxes, scn.obstacles.segments)
+    """Clearance [m] of every cell centre of the course's bounding box; (grid[iy, ix], x0, y0).
+
+    Exact up to BOTTLENECK_MAX_M: a cell farther than that from every obstacle may read any value above it
+    (inf), which is all :func:`check` needs (every clearance it compares is below it). Each block of
+    BLOCK x BLOCK cells is measured against the obstacles whose bounding box comes within that distance
+    of the block only, so a field of posts costs its neighbourhoods, not cells times obstacles.
+    """
+    o = scn.obstacles
     x0, x1, y0, y1 = _bounds(scn)
     nx, ny = int((x1 - x0) / cell_m) + 1, int((y1 - y0) / cell_m) + 1
-    gx, gy = np.meshgrid(x0 + cell_m * np.arange(nx), y0 + cell_m * np.arange(ny))
-    pts = np.stack([gx.ravel(), gy.ravel()], axis=1)
-    return clearances(pts, obs).reshape(ny, nx), x0, y0
+    xs, ys = x0 + cell_m * np.arange(nx), y0 + cell_m * np.arange(ny)
+    circles = list(o.circles)
+    c_lo = np.array([(c.x_m - c.r_m, c.y_m - c.r_m) for c in circles]).reshape(-1, 2)
+    c_hi = np.array([(c.x_m + c.r_m, c.y_m + c.r_m) for c in circles]).reshape(-1, 2)
+    boxes = list(o.boxes)
+    b_lo = np.array([(b.x_min_m, b.y_min_m) for b in boxes]).reshape(-1, 2)
+    b_hi = np.array([(b.x_max_m, b.y_max_m) for b in boxes]).reshape(-1, 2)
+    segs = list(o.segments)
+    s_lo = np.array([(min(w.x1_m, w.x2_m), min(w.y1_m, w.y2_m)) for w in segs]).reshape(-1, 2)
+    s_hi = np.array([(max(w.x1_m, w.x2_m), max(w.y1_m, w.y2_m)) for w in segs]).reshape(-1, 2)
+    cap = BOTTLENECK_MAX_M + cell_m
+    grid = np.full((ny, nx), np.inf)
+    for iy in range(0, ny, BLOCK):
+        by = ys[iy:iy + BLOCK]
+        for ix in range(0, nx, BLOCK):
+            bx = xs[ix:ix + BLOCK]
+            box = (float(bx[0]), float(bx[-1]), float(by[0]), float(by[-1]), cap)
+            near_c, near_b, near_s = _near(c_lo, c_hi, *box), _near(b_lo, b_hi, *box), _near(s_lo, s_hi, *box)
+            if not (near_c.any() or near_b.any() or near_s.any()):
+                continue
+            obs = ObstacleSet.from_map([c for c, k in zip(circles, near_c, strict=True) if k],
+                                       [b for b, k in zip(boxes, near_b, strict=True) if k],
+                                       [w for w, k in zip(segs, near_s, strict=True) if k])
+            gx, gy = np.meshgrid(bx, by)
+            pts = np.stack([gx.ravel(), gy.ravel()], axis=1)
+            grid[iy:iy + BLOCK, ix:ix + BLOCK] = clearances(pts, obs).reshape(len(by), len(bx))
+    return grid, x0, y0
 
 
 def _cell(x: float, y: float, x0: float, y0: float, cell_m: float) -> tuple[int, int]:
@@ -68,7 +111,8 @@ def connected(free: np.ndarray, a: tuple[int, int], b: tuple[int, int]) -> bool:
     return bool(lab[a] == lab[b])
 
 
-def bottleneck(grid: np.ndarray, a: tuple[int, int], b: tuple[int, int], lo: float = 0.0, hi: float = 2.0) -> float:
+def bottleneck(grid: np.ndarray, a: tuple[int, int], b: tuple[int, int], lo: float = 0.0,
+               hi: float = BOTTLENECK_MAX_M) -> float:
     """The largest clearance c [m] such that a and b are joined over cells of clearance >= c."""
     if not connected(grid >= lo, a, b):
         return lo

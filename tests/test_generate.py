@@ -62,3 +62,24 @@ def test_a_blocked_world_is_found_impassable() -> None:
 def test_every_suite_names_known_kinds() -> None:
     assert all(e.kind in KINDS and 1 <= e.robots <= 5 for es in SUITES.values() for e in es)
     assert len(SUITES["ci"]) == 10
+
+
+@pytest.mark.parametrize("suite", ["dense", "walled", "corridor", "goalwall"])
+def test_the_blocked_clearance_grid_is_exact_where_the_check_reads_it(suite: str) -> None:
+    """clearance_grid measures each block against its nearby obstacles only: every cell within
+    BOTTLENECK_MAX_M of an obstacle has exactly the clearance the whole set gives, every other reads above it."""
+    import numpy as np
+
+    from world.geometry import ObstacleSet, clearances
+
+    for i in range(3):
+        scn = world_of(suite, 2, i).scenario
+        grid, x0, y0 = passability.clearance_grid(scn, 0.1)
+        ny, nx = grid.shape
+        gx, gy = np.meshgrid(x0 + 0.1 * np.arange(nx), y0 + 0.1 * np.arange(ny))
+        o = scn.obstacles
+        full = clearances(np.stack([gx.ravel(), gy.ravel()], axis=1),
+                          ObstacleSet.from_map(o.circles, o.boxes, o.segments)).reshape(ny, nx)
+        near = full <= passability.BOTTLENECK_MAX_M
+        assert near.any() and (suite != "dense" or (~near).any())  # dense fields have open ground; walled ones not
+        assert np.array_equal(grid[near], full[near]) and bool((grid[~near] > passability.BOTTLENECK_MAX_M).all())
