@@ -7,7 +7,9 @@ The writer's library string is pinned, log times are sim time and chunks close o
 from __future__ import annotations
 
 import functools
+import io
 import json
+import os
 import struct
 import zlib
 from collections.abc import Iterable, Iterator
@@ -15,7 +17,7 @@ from pathlib import Path
 from typing import IO, Any
 
 import zstandard
-from mcap.data_stream import RecordBuilder
+from mcap.data_stream import ReadDataStream, RecordBuilder
 from mcap.opcode import Opcode
 from mcap.reader import make_reader
 from mcap.records import (
@@ -295,9 +297,49 @@ def _fail(path: str | Path, exc: Exception) -> FleetError:
 def read_summary(path: str | Path) -> Summary:
     """The summary section (schemas, channels, statistics, chunk indexes) of a finished log.
 
+    Parsed once per content: a second call for a file whose summary section and footer hold the same
+    bytes returns the same Summary object (replay check asks four times, and parsing a 10-minute log's
+    2,000 chunk indexes costs 0.1 s; reading the bytes to compare costs 0.1 ms). Treat it as read-only.
+
     Raises:
         FleetError: unreadable file, not MCAP, or no summary (an unfinished recording).
     """
+    tail = _summary_bytes(path)
+    if tail is None:
+        return _read_summary(path)
+    key = (os.path.abspath(path), tail)
+    if (hit := _SUMMARIES.get(key)) is not None:
+        return hit
+    summary = _read_summary(path)
+    if len(_SUMMARIES) >= 8:
+        _SUMMARIES.pop(next(iter(_SUMMARIES)))
+    _SUMMARIES[key] = summary
+    return summary
+
+
+_SUMMARIES: dict[tuple[str, bytes], Summary] = {}
+_FOOTER = struct.Struct("<BQQQI")  # opcode, length, summary start, summary offset start, summary crc
+
+
+def _summary_bytes(path: str | Path) -> bytes | None:
+    """The file from its summary section's start to its end (footer and magic included), or None when it
+    has no footer that says where (then nothing is remembered)."""
+    try:
+        with open(path, "rb") as f:
+            size = f.seek(0, 2)
+            if size < len(MAGIC) + _FOOTER.size:
+                return None
+            f.seek(size - len(MAGIC) - _FOOTER.size)
+            op, _length, start, _offsets, _crc = _FOOTER.unpack(f.read(_FOOTER.size))
+            if op != Opcode.FOOTER or not len(MAGIC) <= start < size:
+                return None
+            f.seek(start)
+            return f.read(size - start)
+    except OSError:
+        return None
+
+
+def _read_summary(path: str | Path) -> Summary:
     try:
         with open(path, "rb") as f:
             head = f.read(len(MAGIC))
@@ -395,12 +437,29 @@ def read_log(path: str | Path, topics: Iterable[str] | None = None, summary: Sum
 def read_metadata(path: str | Path) -> dict[str, dict[str, str]]:
     """Every metadata record of a log, by name, in file order.
 
+    A finished log's records are read where its summary's metadata index says; others (no index) by the
+    mcap package's walk.
+
     Raises:
         FleetError: the file cannot be read as an MCAP log.
     """
     try:
+        indexes = read_summary(path).metadata_indexes
+    except FleetError:
+        indexes = []
+    try:
         with open(path, "rb") as f:
-            return {m.name: dict(m.metadata) for m in make_reader(f).iter_metadata()}
+            if not indexes:
+                return {m.name: dict(m.metadata) for m in make_reader(f).iter_metadata()}
+            out = {}
+            for ix in sorted(indexes, key=lambda i: i.offset):
+                f.seek(ix.offset)
+                rec = f.read(ix.length)
+                if len(rec) != ix.length or rec[0] != Opcode.METADATA:
+                    raise FleetError(f"{path}: a metadata index points at no metadata record")
+                m = Metadata.read(ReadDataStream(io.BytesIO(rec[9:])))
+                out[m.name] = dict(m.metadata)
+            return out
     except Exception as exc:  # mcap raises several unrelated types for a damaged file
         raise _fail(path, exc) from None
 
