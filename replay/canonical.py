@@ -21,8 +21,9 @@ import msgspec
 
 from replay import foxglove as fg
 from replay.derive import DeriveState, derive_tick
-from replay.mcapio import LogWriter, schema_bytes
-from schemas.codec import encode, json_schema
+from replay.mcapio import LogWriter, read_log, read_metadata, schema_bytes
+from schemas.codec import decode_as, encode, json_schema
+from schemas.keys import type_for_key
 from schemas.messages import Stamped
 
 LOCKSTEP_EPOCH_NS = 1_735_689_600_000_000_000
@@ -140,3 +141,33 @@ class TickWriter:
         """Write every group ``TickBuffer.ready`` handed out."""
         for _tick, items in groups:
             self.write_group(items)
+
+
+def rewrite_journal(src, dst, ns: str, epoch_ns: int, points: list[int]) -> int:
+    """Write the canonical log of a recorder's journal ``src`` (its messages as they arrived) to ``dst``.
+
+    Metadata first, then the messages through a ``TickBuffer`` that hands out its ready ticks
+    after the message counts ``points`` (where the recorder's loop did), and a ``TickWriter``
+    (derived channels included): the bytes the recorder would have written live, then rewritten
+    canonically. Returns the number of messages written.
+    """
+    w = LogWriter(dst, ns)
+    for name, data in read_metadata(src).items():
+        w.metadata(name, data)
+    buf, tw = TickBuffer(), TickWriter(w, epoch_ns=epoch_ns)
+    types: dict[str, type] = {}
+    marks = iter(points)
+    mark = next(marks, -1)
+    for n, m in enumerate(read_log(src), 1):
+        key = m.topic
+        typ = types.get(key)
+        if typ is None:
+            typ = types[key] = type_for_key(ns, key)
+        data = m.data
+        buf.add(key, decode_as(data, typ), data)
+        if n == mark:
+            tw.write_ready(buf.ready())
+            mark = next(marks, -1)
+    tw.write_ready(buf.ready(everything=True))
+    w.finish()
+    return w.count

@@ -19,7 +19,15 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from replay.canonical import END_GRACE_S, TIME_METADATA, TickBuffer, TickWriter, run_epoch
+from replay.canonical import (
+    END_GRACE_S,
+    MAX_LOG_TIME_NS,
+    TIME_METADATA,
+    TickBuffer,
+    TickWriter,
+    rewrite_journal,
+    run_epoch,
+)
 from replay.mcapio import LogWriter, Tee, copy_canonical
 from schemas import keys
 from schemas.messages import Event, Stamped
@@ -48,12 +56,22 @@ class RecordStats:
 
 
 class _Live:
-    """The recording in progress: buffer, canonical writer and the wall-clock flush."""
+    """The recording in progress: what it writes as messages arrive, and the wall-clock flush.
+
+    Without a live view the file is a journal: every message as it arrives, nothing derived; the
+    points where the tick buffer handed out ready ticks are remembered (``points``), so the final
+    rewrite (``canonical.rewrite_journal``) groups the messages exactly as the live buffer would
+    have. With a live view the canonical writer runs live (the view needs the derived channels now).
+    """
 
     def __init__(self, writer: LogWriter, flush_s: float, view=None) -> None:
         self.writer = writer
+        self.journal = view is None
         self.ticks = TickWriter(Tee(writer, view) if view is not None else writer)
         self.buf = TickBuffer()
+        self.epoch_ns = 0
+        self.points: list[int] = []
+        self._max_t_ns = 0
         self.flush_s = flush_s
         self.last_flush = time.monotonic()
         self.raw = 0
@@ -64,14 +82,37 @@ class _Live:
         """The run's end (event or the world gone) was seen (the first time counts)."""
         self.end = self.end or time.monotonic()
 
-    def take(self, key: str, msg, data: bytes) -> None:
+    def take(self, batch: list) -> None:
+        """Take every (key, message, bytes) of ``batch``: into the journal, or the tick buffer."""
+        if not batch:
+            return
         if not self.raw:
             self.first, self.first_cpu = time.monotonic(), time.process_time()
-        self.buf.add(key, msg, data)
-        self.raw += 1
+        self.raw += len(batch)
+        if not self.journal:
+            for key, msg, data in batch:
+                self.buf.add(key, msg, data)
+            return
+        # A journal's log time only places a message for a salvage (``fleet replay recover``): sim time,
+        # a forged or broken one replaced by the latest seen (so it cannot overflow a log time).
+        write, epoch, top = self.writer.write, self.epoch_ns, self._max_t_ns
+        for key, msg, data in batch:
+            t_ns = msg.t_ns
+            if t_ns > top:
+                if t_ns > MAX_LOG_TIME_NS:
+                    t_ns = top
+                else:
+                    top = t_ns
+            elif t_ns < 0:
+                t_ns = top
+            write(key, epoch + t_ns, data)
+        self._max_t_ns = top
 
     def write(self, everything: bool = False) -> None:
-        self.ticks.write_ready(self.buf.ready(everything))
+        if not self.journal:
+            self.ticks.write_ready(self.buf.ready(everything))
+        elif self.raw and (not self.points or self.points[-1] != self.raw):
+            self.points.append(self.raw)  # the live buffer would have handed out its ready ticks here
         if self.end and not self.end_cpu:  # what came before the end is written: the busy period stops
             self.end, self.end_cpu = time.monotonic(), time.process_time()
         if time.monotonic() - self.last_flush >= self.flush_s:
@@ -85,6 +126,7 @@ def _start(live: _Live, info: dict[str, str], first: Stamped) -> None:
     epoch, meta = run_epoch(info, first, time.time_ns())
     live.writer.metadata(TIME_METADATA, meta)
     live.ticks.set_epoch(epoch)
+    live.epoch_ns = epoch
 
 
 LOST_END_GRACE_S = 3.0
@@ -111,15 +153,14 @@ def _receive(session, bus: BusOptions, live: _Live, stop: StopFlag) -> int:
         while not stop and (end_at is None or time.monotonic() < end_at):
             item = inbox.recv(0.05)
             batch = [item, *inbox.drain()] if item is not None else []
-            for key, msg, data in batch:
-                if live.raw == 0:
-                    _start(live, run_info(session, ns, 2.0) or {"unavailable": "world did not answer"}, msg)
-                live.take(key, msg, data)
-                if isinstance(msg, Event) and msg.kind == "end":
-                    live.ended()
-                    saw_end = True
-                    if end_at is not None:  # the world left first; its end event has come: the usual grace
-                        end_at = min(end_at, time.monotonic() + END_GRACE_S)
+            if batch and not live.raw:
+                _start(live, run_info(session, ns, 2.0) or {"unavailable": "world did not answer"}, batch[0][1])
+            live.take(batch)
+            if any(isinstance(msg, Event) and msg.kind == "end" for _, msg, _ in batch):
+                live.ended()
+                saw_end = True
+                if end_at is not None:  # the world left first; its end event has come: the usual grace
+                    end_at = min(end_at, time.monotonic() + END_GRACE_S)
             if end_at is None and time.monotonic() >= next_check:
                 next_check = time.monotonic() + 0.1
                 world.poll()
@@ -151,7 +192,10 @@ def record(out: Path, bus: BusOptions, stop: StopFlag, flush_s: float = 0.5, vie
     t1 = time.monotonic()
     tmp = out.with_name(out.name + ".tmp")
     with open(tmp, "wb") as f:
-        written = copy_canonical(out, f, bus.ns)
+        if live.journal:
+            written = rewrite_journal(out, f, bus.ns, live.epoch_ns, live.points)
+        else:
+            written = copy_canonical(out, f, bus.ns)
     os.replace(tmp, out)
     busy = (live.end or t1) - live.first if live.raw else 0.0
     busy_cpu = (live.end_cpu or time.process_time()) - live.first_cpu if live.raw else 0.0
