@@ -167,3 +167,87 @@ def test_recorder_process_takes_every_message_in_bulk_and_counts_bad_ones(tmp_pa
     canonical = [m for _, _, m in sorted(zip(ticks, [k for k, _ in msgs], msgs, strict=True),
                                           key=lambda x: (x[0], x[1]))]  # per tick, by key (stable)
     assert fleet == canonical
+
+
+def _stream(seed: int, ns: str) -> list[tuple]:
+    """(key, message) of a messy run: ticks out of order within a window, late and far-off messages,
+    operators' (tick -1) events, negative and huge times, commands, events with details."""
+    from schemas import keys
+    from schemas.messages import Command, Event, Pose, Tick
+
+    rng = random.Random(seed)
+    ids = ("r0", "r1", "r2")
+    out = []
+    for k in range(rng.randint(1, 80)):
+        t = k * 100_000_000
+        group = [(keys.pose_key(ns, r), Pose(tick=k, t_ns=t, robot_id=r, x_m=0.1 * k + i, y_m=0.3 * i,
+                                             theta_rad=0.05 * k - i, v_mps=0.2, w_radps=0.01))
+                 for i, r in enumerate(ids)]
+        group += [(keys.cmd_key(ns, r), Command(tick=k, t_ns=t, robot_id=r, v_mps=0.1, w_radps=0.0)) for r in ids]
+        group.append((keys.tick_key(ns), Tick(tick=k, t_ns=t, dt_s=0.1, robots=ids, final=False)))
+        r = rng.random()
+        if r < 0.05:
+            group.append((keys.event_key(ns), Event(tick=-1, t_ns=-1, kind="formation", detail="operator")))
+        elif r < 0.08:
+            group.append((keys.event_key(ns), Event(tick=k + 500, t_ns=2**63 + 5, kind="agent-lost", robot_id="r1")))
+        elif r < 0.12:
+            group.append((keys.pose_key(ns, "r0"), Pose(tick=max(k - 5, 0), t_ns=max(k - 5, 0) * 100_000_000,
+                                                        robot_id="r0", x_m=0.0, y_m=0.0, theta_rad=0.0, v_mps=0.0,
+                                                        w_radps=0.0)))
+        rng.shuffle(group)
+        out += group
+    out.append((keys.event_key(ns), Event(tick=len(out), t_ns=len(out) * 100_000_000, kind="end", detail="{}")))
+    return out
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_the_journal_rewritten_gives_the_bytes_the_live_writer_gave(tmp_path, seed: int) -> None:
+    """A recording without a live view (journal, then ``rewrite_journal``) and one with the canonical
+    writer live (then ``copy_canonical``), fed the same messages in the same batches: the same file."""
+    from replay.canonical import TickBuffer, TickWriter, lockstep_time, rewrite_journal
+    from replay.mcapio import copy_canonical
+    from replay.recorder import _Live
+    from schemas.codec import encode
+
+    ns = "fleet/journal"
+    rng = random.Random(1000 + seed)
+    msgs = [(key, m, encode(m)) for key, m in _stream(seed, ns)]
+    batches, at = [], 0
+    while at < len(msgs):
+        n = rng.choice((0, 1, 3, 7, 40))
+        batches.append(msgs[at : at + n])
+        at += n
+    epoch, meta = lockstep_time()
+
+    live_path = tmp_path / "live.mcap"
+    with open(live_path, "wb") as f:
+        w = LogWriter(f, ns)
+        w.metadata("time", meta)
+        buf, tw = TickBuffer(), TickWriter(w, epoch_ns=epoch)
+        for batch in batches:
+            for key, m, data in batch:
+                buf.add(key, m, data)
+            tw.write_ready(buf.ready())
+            if rng.random() < 0.2:
+                w.flush()
+        tw.write_ready(buf.ready(everything=True))
+        w.metadata("recorder", {"dropped_bad_messages": "3"})
+        w.finish()
+    expected = io.BytesIO()
+    copy_canonical(live_path, expected, ns)
+
+    journal_path = tmp_path / "journal.mcap"
+    with open(journal_path, "wb") as f:
+        live = _Live(LogWriter(f, ns), flush_s=0.0 if seed % 2 else 1e9)
+        live.writer.metadata("time", meta)
+        live.epoch_ns = epoch
+        for batch in batches:
+            live.take(batch)
+            live.write()
+        live.write(everything=True)
+        live.writer.metadata("recorder", {"dropped_bad_messages": "3"})
+        live.writer.finish()
+    got = io.BytesIO()
+    n = rewrite_journal(journal_path, got, ns, epoch, live.points)
+    assert got.getvalue() == expected.getvalue()
+    assert n > len(msgs)  # the derived channels are in
