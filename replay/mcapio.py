@@ -259,6 +259,36 @@ class LogWriter:
         self._w.add_message(cid, seq if sequence < 0 else sequence, t_ns, data)
         self.count += 1
 
+    def write_many(self, messages: Iterable[tuple[str, int, bytes]]) -> None:
+        """``write(topic, t_ns, data)`` for every (topic, t_ns, data) of ``messages``, in one loop.
+
+        The same bytes as those calls (fleet keys' schemas, per-topic sequence numbers from 0); a
+        recorder's hot path, so ChunkWriter.add_message is inlined here.
+        """
+        w = self._w
+        channels, seqs = self._channels, self._seq
+        pack, opcode, limit = _MSG_HEAD.pack, Opcode.MESSAGE, w.chunk_size
+        chunk, index = w._chunk, w._index
+        n = 0
+        for topic, t_ns, data in messages:
+            cid = channels.get(topic)
+            if cid is None:
+                cid = self.channel_id(topic)
+                chunk, index = w._chunk, w._index  # a registration may have closed the chunk
+            seq = seqs.get(cid, 0)
+            seqs[cid] = seq + 1
+            entries = index.get(cid)
+            if entries is None:
+                entries = index[cid] = []
+            entries += (t_ns, len(chunk))
+            chunk += pack(opcode, 22 + len(data), cid, seq, t_ns, t_ns)
+            chunk += data
+            n += 1
+            if len(chunk) > limit:
+                w.close_chunk()
+                chunk, index = w._chunk, w._index
+        self.count += n
+
     def metadata(self, name: str, data: dict[str, str]) -> None:
         """Add a metadata record (string to string)."""
         self._w.add_metadata(name, data)

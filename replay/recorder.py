@@ -19,6 +19,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import msgspec
+
 from replay.canonical import (
     END_GRACE_S,
     MAX_LOG_TIME_NS,
@@ -30,8 +32,9 @@ from replay.canonical import (
 )
 from replay.mcapio import LogWriter, Tee, copy_canonical
 from schemas import keys
+from schemas.codec import decoder
 from schemas.messages import Event, Stamped
-from transport.bus import BulkInbox, BusOptions, Presence, StopFlag, connected, open_session, run_info
+from transport.bus import KEY_CACHE, BulkInbox, BusOptions, Presence, StopFlag, connected, open_session, run_info
 
 log = logging.getLogger("fleet.record")
 
@@ -93,20 +96,22 @@ class _Live:
             for key, msg, data in batch:
                 self.buf.add(key, msg, data)
             return
-        # A journal's log time only places a message for a salvage (``fleet replay recover``): sim time,
-        # a forged or broken one replaced by the latest seen (so it cannot overflow a log time).
-        write, epoch, top = self.writer.write, self.epoch_ns, self._max_t_ns
+        self.writer.write_many(self._stamped(batch))
+
+    def _stamped(self, batch: list):
+        """(key, log time, bytes) of every message: a journal's log time only places a message for a salvage
+        (``fleet replay recover``): sim time, a forged or broken one replaced by the latest seen (no overflow)."""
+        epoch, top = self.epoch_ns, self._max_t_ns
         for key, msg, data in batch:
             t_ns = msg.t_ns
             if t_ns > top:
                 if t_ns > MAX_LOG_TIME_NS:
                     t_ns = top
                 else:
-                    top = t_ns
+                    top = self._max_t_ns = t_ns
             elif t_ns < 0:
                 t_ns = top
-            write(key, epoch + t_ns, data)
-        self._max_t_ns = top
+            yield key, epoch + t_ns, data
 
     def write(self, everything: bool = False) -> None:
         if not self.journal:
@@ -118,6 +123,44 @@ class _Live:
         if time.monotonic() - self.last_flush >= self.flush_s:
             self.writer.flush()
             self.last_flush = time.monotonic()
+
+
+DRAIN_MAX = 2048
+"""Messages a loop of the recorder takes at most: a flood is written in batches, not held whole in memory
+(where the garbage collector would go over it again and again)."""
+
+
+class _Inbox(BulkInbox):
+    """A BulkInbox whose ``drain`` decodes with each key's decoder directly (the recorder's hot path).
+
+    The first message of a key, and any message that does not decode, goes through the Inbox's own
+    decoding (which checks the key, counts and logs bad messages): the same messages come out.
+    """
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        self._decoders: dict[str, msgspec.json.Decoder] = {}
+
+    def drain(self, limit: int = DRAIN_MAX) -> list[tuple[str, Stamped, bytes]]:
+        """The messages already waiting (``limit`` at most), decoded, without blocking."""
+        out: list[tuple[str, Stamped, bytes]] = []
+        append, take, decoders, slow = out.append, self._try, self._decoders, self._decode
+        while len(out) < limit and (sample := take()) is not None:
+            key = str(sample.key_expr)
+            dec = decoders.get(key)
+            if dec is not None:
+                data = sample.payload.to_bytes()
+                try:
+                    append((key, dec.decode(data), data))
+                    continue
+                except (msgspec.ValidationError, msgspec.DecodeError):
+                    pass
+            got = slow(sample)
+            if got is not None:
+                append(got)
+                if len(decoders) < KEY_CACHE:  # bounded: forged keys cannot grow it without end
+                    decoders[key] = decoder(type(got[1]))
+        return out
 
 
 def _start(live: _Live, info: dict[str, str], first: Stamped) -> None:
@@ -143,7 +186,7 @@ def _receive(session, bus: BusOptions, live: _Live, stop: StopFlag) -> int:
     event, or died), not on an end event alone: anyone on the bus could forge one.
     """
     ns = bus.ns
-    inbox = BulkInbox(session, ns, (keys.all_key(ns),))
+    inbox = _Inbox(session, ns, (keys.all_key(ns),))
     world = Presence(session, keys.alive_key(ns, "world", "*"))
     token = session.liveliness().declare_token(keys.alive_key(ns, "recorder", "recorder"))
     end_at: float | None = None
