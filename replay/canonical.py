@@ -16,6 +16,7 @@ its first message), to the millisecond. The epoch is stored in the log's ``time`
 from __future__ import annotations
 
 import functools
+import itertools
 
 import msgspec
 
@@ -143,22 +144,32 @@ class TickWriter:
             self.write_group(items)
 
 
-def rewrite_journal(src, dst, ns: str, epoch_ns: int, points: list[int]) -> int:
-    """Write the canonical log of a recorder's journal ``src`` (its messages as they arrived) to ``dst``.
+def rewrite_journal(src, dst, ns: str, points: list[int], prefix: int = 0, buf: TickBuffer | None = None,
+                    ticks: TickWriter | None = None) -> int:
+    """Write the canonical log of a recorder's file ``src`` that became a journal to ``dst``.
 
-    Metadata first, then the messages through a ``TickBuffer`` that hands out its ready ticks
-    after the message counts ``points`` (where the recorder's loop did), and a ``TickWriter``
-    (derived channels included): the bytes the recorder would have written live, then rewritten
-    canonically. Returns the number of messages written.
+    ``src`` holds ``prefix`` messages written canonically, then the journal: messages as they
+    arrived. Metadata goes first, then the canonical part as it is, then the journal through
+    ``buf`` and ``ticks`` (the recorder's tick buffer and canonical writer, as they were when the
+    file became a journal; the writer's derivation state and epoch carry on, its sink is ``dst``
+    now), the buffer handing out its ready ticks after the journal message counts ``points``
+    (where the recorder's loop wrote), everything at the end. That gives the bytes of a recorder
+    that kept up, rewritten by ``copy_canonical``. Returns the number of messages written.
     """
     w = LogWriter(dst, ns)
     for name, data in read_metadata(src).items():
         w.metadata(name, data)
-    buf, tw = TickBuffer(), TickWriter(w, epoch_ns=epoch_ns)
+    buf = buf or TickBuffer()
+    tw = TickWriter(w, derive=ticks.derive, epoch_ns=ticks.epoch_ns) if ticks is not None else TickWriter(w)
+    if ticks is not None:
+        tw.state = ticks.state
+    messages = read_log(src)
+    for m in itertools.islice(messages, prefix):
+        w.write(m.topic, m.log_time_ns, m.data, m.schema_name, m.schema, m.sequence)
     types: dict[str, type] = {}
     marks = iter(points)
     mark = next(marks, -1)
-    for n, m in enumerate(read_log(src), 1):
+    for n, m in enumerate(messages, 1):
         key = m.topic
         typ = types.get(key)
         if typ is None:

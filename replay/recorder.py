@@ -61,19 +61,32 @@ class RecordStats:
 class _Live:
     """The recording in progress: what it writes as messages arrive, and the wall-clock flush.
 
-    Without a live view the file is a journal: every message as it arrives, nothing derived; the
-    points where the tick buffer handed out ready ticks are remembered (``points``), so the final
-    rewrite (``canonical.rewrite_journal``) groups the messages exactly as the live buffer would
-    have. With a live view the canonical writer runs live (the view needs the derived channels now).
+    The canonical writer runs live (raw messages by tick, then their derived channels), so a
+    killed recorder's salvaged file is the canonical log as far as it went. A recorder that falls
+    behind (``JOURNAL_AFTER`` loops in a row found a full batch waiting: a flood), and has no live
+    view, turns its file into a journal for the rest of the run: every message as it arrives,
+    nothing derived, the points where the tick buffer would have handed out its ready ticks
+    remembered (``points``). The final rewrite (``canonical.rewrite_journal``) copies the canonical
+    part and takes the journal through the buffer and writer left as they were: the same bytes
+    as a recorder that kept up. Deriving the Foxglove channels is most of a recorder's work, so a
+    journal takes messages several times faster; what it costs is a salvage (of a recorder killed
+    during the flood) of every message after the switch in arrival order, without derived channels.
     """
 
-    def __init__(self, writer: LogWriter, flush_s: float, view=None) -> None:
+    def __init__(self, writer: LogWriter, flush_s: float, view=None, journal_after: int | None = None) -> None:
         self.writer = writer
-        self.journal = view is None
         self.ticks = TickWriter(Tee(writer, view) if view is not None else writer)
         self.buf = TickBuffer()
+        self.journal = False
+        self.journal_after = None if view is not None else JOURNAL_AFTER if journal_after is None else journal_after
+        self._full = 0
+        self.prefix = 0
+        """Messages (derived ones included) the file held when it became a journal."""
+        self.journal_start = 0
+        """Raw messages taken before the file became a journal."""
         self.epoch_ns = 0
         self.points: list[int] = []
+        """Journal messages taken when the loop wrote (the buffer's hand-out points)."""
         self._max_t_ns = 0
         self.flush_s = flush_s
         self.last_flush = time.monotonic()
@@ -85,8 +98,19 @@ class _Live:
         """The run's end (event or the world gone) was seen (the first time counts)."""
         self.end = self.end or time.monotonic()
 
+    def pace(self, full: bool) -> None:
+        """After a loop: ``full`` if it found a full batch waiting. Falling behind, the file becomes a journal."""
+        if self.journal or self.journal_after is None:
+            return
+        self._full = self._full + 1 if full else 0
+        if self._full >= self.journal_after:
+            self.journal = True
+            self.prefix, self.journal_start = self.writer.count, self.raw
+            self._max_t_ns = self.buf.max_t_ns
+            log.info("recorder behind (a flood): journal from message %d on, canonical at the end", self.raw)
+
     def take(self, batch: list) -> None:
-        """Take every (key, message, bytes) of ``batch``: into the journal, or the tick buffer."""
+        """Take every (key, message, bytes) of ``batch``: into the tick buffer, or the journal."""
         if not batch:
             return
         if not self.raw:
@@ -116,13 +140,23 @@ class _Live:
     def write(self, everything: bool = False) -> None:
         if not self.journal:
             self.ticks.write_ready(self.buf.ready(everything))
-        elif self.raw and (not self.points or self.points[-1] != self.raw):
-            self.points.append(self.raw)  # the live buffer would have handed out its ready ticks here
+        elif self.raw > self.journal_start and (not self.points or self.points[-1] != self.raw - self.journal_start):
+            self.points.append(self.raw - self.journal_start)  # the buffer would have handed out ready ticks here
         if self.end and not self.end_cpu:  # what came before the end is written: the busy period stops
             self.end, self.end_cpu = time.monotonic(), time.process_time()
         if time.monotonic() - self.last_flush >= self.flush_s:
             self.writer.flush()
             self.last_flush = time.monotonic()
+
+    def rewrite(self, src: Path, dst, ns: str) -> int:
+        """The final, canonical file of this recording (``src``, finished) into ``dst``; messages written."""
+        if not self.journal:
+            return copy_canonical(src, dst, ns)
+        return rewrite_journal(src, dst, ns, self.points, self.prefix, self.buf, self.ticks)
+
+
+JOURNAL_AFTER = 4
+"""Loops in a row with a full batch waiting (``DRAIN_MAX``: the recorder is behind) that make the file a journal."""
 
 
 DRAIN_MAX = 2048
@@ -211,6 +245,7 @@ def _receive(session, bus: BusOptions, live: _Live, stop: StopFlag) -> int:
                     live.ended()
                     end_at = time.monotonic() + (END_GRACE_S if saw_end else LOST_END_GRACE_S)
             live.write()
+            live.pace(len(batch) > DRAIN_MAX)
     finally:
         token.undeclare()
         world.close()
@@ -235,10 +270,7 @@ def record(out: Path, bus: BusOptions, stop: StopFlag, flush_s: float = 0.5, vie
     t1 = time.monotonic()
     tmp = out.with_name(out.name + ".tmp")
     with open(tmp, "wb") as f:
-        if live.journal:
-            written = rewrite_journal(out, f, bus.ns, live.epoch_ns, live.points)
-        else:
-            written = copy_canonical(out, f, bus.ns)
+        written = live.rewrite(out, f, bus.ns)
     os.replace(tmp, out)
     busy = (live.end or t1) - live.first if live.raw else 0.0
     busy_cpu = (live.end_cpu or time.process_time()) - live.first_cpu if live.raw else 0.0

@@ -200,11 +200,12 @@ def _stream(seed: int, ns: str) -> list[tuple]:
     return out
 
 
-@pytest.mark.parametrize("seed", range(8))
-def test_the_journal_rewritten_gives_the_bytes_the_live_writer_gave(tmp_path, seed: int) -> None:
-    """A recording without a live view (journal, then ``rewrite_journal``) and one with the canonical
-    writer live (then ``copy_canonical``), fed the same messages in the same batches: the same file."""
-    from replay.canonical import TickBuffer, TickWriter, lockstep_time, rewrite_journal
+@pytest.mark.parametrize("seed", range(10))
+def test_a_recording_that_became_a_journal_gives_the_bytes_of_one_that_kept_up(tmp_path, seed: int) -> None:
+    """A recorder that fell behind and journaled (from its first loop, a later one, or never), then
+    rewrote its file, and one with the canonical writer live all along (then ``copy_canonical``),
+    fed the same messages in the same batches: the same file."""
+    from replay.canonical import TickBuffer, TickWriter, lockstep_time
     from replay.mcapio import copy_canonical
     from replay.recorder import _Live
     from schemas.codec import encode
@@ -217,6 +218,8 @@ def test_the_journal_rewritten_gives_the_bytes_the_live_writer_gave(tmp_path, se
         n = rng.choice((0, 1, 3, 7, 40))
         batches.append(msgs[at : at + n])
         at += n
+    flushes = [rng.random() < 0.2 for _ in batches]
+    switch = (0, len(batches) + 1, rng.randrange(len(batches) + 1))[seed % 3]
     epoch, meta = lockstep_time()
 
     live_path = tmp_path / "live.mcap"
@@ -224,11 +227,11 @@ def test_the_journal_rewritten_gives_the_bytes_the_live_writer_gave(tmp_path, se
         w = LogWriter(f, ns)
         w.metadata("time", meta)
         buf, tw = TickBuffer(), TickWriter(w, epoch_ns=epoch)
-        for batch in batches:
+        for batch, flush in zip(batches, flushes, strict=True):
             for key, m, data in batch:
                 buf.add(key, m, data)
             tw.write_ready(buf.ready())
-            if rng.random() < 0.2:
+            if flush:
                 w.flush()
         tw.write_ready(buf.ready(everything=True))
         w.metadata("recorder", {"dropped_bad_messages": "3"})
@@ -238,16 +241,21 @@ def test_the_journal_rewritten_gives_the_bytes_the_live_writer_gave(tmp_path, se
 
     journal_path = tmp_path / "journal.mcap"
     with open(journal_path, "wb") as f:
-        live = _Live(LogWriter(f, ns), flush_s=0.0 if seed % 2 else 1e9)
+        live = _Live(LogWriter(f, ns), flush_s=1e9, journal_after=1)
         live.writer.metadata("time", meta)
+        live.ticks.set_epoch(epoch)
         live.epoch_ns = epoch
-        for batch in batches:
+        for i, (batch, flush) in enumerate(zip(batches, flushes, strict=True)):
             live.take(batch)
             live.write()
+            if flush:
+                live.writer.flush()
+            live.pace(i + 1 >= switch)
         live.write(everything=True)
         live.writer.metadata("recorder", {"dropped_bad_messages": "3"})
         live.writer.finish()
+    assert live.journal == (switch <= len(batches))
     got = io.BytesIO()
-    n = rewrite_journal(journal_path, got, ns, epoch, live.points)
+    n = live.rewrite(journal_path, got, ns)
     assert got.getvalue() == expected.getvalue()
     assert n > len(msgs)  # the derived channels are in
