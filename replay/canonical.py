@@ -99,7 +99,7 @@ class TickBuffer:
         """Every complete tick (``lag`` ticks behind the newest, or all), as (tick, items) in order."""
         out = []
         for tick in sorted(t for t in self.groups if everything or t <= self.max_tick - self.lag):
-            group = sorted(self.groups.pop(tick), key=lambda m: (m[0], m[1]))
+            group = sorted(self.groups.pop(tick))  # by key, then arrival (unique: nothing further is compared)
             out.append((tick, [(key, t_ns, msg, data) for key, _, t_ns, msg, data in group]))
         return out
 
@@ -109,8 +109,28 @@ def _derived_schema(typ: type) -> tuple[str, bytes]:
     return fg.schema_name(typ), schema_bytes(json_schema(typ))
 
 
+def _splice_path(head: bytes, poses: list[bytes]) -> bytes:
+    """A PosesInFrame's JSON from its encoding without poses (``head``) and its poses' encodings."""
+    return b"".join((head[:-2], b",".join(poses), b"]}"))
+
+
+def _splice_holds() -> bool:
+    """Whether a PosesInFrame spliced from its parts is what msgspec encodes (poses its last field, compact JSON)."""
+    path = tuple(fg.pose(0.5 * i, -0.25, 0.0, 0.1 * i) for i in range(3))
+    whole = fg.PosesInFrame(timestamp=fg.Time(sec=1, nsec=2), frame_id="world", poses=path)
+    empty = msgspec.structs.replace(whole, poses=())
+    return encode(whole) == _splice_path(encode(empty), [encode(p) for p in path])
+
+
+_SPLICE = _splice_holds()
+
+
 class TickWriter:
-    """Writes tick groups to a LogWriter: raw messages byte for byte, then their derived channels."""
+    """Writes tick groups to a LogWriter: raw messages byte for byte, then their derived channels.
+
+    A trajectory (``/viz/path/<id>``, PosesInFrame) is mostly the poses of the one before on its
+    topic: their encodings are kept and spliced, only new poses are encoded (the same bytes).
+    """
 
     def __init__(self, writer: LogWriter, derive: bool = True, epoch_ns: int = 0) -> None:
         self.writer = writer
@@ -118,17 +138,38 @@ class TickWriter:
         self.epoch_ns = epoch_ns
         self.state = DeriveState(epoch_ns=epoch_ns)
         self.ticks = 0
+        self._paths: dict[str, tuple[tuple[fg.Pose, ...], list[bytes]]] = {}
 
     def set_epoch(self, epoch_ns: int) -> None:
         """Date the log: from now on log times and timestamps are ``epoch_ns`` + sim time (before any tick)."""
         self.epoch_ns = epoch_ns
         self.state = msgspec.structs.replace(self.state, epoch_ns=epoch_ns)
 
+    def _encode_path(self, topic: str, msg: fg.PosesInFrame) -> bytes:
+        """``encode(msg)``, reusing the encoded poses of the last trajectory on ``topic`` it continues."""
+        poses = msg.poses
+        old, parts = self._paths.get(topic, ((), []))
+        keep = 0
+        if poses and old:
+            first = poses[0]
+            k = next((i for i, p in enumerate(old) if p is first), -1)  # where the new path starts in the old
+            if k >= 0 and len(old) - k <= len(poses) and all(a is b for a, b in zip(old[k:], poses, strict=False)):
+                keep = len(old) - k
+                parts = parts[k:]
+        encoded = parts[:keep] + [encode(p) for p in poses[keep:]]
+        self._paths[topic] = (poses, encoded)
+        return _splice_path(encode(msgspec.structs.replace(msg, poses=())), encoded)
+
     def write_group(self, items: list[Item]) -> None:
         """Write one tick's messages (already in canonical order) and what derives from them."""
         w = self.writer
-        for key, t_ns, _msg, data in items:
-            w.write(key, self.epoch_ns + t_ns, data)
+        epoch = self.epoch_ns
+        write_many = getattr(w, "write_many", None)
+        if write_many is not None:
+            write_many([(key, epoch + t_ns, data) for key, t_ns, _msg, data in items])
+        else:
+            for key, t_ns, _msg, data in items:
+                w.write(key, epoch + t_ns, data)
         self.ticks += 1
         if not self.derive or not items:
             return
@@ -136,7 +177,9 @@ class TickWriter:
         self.state, derived = derive_tick(self.state, t_ns, [m for _, _, m, _ in items])
         for topic, struct in derived:
             name, schema = _derived_schema(type(struct))
-            w.write(topic, self.epoch_ns + t_ns, encode(struct), name, schema)  # type: ignore[arg-type]
+            path = _SPLICE and type(struct) is fg.PosesInFrame
+            data = self._encode_path(topic, struct) if path else encode(struct)  # type: ignore[arg-type]
+            w.write(topic, epoch + t_ns, data, name, schema)
 
     def write_ready(self, groups: list[tuple[int, list[Item]]]) -> None:
         """Write every group ``TickBuffer.ready`` handed out."""

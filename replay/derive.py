@@ -195,9 +195,12 @@ def truth_scene(t_ns: int, state: DeriveState, truths: list[TruePose], radius_m:
 def transforms(t_ns: int, poses: list[Pose], epoch_ns: int = 0) -> fg.FrameTransforms:
     """``world`` -> robot frame for every pose of the tick."""
     t = fg.stamp(epoch_ns + t_ns)
+    # fg.vec(p.x_m, p.y_m) and fg.yaw(p.theta_rad) written out: a recorder's busiest derivation
+    vec, quat, tf, sin, cos = fg.Vector3, fg.Quaternion, fg.FrameTransform, trig.sin, trig.cos
     return fg.FrameTransforms(transforms=tuple(
-        fg.FrameTransform(timestamp=t, parent_frame_id=WORLD_FRAME, child_frame_id=p.robot_id,
-                          translation=fg.vec(p.x_m, p.y_m), rotation=fg.yaw(p.theta_rad)) for p in poses))
+        tf(timestamp=t, parent_frame_id=WORLD_FRAME, child_frame_id=p.robot_id,
+           translation=vec(x=round(p.x_m, 4), y=round(p.y_m, 4), z=0.0),
+           rotation=quat(x=0.0, y=0.0, z=sin(half := p.theta_rad / 2.0), w=cos(half))) for p in poses))
 
 
 def _band(r: float) -> int:
