@@ -2,16 +2,20 @@
 
 Two measurements:
 
-- ``logwriter``: in this process, the recorder's writing path alone: LogWriter.write per message,
-  then the whole pipeline the recorder runs per message (decode, TickBuffer, canonical TickWriter
-  with the derived Foxglove channels, the final canonical rewrite).
+- ``logwriter``: in this process, the recorder's writing paths alone: LogWriter.write per message;
+  a journal (decode to check, ``LogWriter.write_many``: what a recorder that fell behind does per
+  message); the whole canonical pipeline (decode, TickBuffer, canonical TickWriter with the derived
+  Foxglove channels: what a recorder that keeps up does), then the final canonical rewrite.
 - ``zenoh``: a real recorder process (``replay.recorder.record``) connected over loopback zenoh to
   this process, which publishes ``--robots`` poses and a tick marker per tick as fast as it can,
   then an end event. The recorder reports how many it wrote (zero drops: all of them), its
   busy time from the first message until everything before the end event is written
-  (``recorder_msgs_per_s``) and the CPU time it used meanwhile, every thread
+  (``recorder_msgs_per_s``) and the CPU time it used meanwhile, every thread, zenoh's own included
   (``recorder_msgs_per_cpu_s``: the rate it would sustain on a core of its own; on a loaded
-  machine the wall-clock rate says more about the other processes).
+  machine the wall-clock rate says more about the other processes), the message from which its
+  file was a journal (``journal_from``; -1: it kept up, deriving live) and the final rewrite's time
+  (``rewrite_s``: for a journal, that is where the derived channels are made). The recorder cannot
+  take messages faster than they are published: compare with ``publisher_msgs_per_s``.
 
 Usage: python benchmarks/recorder.py [--robots 50] [--ticks 2000]
 """
@@ -33,7 +37,8 @@ sys.path.insert(0, str(ROOT))
 from replay.canonical import TickBuffer, TickWriter  # noqa: E402
 from replay.mcapio import LogWriter, copy_canonical  # noqa: E402
 from schemas import keys  # noqa: E402
-from schemas.codec import decode, encode  # noqa: E402
+from schemas.codec import decode_as, encode  # noqa: E402
+from schemas.keys import type_for_key  # noqa: E402
 from schemas.messages import Event, Pose, Stamped, Tick  # noqa: E402
 from transport.bus import BusOptions, Presence, Publishers, Server, free_port, open_session  # noqa: E402
 
@@ -63,6 +68,14 @@ def bench_logwriter(msgs: list[tuple[str, bytes]]) -> dict[str, float]:
         w.write(key, i, data)
     w.finish()
     raw_s = time.perf_counter() - t0
+    types = {key: type_for_key(NS, key) for key in {k for k, _ in msgs}}
+    t0 = time.perf_counter()
+    w = LogWriter(io.BytesIO(), NS)
+    for at in range(0, len(msgs), BATCH):  # a journal: decode (to check) and write as they come
+        batch = msgs[at : at + BATCH]
+        w.write_many([(key, decode_as(data, types[key]).t_ns, data) for key, data in batch])
+    w.finish()
+    journal_s = time.perf_counter() - t0
     with tempfile.TemporaryDirectory() as tmp:
         live = Path(tmp) / "live.mcap"
         t0 = time.perf_counter()
@@ -70,7 +83,7 @@ def bench_logwriter(msgs: list[tuple[str, bytes]]) -> dict[str, float]:
             w = LogWriter(f, NS)
             buf, tw = TickBuffer(), TickWriter(w)
             for i, (key, data) in enumerate(msgs):  # the recorder drains its queue in batches
-                buf.add(key, decode(NS, key, data), data)
+                buf.add(key, decode_as(data, types[key]), data)  # the recorder keeps each key's type
                 if i % BATCH == 0:
                     tw.write_ready(buf.ready())
             tw.write_ready(buf.ready(everything=True))
@@ -80,7 +93,8 @@ def bench_logwriter(msgs: list[tuple[str, bytes]]) -> dict[str, float]:
             copy_canonical(live, f, NS)
         t2 = time.perf_counter()
     n = len(msgs)
-    return {"messages": n, "logwriter_msgs_per_s": round(n / raw_s), "pipeline_msgs_per_s": round(n / (t1 - t0)),
+    return {"messages": n, "logwriter_msgs_per_s": round(n / raw_s), "journal_msgs_per_s": round(n / journal_s),
+            "pipeline_msgs_per_s": round(n / (t1 - t0)),
             "pipeline_with_rewrite_msgs_per_s": round(n / (t2 - t0)), "rewrite_s": round(t2 - t1, 3)}
 
 
@@ -92,7 +106,7 @@ from replay.recorder import record
 s = record(Path(sys.argv[1]), BusOptions(mode="client", connect=(sys.argv[2],), ns=sys.argv[3]), StopFlag())
 cpu = resource.getrusage(resource.RUSAGE_SELF)
 print(json.dumps({"raw": s.raw, "written": s.written, "bad": s.bad, "busy_s": s.busy_s, "finish_s": s.finish_s,
-                  "cpu_s": cpu.ru_utime + cpu.ru_stime, "busy_cpu_s": s.busy_cpu_s}))
+                  "cpu_s": cpu.ru_utime + cpu.ru_stime, "busy_cpu_s": s.busy_cpu_s, "journal_from": s.journal_from}))
 """
 
 
@@ -128,7 +142,7 @@ def bench_zenoh(msgs: list[tuple[str, bytes]]) -> dict[str, float]:
             "bad": stats["bad"], "publisher_msgs_per_s": round((len(msgs) - 1) / publish_s),
             "recorder_msgs_per_s": round(stats["raw"] / stats["busy_s"]), "rewrite_s": round(stats["finish_s"], 3),
             "recorder_cpu_s": round(stats["cpu_s"], 3),
-            "recorder_msgs_per_cpu_s": round(stats["raw"] / stats["busy_cpu_s"])}
+            "recorder_msgs_per_cpu_s": round(stats["raw"] / stats["busy_cpu_s"]), "journal_from": stats["journal_from"]}
 
 
 def main() -> int:

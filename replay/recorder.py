@@ -56,6 +56,8 @@ class RecordStats:
     receive_s: float
     finish_s: float
     busy_cpu_s: float = 0.0
+    journal_from: int = -1
+    """The raw message from which the file was a journal (the recorder fell behind), -1 if it kept up."""
 
 
 class _Live:
@@ -275,7 +277,8 @@ def record(out: Path, bus: BusOptions, stop: StopFlag, flush_s: float = 0.5, vie
     busy = (live.end or t1) - live.first if live.raw else 0.0
     busy_cpu = (live.end_cpu or time.process_time()) - live.first_cpu if live.raw else 0.0
     return RecordStats(raw=live.raw, written=written, bad=bad, busy_s=busy, receive_s=t1 - t0,
-                       finish_s=time.monotonic() - t1, busy_cpu_s=busy_cpu)
+                       finish_s=time.monotonic() - t1, busy_cpu_s=busy_cpu,
+                       journal_from=live.journal_start if live.journal else -1)
 
 
 def run_recorder(out: Path, bus: BusOptions, stop: StopFlag, flush_s: float = 0.5, foxglove: str = "") -> int:
@@ -294,6 +297,7 @@ def run_recorder(out: Path, bus: BusOptions, stop: StopFlag, flush_s: float = 0.
     finally:
         if view is not None:
             view.close()
-    log.info("recorded %d fleet messages (%d with derived channels), %d bad dropped, %.2f s + %.2f s rewrite",
-             stats.raw, stats.written, stats.bad, stats.receive_s, stats.finish_s)
+    log.info("recorded %d fleet messages (%d with derived channels), %d bad dropped, %.2f s + %.2f s rewrite%s",
+             stats.raw, stats.written, stats.bad, stats.receive_s, stats.finish_s,
+             f" (a journal from message {stats.journal_from} on)" if stats.journal_from >= 0 else "")
     return stats.written
