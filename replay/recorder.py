@@ -9,6 +9,12 @@ Crash safety: while recording, the chunk in progress is closed and flushed at le
 recover`` salvages the rest). Those flushes depend on wall time, so on a clean stop the file
 is rewritten once into canonical form (chunks closed on size only, metadata first): two
 lockstep runs with the same seed then give byte-identical files.
+
+A flood (the recorder behind by thousands of messages, loop after loop) turns the file into a
+journal for the rest of the run (``_Live``): messages written as they arrive, checked but not
+derived, several times faster; the final rewrite derives what the live writer would have, so
+the file is the same. A recorder killed during a flood leaves a salvage whose messages after
+the switch are in arrival order, without their derived channels.
 """
 
 from __future__ import annotations
