@@ -247,3 +247,78 @@ def test_world_quantises_to_arcos_units() -> None:
     r = _run(scn, {"a": (0.01234, math.radians(5.4))}, 1)[0].robots[0]
     assert r.v_mps == 0.012
     assert r.w_radps == math.radians(5.0)
+
+
+def _bits(a: object) -> np.ndarray:
+    return np.asarray(a, dtype=np.float64).view(np.int64)
+
+
+_SPECIAL = [0.0, -0.0, 1e-9, -1e-9, 4e-4, -4e-4, 5e-4, -5e-4, 1.5e-3, 0.03, -0.03, 0.1, 0.4, -0.4, 0.75, -0.75,
+            0.7501, 1.0, -1.0, 2.0, -3.0, 1e3, -1e3, math.radians(0.5), -math.radians(0.5), math.radians(1.5),
+            1.7453292519943295, math.inf, -math.inf, math.nan]
+
+
+def test_array_trig_and_wrap_are_the_scalar_bits() -> None:
+    from fleetmath import angles, trig, vector
+
+    rng = np.random.default_rng(1)
+    edges = [0.0, -0.0, 1e-300, -1e-300, float(np.nextafter(math.pi / 4, 1)), float(np.nextafter(-math.pi / 4, -1))]
+    edges += [k * math.pi / 4 for k in range(-40, 41)] + [k * math.pi for k in range(-50, 51)]
+    xs = np.concatenate([rng.uniform(-10, 10, 20000), rng.uniform(-1e4, 1e4, 5000), rng.normal(0, 1, 5000),
+                         np.array(edges)])
+    s, c = vector.sincos(xs)
+    assert (_bits(s) == _bits([trig.sin(x) for x in xs.tolist()])).all()
+    assert (_bits(c) == _bits([trig.cos(x) for x in xs.tolist()])).all()
+    assert (_bits(vector.wrap(xs)) == _bits([angles.wrap(x) for x in xs.tolist()])).all()
+    with np.errstate(invalid="ignore"):
+        assert np.isnan(np.concatenate(vector.sincos(np.array([np.inf, -np.inf, np.nan])))).all()
+    for x in rng.normal(0, 3, 2000).tolist():  # what math.degrees / radians multiply by
+        assert math.degrees(x) == x * vector._RAD_TO_DEG and math.radians(x) == x * vector._DEG_TO_RAD
+
+
+@pytest.mark.parametrize("limits", [DriveLimits(), ideal(DriveLimits()), DriveLimits(instant_reversal=False),
+                                    DriveLimits(quantise=False)])
+def test_array_execute_is_the_scalar_bits(limits: DriveLimits) -> None:
+    from fleetmath import drive, vector
+
+    rng = np.random.default_rng(2)
+    n = 20000
+    pick = lambda k: rng.choice(np.array(_SPECIAL[:-3]), k)  # noqa: E731 (the previous speeds are finite)
+    vp = np.concatenate([pick(n), rng.uniform(-1, 1, n), rng.integers(-800, 800, n) / 1000.0])
+    wp = np.concatenate([pick(n), rng.uniform(-2, 2, n), np.radians(rng.integers(-120, 120, n).astype(float))])
+    vc = np.concatenate([rng.choice(np.array(_SPECIAL), n), rng.uniform(-2, 2, n), np.round(rng.uniform(-1, 1, n), 1)])
+    wc = np.concatenate([rng.choice(np.array(_SPECIAL), n), rng.uniform(-3, 3, n), np.round(rng.uniform(-3, 3, n), 1)])
+    for args in [(vp, wp, vc, wc), tuple(rng.permutation(a) for a in (vp, wp, vc, wc))]:
+        v, w = vector.execute(*args, 0.1, limits)
+        ref = [drive.execute(*t, 0.1, limits) for t in zip(*(a.tolist() for a in args), strict=True)]
+        assert (_bits(v) == _bits([r[0] for r in ref])).all()
+        assert (_bits(w) == _bits([r[1] for r in ref])).all()
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_many_robot_step_equals_the_scalar_step(seed: int, monkeypatch: pytest.MonkeyPatch) -> None:
+    """world_step's array path (more than PAIR_SCAN_MAX robots) gives the scalar path's states, bit for bit:
+    crowded robots in contact, posts and walls, the default (delayed, quantised) response model."""
+    import world.sim as sim
+
+    rng = np.random.default_rng([17, seed])
+    n, side = 60, 9.0
+    robots = tuple(RobotSpec(id=f"r{i}", role="leader" if i == 0 else "follower", x_m=float(0.6 * (i % 12) + 0.7),
+                             y_m=float(1.2 * (i // 12) + 0.7), theta_deg=float(rng.uniform(-180, 180)))
+                   for i in range(n))
+    posts = tuple(Circle(x_m=float(x), y_m=float(y), r_m=0.05) for x, y in rng.uniform(0, side, (40, 2))
+                  if min(math.hypot(x - r.x_m, y - r.y_m) for r in robots) > 0.35)
+    walls = (Segment(x1_m=0.0, y1_m=0.0, x2_m=side, y2_m=0.0), Segment(x1_m=0.0, y1_m=0.0, x2_m=0.0, y2_m=side))
+    scn = Scenario(name="many", robots=robots, goal=Goal(x_m=0.0, y_m=0.0),
+                   obstacles=Obstacles(circles=posts, segments=walls))
+    runs = []
+    for limit in (10**9, 0):
+        monkeypatch.setattr(sim, "PAIR_SCAN_MAX", limit)
+        obs, state, crng, trace = obstacles_of(scn), initial_state(scn), np.random.default_rng(seed), []
+        for _ in range(30):
+            v, w = crng.uniform(-0.3, 0.75, n).tolist(), crng.uniform(-2.0, 2.0, n).tolist()
+            state = world_step(state, {r.id: (a, b) for r, a, b in zip(scn.robots, v, w, strict=True)}, scn, obs)
+            trace.append(repr(state))
+        runs.append(trace)
+    assert runs[0] == runs[1]
+    assert "stalled=True" in "".join(runs[0])  # contacts did happen

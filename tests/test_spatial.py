@@ -19,7 +19,7 @@ from schemas.config import Goal, Obstacles, RobotSpec, Scenario, SonarParams
 from schemas.messages import Box, Circle, Segment
 from world.geometry import ObstacleSet, near_shapes, near_shapes_many
 from world.sonar import N_SONAR, P3DX_SONAR, cast_sonar, finish_ranges
-from world.spatial import box_grid, point_neighbours
+from world.spatial import box_grid, close_pairs, point_neighbours
 
 
 def _bits(a: np.ndarray) -> bytes:
@@ -142,10 +142,10 @@ def test_indexed_world_step_equals_brute_force(seed: int, monkeypatch: pytest.Mo
     used: list[object] = []
 
     def spy(*args: object, **kw: object) -> object:
-        used.append(point_neighbours(*args, **kw))  # type: ignore[arg-type]
+        used.append(close_pairs(*args, **kw))  # type: ignore[arg-type]
         return used[-1]
 
-    monkeypatch.setattr(sim, "point_neighbours", spy)
+    monkeypatch.setattr(sim, "close_pairs", spy)
     for scan in (True, False):
         monkeypatch.setattr(sim, "PAIR_SCAN_MAX", 10**9 if scan else 0)
         monkeypatch.setattr(geometry, "SCAN_MAX_SHAPES", 10**9 if scan else 0)

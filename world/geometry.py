@@ -339,3 +339,129 @@ def clearance(point: tuple[float, float], obstacles: ObstacleSet) -> float:
         Signed distance [m]: negative inside a circle or box, 0 on a wall; inf with no obstacle.
     """
     return clearance_near(point[0], point[1], math.inf, obstacles)
+
+
+MAX_CELL_ITEMS = 32
+"""A shape grid with more obstacles than this in one cell is not tabled (:func:`near_pairs` answers None)."""
+MAX_TABLE_CELLS = 4_000_000
+"""A shape grid spanning more cells than this is not tabled (:func:`near_pairs` answers None)."""
+
+
+@dataclass(frozen=True, eq=False)
+class _ShapeTable:
+    """The shape grid as padded arrays: ``ids[(i - i0) * h + (j - j0)]`` the ids of cell (i, j), -1
+    padded; the last row is an empty cell. ``bb`` (K, 4) bounding boxes; ``kind``, ``p`` (K, 4) the
+    :data:`Shape` parameters; ``big`` the ids in every answer."""
+
+    i0: int
+    j0: int
+    w: int
+    h: int
+    ids: np.ndarray
+    bb: np.ndarray
+    kind: np.ndarray
+    p: np.ndarray
+    big: np.ndarray
+
+
+def _shape_table(obstacles: ObstacleSet) -> _ShapeTable | None:
+    """The padded table of :meth:`ObstacleSet.shape_grid`, built once; None when too large or crowded."""
+    if "shape_table" in obstacles.grids:
+        got: _ShapeTable | None = obstacles.grids["shape_table"]
+        return got
+    g, table = obstacles.shape_grid(), None
+    keys = list(g.buckets)
+    kmax = max((len(v) for v in g.buckets.values()), default=0)
+    ii = [k[0] for k in keys] or [0]
+    jj = [k[1] for k in keys] or [0]
+    i0, j0 = min(ii), min(jj)
+    w, h = max(ii) - i0 + 1, max(jj) - j0 + 1
+    if kmax <= MAX_CELL_ITEMS and w * h <= MAX_TABLE_CELLS:
+        ids = np.full((w * h + 1, max(kmax, 1)), -1, dtype=np.int64)
+        for (i, j), v in g.buckets.items():
+            ids[(i - i0) * h + (j - j0), : len(v)] = v
+        shapes = obstacles.shapes
+        arr = np.array(shapes, dtype=np.float64).reshape(len(shapes), 9)
+        table = _ShapeTable(i0, j0, w, h, ids, arr[:, 1:5].copy(), arr[:, 0].copy(), arr[:, 5:9].copy(),
+                            np.array(g.big, dtype=np.int64))
+    obstacles.grids["shape_table"] = table
+    return table
+
+
+def _cell_rows(t: _ShapeTable, i: np.ndarray, j: np.ndarray) -> np.ndarray:
+    """The table row of each cell (i, j) (int64 arrays), the empty row outside the table."""
+    di, dj = i - t.i0, j - t.j0
+    inside = (di >= 0) & (di < t.w) & (dj >= 0) & (dj < t.h)
+    return np.where(inside, di * t.h + dj, t.w * t.h)
+
+
+def near_pairs(
+    xs: np.ndarray, ys: np.ndarray, qs: np.ndarray, obstacles: ObstacleSet
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """:func:`near_shapes` of many points as (point, shape id) pairs, point-major, ids ascending.
+
+    Every pair :func:`near_shapes_many` lists, and no other (the same cell ranges and the same
+    bounding-box test, element-wise). None when the obstacles are not tabled (:data:`MAX_CELL_ITEMS`)
+    or few (:data:`SCAN_MAX_SHAPES`): the caller then uses :func:`near_shapes_many`.
+    """
+    shapes = obstacles.shapes
+    if len(shapes) <= SCAN_MAX_SHAPES:
+        return None
+    t = _shape_table(obstacles)
+    if t is None:
+        return None
+    g = obstacles.shape_grid()
+    ax, ay, aq = (np.asarray(v, dtype=np.float64) for v in (xs, ys, qs))
+    pad = aq + 1e-9 * (1.0 + np.abs(ax) + np.abs(ay) + aq)
+    with np.errstate(invalid="ignore"):
+        lo = np.floor((ax - pad - g.x0) / g.cell), np.floor((ay - pad - g.y0) / g.cell)
+        hi = np.floor((ax + pad - g.x0) / g.cell), np.floor((ay + pad - g.y0) / g.cell)
+        few = ((hi[0] - lo[0] <= 1.0) & (hi[1] - lo[1] <= 1.0) & np.isfinite(pad) & (np.abs(lo[0]) < 1e15)
+               & (np.abs(lo[1]) < 1e15))
+    i0, j0, i1, j1 = (np.where(few, v, 0.0).astype(np.int64) for v in (*lo, *hi))
+    rows = np.stack([_cell_rows(t, i0, j0), _cell_rows(t, i1, j0), _cell_rows(t, i0, j1), _cell_rows(t, i1, j1)], 1)
+    cand = t.ids[rows[few]].reshape(-1, 4 * t.ids.shape[1])
+    pt = np.repeat(np.flatnonzero(few), cand.shape[1]).reshape(cand.shape)
+    keep = cand >= 0
+    pt, sid = pt[keep], cand[keep]
+    if len(t.big):
+        fp = np.flatnonzero(few)
+        pt = np.concatenate((pt, np.repeat(fp, len(t.big))))
+        sid = np.concatenate((sid, np.tile(t.big, len(fp))))
+    bb, x, y, q = t.bb[sid], ax[pt], ay[pt], aq[pt]
+    ok = (bb[:, 0] - q <= x) & (x <= bb[:, 2] + q) & (bb[:, 1] - q <= y) & (y <= bb[:, 3] + q)
+    key = np.unique(pt[ok] * len(shapes) + sid[ok])
+    pt, sid = key // len(shapes), key % len(shapes)
+    slow = np.flatnonzero(~few).tolist()
+    if slow:  # wide or non-finite reach: the bounding-box test on every shape (what near_shapes keeps)
+        bb, extra = t.bb, [key]
+        for k in slow:
+            x, y, q = ax[k], ay[k], aq[k]
+            ok = (bb[:, 0] - q <= x) & (x <= bb[:, 2] + q) & (bb[:, 1] - q <= y) & (y <= bb[:, 3] + q)
+            extra.append(k * len(shapes) + np.flatnonzero(ok))
+        key = np.unique(np.concatenate(extra))
+        pt, sid = key // len(shapes), key % len(shapes)
+    return pt, sid
+
+
+def approx_clearances(
+    x: np.ndarray, y: np.ndarray, sid: np.ndarray, obstacles: ObstacleSet
+) -> np.ndarray:
+    """:func:`shape_clearance` of each (x[k], y[k]) to shape ``sid[k]``, with sqrt for ``math.hypot``.
+
+    Within a few ulp of the exact value (the operations are the same but for the last square
+    root), for pruning: only candidates near a minimum need :func:`shape_clearance` itself.
+    """
+    t = _shape_table(obstacles)
+    assert t is not None
+    kind, p = t.kind[sid], t.p[sid]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        circ = _norm(x - p[:, 0], y - p[:, 1]) - p[:, 2]
+        qx = np.maximum(p[:, 0] - x, x - p[:, 2])
+        qy = np.maximum(p[:, 1] - y, y - p[:, 3])
+        box = _norm(np.maximum(qx, 0.0), np.maximum(qy, 0.0)) + np.minimum(np.maximum(qx, qy), 0.0)
+        wx, wy = x - p[:, 0], y - p[:, 1]
+        len2 = p[:, 2] * p[:, 2] + p[:, 3] * p[:, 3]
+        u = np.clip(np.where(len2 > 0.0, (wx * p[:, 2] + wy * p[:, 3]) / len2, 0.0), 0.0, 1.0)
+        seg = _norm(wx - u * p[:, 2], wy - u * p[:, 3])
+    return np.where(kind == _CIRCLE, circ, np.where(kind == _BOX, box, seg))

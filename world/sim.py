@@ -11,25 +11,33 @@ sub-step in scenario order, each against the poses the others hold at that momen
 bodies can never interpenetrate. Units: m, rad, s.
 
 With more than :data:`PAIR_SCAN_MAX` robots the candidate robot pairs (sub-step partners, hull
-clearance) come from a sort-and-sweep (``world.spatial.point_neighbours``) and the nearby
-obstacles from a grid (``world.geometry.near_shapes_many``); each candidate then meets the very
-test the all-pairs scan applies, so the results are the same bits (tests/test_spatial.py).
+clearance) come from a sort-and-sweep (``world.spatial.close_pairs``) and the nearby
+obstacles from a grid (``world.geometry.near_pairs``); each candidate then meets the very
+test the all-pairs scan applies, so the results are the same bits (tests/test_spatial.py). That
+path (:func:`_world_step_many`) also does the per-robot arithmetic on arrays: the response model,
+the arcs and the heading wrap through ``fleetmath.vector`` (the scalar kernels' operations,
+element-wise: the same bits, tests/test_sim.py), and distances by sqrt only to find the few
+candidates near a threshold or a minimum, which ``math.hypot`` then decides as the scalar scan does.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Mapping
+from typing import NamedTuple
 
 import msgspec
 import numpy as np
 
+from fleetmath import vector
 from fleetmath.drive import STOP, VelocityCommand, delay_ticks, execute
 from schemas.config import DriveLimits, Scenario
 from world.geometry import (
     ObstacleSet,
     Shape,
+    approx_clearances,
     clearance_near,
+    near_pairs,
     near_shapes,
     near_shapes_many,
     shape_clearance,
@@ -37,16 +45,18 @@ from world.geometry import (
 )
 from world.kinematics import unicycle_step
 from world.sonar import cast_sonar, finish_ranges, gaussian_noise, noise_rng
-from world.spatial import point_neighbours
+from world.spatial import close_pairs, point_neighbours
 
 __all__ = ["ObstacleSet", "RobotState", "WorldState", "initial_state", "obstacles_of", "sense", "world_step"]
 
 
-class RobotState(msgspec.Struct, frozen=True, kw_only=True):
+class RobotState(msgspec.Struct, frozen=True, kw_only=True, gc=False):
     """Ground truth of one robot after a tick; v and w were executed over that tick.
 
     ``queue`` holds the commands received but not yet due, oldest first (the actuation delay):
-    the next tick executes ``queue[0]`` and appends its own command.
+    the next tick executes ``queue[0]`` and appends its own command. Not tracked by the cyclic
+    garbage collector (``gc=False``): it holds strings, floats and tuples of them, never a cycle,
+    and 10,000 robots a tick would otherwise set off full collections.
     """
 
     id: str
@@ -59,7 +69,7 @@ class RobotState(msgspec.Struct, frozen=True, kw_only=True):
     queue: tuple[VelocityCommand, ...] = ()
 
 
-class WorldState(msgspec.Struct, frozen=True, kw_only=True):
+class WorldState(msgspec.Struct, frozen=True, kw_only=True, gc=False):
     """The whole world after ``tick`` ticks.
 
     ``contacts`` counts contact episodes (a robot going from not blocked to blocked);
@@ -126,6 +136,22 @@ def _hull_clearance(xs: list[float], ys: list[float], radius: float, bound: floa
     return best
 
 
+def _start_clearance(xs: list[float], ys: list[float], radius: float, obstacles: ObstacleSet) -> float:
+    """``_hull_clearance(xs, ys, radius, inf, obstacles)``, searched with growing finite bounds first.
+
+    A result below the bound is exact (every term below it is among those computed, and each
+    computed term is a term of the full minimum), so it is the full minimum to the bit.
+    """
+    if len(xs) > PAIR_SCAN_MAX:
+        bound = 1.0
+        for _ in range(8):
+            got = _hull_clearance(xs, ys, radius, bound, obstacles)
+            if got < bound:
+                return got
+            bound *= 4.0
+    return _hull_clearance(xs, ys, radius, math.inf, obstacles)
+
+
 def initial_state(scn: Scenario, obstacles: ObstacleSet | None = None) -> WorldState:
     """The world at tick 0: robots at their start poses, at rest.
 
@@ -142,8 +168,8 @@ def initial_state(scn: Scenario, obstacles: ObstacleSet | None = None) -> WorldS
                    queue=queue)
         for r in scn.robots
     )
-    clear = _hull_clearance(
-        [r.x_m for r in robots], [r.y_m for r in robots], scn.robot_radius_m, math.inf,
+    clear = _start_clearance(
+        [r.x_m for r in robots], [r.y_m for r in robots], scn.robot_radius_m,
         obstacles if obstacles is not None else obstacles_of(scn),
     )
     return WorldState(tick=0, robots=robots, min_clearance_m=clear, in_contact=(False,) * len(robots))
@@ -290,6 +316,244 @@ def _moved(
     )
 
 
+_TOL = 1e-9
+"""Relative margin [m/m] by which an approximate distance (sqrt for ``math.hypot``, a few ulp off)
+must clear a threshold before the exact scalar test is skipped: far above any rounding there."""
+
+
+def _pairs_within(xs: np.ndarray, ys: np.ndarray, d: float) -> tuple[np.ndarray, np.ndarray] | None:
+    """A superset of the pairs (i < j) within ``d`` [m] per axis (:func:`_neighbours`' reach and slack); None: all."""
+    d = d + 1e-9 * (1.0 + d)
+    if not (d > 0.0 and math.isfinite(d) and np.isfinite(xs).all() and np.isfinite(ys).all()):
+        return None
+    return close_pairs(xs, ys, d * (1.0 + 1e-6))
+
+
+def _hypot_min(xs: np.ndarray, ys: np.ndarray, i: np.ndarray, j: np.ndarray) -> float:
+    """min over the pairs of ``math.hypot(xs[i] - xs[j], ys[i] - ys[j])``, exactly (inf for none).
+
+    The pairs whose sqrt distance is clearly above the smallest one cannot hold the minimum; the
+    others (usually one) are computed with ``math.hypot`` as the scalar scan does.
+    """
+    if not len(i):
+        return math.inf
+    dx, dy = xs[i] - xs[j], ys[i] - ys[j]
+    da = np.sqrt(dx * dx + dy * dy)
+    m = float(da.min())
+    near = np.flatnonzero(da <= m + _TOL * (1.0 + m)).tolist()
+    return min(math.hypot(float(dx[k]), float(dy[k])) for k in near)
+
+
+def _obstacle_clearance_many(xs: np.ndarray, ys: np.ndarray, radius: float, q: float, obstacles: ObstacleSet) -> float:
+    """:func:`_obstacle_clearance` of many bodies: the same float (the exact minimum over the same pairs)."""
+    got = near_pairs(xs, ys, np.full(len(xs), q), obstacles)
+    if got is None:
+        return _obstacle_clearance(xs.tolist(), ys.tolist(), radius, q, obstacles)
+    pt, sid = got
+    if not len(pt):
+        return math.inf
+    ca = approx_clearances(xs[pt], ys[pt], sid, obstacles)
+    m = float(ca.min())
+    near = np.flatnonzero(ca <= m + _TOL * (1.0 + abs(m))).tolist()
+    shapes = obstacles.shapes
+    return min(shape_clearance(shapes[int(sid[k])], float(xs[pt[k]]), float(ys[pt[k]])) for k in near) - radius
+
+
+def _hull_clearance_many(xs: np.ndarray, ys: np.ndarray, radius: float, bound: float, obstacles: ObstacleSet) -> float:
+    """:func:`_hull_clearance` of many bodies, vectorised: exact when below ``bound``, else >= ``bound``."""
+    best = _obstacle_clearance_many(xs, ys, radius, radius + max(bound, 0.0), obstacles)
+    got = _pairs_within(xs, ys, max(bound, 0.0) + 2.0 * radius) if math.isfinite(bound) else None
+    if got is None:
+        return min(best, _hull_clearance(xs.tolist(), ys.tolist(), radius, bound, _NO_OBSTACLES))
+    return min(best, _hypot_min(xs, ys, *got) - 2.0 * radius)
+
+
+_NO_OBSTACLES = ObstacleSet.from_map()
+
+
+class _Tick(NamedTuple):
+    """One tick of many robots as arrays: pose before, executed (v, w) [m/s, rad/s], reach [m]."""
+
+    x: np.ndarray
+    y: np.ndarray
+    theta: np.ndarray
+    v: np.ndarray
+    w: np.ndarray
+    reach: np.ndarray
+
+
+def _due_many(
+    robots: tuple[RobotState, ...], commands: Mapping[str, VelocityCommand]
+) -> tuple[list[float], list[float], list[tuple[VelocityCommand, ...]]]:
+    """:func:`_due` of every robot: the due (v, w) as two lists and the FIFOs after the tick."""
+    get = commands.get
+    dv: list[float] = []
+    dw: list[float] = []
+    queues: list[tuple[VelocityCommand, ...]] = []
+    for r in robots:
+        c = get(r.id, STOP)
+        c = VelocityCommand(float(c[0]), float(c[1]))
+        q = r.queue
+        if q:
+            d = q[0]
+            queues.append((*q[1:], c))
+        else:
+            d = c
+            queues.append(())
+        dv.append(d[0])
+        dw.append(d[1])
+    return dv, dw, queues
+
+
+def _executed_many(
+    robots: tuple[RobotState, ...], dv: list[float], dw: list[float], dt: float, lims: tuple[DriveLimits, ...]
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_limited` of every robot, as arrays (vectorised when all share one response model)."""
+    if all(lim == lims[0] for lim in lims):
+        vp = np.array([r.v_mps for r in robots], dtype=np.float64)
+        wp = np.array([r.w_radps for r in robots], dtype=np.float64)
+        return vector.execute(vp, wp, np.array(dv, dtype=np.float64), np.array(dw, dtype=np.float64), dt, lims[0])
+    vw = [execute(r.v_mps, r.w_radps, a, b, dt, lim) for r, a, b, lim in zip(robots, dv, dw, lims, strict=True)]
+    return np.array([a for a, _ in vw], dtype=np.float64), np.array([b for _, b in vw], dtype=np.float64)
+
+
+def _arc_many(tk: _Tick, sel: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_arc_point` of the robots ``sel`` after ``t`` [s]: ``unicycle_step``'s operations, element-wise."""
+    x, y, th, v, w = tk.x[sel], tk.y[sel], tk.theta[sel], tk.v[sel], tk.w[sel]
+    straight = np.abs(w) < 1e-9
+    half = 0.5 * w * t
+    with np.errstate(divide="ignore", invalid="ignore"):
+        chord = 2.0 * v / w * vector.sincos(half)[0]
+    a = np.where(straight, v * t, chord)
+    s, c = vector.sincos(np.where(straight, th, th + half))
+    return x + a * c, y + a * s
+
+
+def _partners_many(tk: _Tick, radius: float) -> dict[int, list[int]] | None:
+    """:func:`_partners` of many robots (only those with a partner); None: too crowded, use :func:`_partners`."""
+    got = _pairs_within(tk.x, tk.y, 2.0 * radius + 1e-9 + 2.0 * float(tk.reach.max()))
+    if got is None:
+        return None
+    i, j = got
+    dx, dy = tk.x[i] - tk.x[j], tk.y[i] - tk.y[j]
+    da = np.sqrt(dx * dx + dy * dy)
+    lhs = da - tk.reach[i] - tk.reach[j]
+    lim = 2.0 * radius + 1e-9
+    tol = _TOL * (1.0 + da)
+    sure = lhs <= lim - tol
+    unsure = np.flatnonzero(~sure & (lhs <= lim + tol)).tolist()
+    keep = np.flatnonzero(sure).tolist()
+    xs, ys, reach = tk.x.tolist(), tk.y.tolist(), tk.reach.tolist()
+    il, jl = i.tolist(), j.tolist()
+    keep += [k for k in unsure
+             if math.hypot(xs[il[k]] - xs[jl[k]], ys[il[k]] - ys[jl[k]]) - reach[il[k]] - reach[jl[k]] <= lim]
+    out: dict[int, list[int]] = {}
+    for k in keep:
+        out.setdefault(il[k], []).append(jl[k])
+        out.setdefault(jl[k], []).append(il[k])
+    return out
+
+
+def _near_many(tk: _Tick, radius: float, obstacles: ObstacleSet) -> dict[int, list[Shape]]:
+    """:func:`_near_moving` of many robots: the obstacles of the moving robots that have any."""
+    moving = np.flatnonzero(tk.v != 0.0)
+    q = radius + tk.reach[moving]
+    got = near_pairs(tk.x[moving], tk.y[moving], q, obstacles)
+    shapes = obstacles.shapes
+    out: dict[int, list[Shape]] = {}
+    if got is None:
+        found = near_shapes_many(tk.x[moving].tolist(), tk.y[moving].tolist(), q.tolist(), obstacles)
+        return {i: f for i, f in zip(moving.tolist(), found, strict=True) if f}
+    ml = moving.tolist()
+    for k, sid in zip(got[0].tolist(), got[1].tolist(), strict=True):
+        out.setdefault(ml[k], []).append(shapes[sid])
+    return out
+
+
+def _resolve_many(
+    tk: _Tick, checked: list[int], paths: dict[int, list[tuple[float, float]]], near: dict[int, list[Shape]],
+    partners: dict[int, list[int]], radius: float,
+) -> tuple[dict[int, int], set[int]]:
+    """:func:`_resolve` over the robots that need a check (``checked``, ascending); the others
+    hold still (v = 0) or move freely. Returns the reached index of each checked robot and the blocked ones."""
+    idx = dict.fromkeys(checked, 0)
+    blocked: set[int] = set()
+    lim2 = (2.0 * radius) * (2.0 * radius)
+    xs, ys = tk.x.tolist(), tk.y.tolist()
+    steps = max((len(p) for p in paths.values()), default=1) - 1
+    for k in range(1, steps + 1):
+        for i in checked:
+            if i in blocked:
+                continue
+            xi, yi = paths[i][k]
+            hit = _blocked_static(xi, yi, near.get(i, ()), radius)
+            for j in partners.get(i, ()):
+                if hit:
+                    break
+                xj, yj = paths[j][idx[j]] if j in paths else (xs[j], ys[j])
+                hit = (xi - xj) * (xi - xj) + (yi - yj) * (yi - yj) < lim2
+            if hit:
+                blocked.add(i)
+            else:
+                idx[i] = k
+    return idx, blocked
+
+
+def _world_step_many(
+    state: WorldState, commands: Mapping[str, VelocityCommand], scn: Scenario, obstacles: ObstacleSet,
+    limits: tuple[DriveLimits, ...],
+) -> WorldState:
+    """:func:`world_step` for many robots: the same state, bit for bit, with the per-robot
+    arithmetic on arrays (``fleetmath.vector``) and Python loops only over robots that need a check."""
+    robots, radius, dt, steps = state.robots, scn.robot_radius_m, scn.dt_s, scn.substeps
+    dv, dw, queues = _due_many(robots, commands)
+    v, w = _executed_many(robots, dv, dw, dt, limits or (scn.limits,) * len(robots))
+    x = np.array([r.x_m for r in robots], dtype=np.float64)
+    y = np.array([r.y_m for r in robots], dtype=np.float64)
+    theta = np.array([r.theta_rad for r in robots], dtype=np.float64)
+    tk = _Tick(x, y, theta, v, w, np.abs(v) * dt)
+    partners = _partners_many(tk, radius)
+    if partners is None:
+        lists = _partners(robots, tk.reach.tolist(), radius)
+        partners = {i: p for i, p in enumerate(lists) if p}
+    near = _near_many(tk, radius, obstacles)
+    moving = v != 0.0
+    checked = sorted(i for i in set(near) | set(partners) if moving[i])
+    fx, fy = x.copy(), y.copy()
+    free = np.flatnonzero(moving)
+    fx[free], fy[free] = _arc_many(tk, free, dt)
+    paths: dict[int, list[tuple[float, float]]] = {}
+    if checked:
+        sel = np.array(checked, dtype=np.int64)
+        pts = [(x[sel], y[sel])] + [_arc_many(tk, sel, k * dt / steps) for k in range(1, steps)]
+        pts.append((fx[sel], fy[sel]))
+        cols = [(px.tolist(), py.tolist()) for px, py in pts]
+        for n, i in enumerate(checked):
+            paths[i] = [(px[n], py[n]) for px, py in cols]
+    idx, blocked = _resolve_many(tk, checked, paths, near, partners, radius)
+    for i in checked:
+        fx[i], fy[i] = paths[i][idx[i]]
+    stalled = np.zeros(len(robots), dtype=bool)
+    stalled[sorted(blocked)] = True
+    vnew = np.where(stalled, 0.0, v)
+    th = vector.wrap(theta + w * dt)
+    new = tuple(
+        RobotState(id=r.id, x_m=a, y_m=b, theta_rad=c, v_mps=d, w_radps=e, stalled=f, queue=q)
+        for r, a, b, c, d, e, f, q in zip(robots, fx.tolist(), fy.tolist(), th.tolist(), vnew.tolist(), w.tolist(),
+                                          stalled.tolist(), queues, strict=True)
+    )
+    prev = state.in_contact or (False,) * len(robots)
+    rising = sum(1 for i in blocked if not prev[i])
+    clear = _hull_clearance_many(fx, fy, radius, state.min_clearance_m, obstacles)
+    return WorldState(
+        tick=state.tick + 1,
+        robots=new,
+        contacts=state.contacts + rising,
+        min_clearance_m=min(state.min_clearance_m, clear),
+        in_contact=tuple(stalled.tolist()),
+    )
+
+
 def world_step(
     state: WorldState,
     commands: Mapping[str, VelocityCommand],
@@ -312,6 +576,8 @@ def world_step(
     Returns:
         The world after the tick, with executed (v, w), stall flags, contacts and clearance.
     """
+    if len(state.robots) > PAIR_SCAN_MAX:
+        return _world_step_many(state, commands, scn, obstacles, limits)
     robots, radius = state.robots, scn.robot_radius_m
     due = [_due(r, commands.get(r.id, STOP)) for r in robots]
     lims = limits or (scn.limits,) * len(robots)
@@ -355,4 +621,4 @@ def sense(state: WorldState, scn: Scenario, obstacles: ObstacleSet, seed: int) -
     if scn.sonar.noise_std_m > 0.0:
         std = scn.sonar.noise_std_m
         noise = np.stack([gaussian_noise(noise_rng(seed, i, state.tick), std) for i in range(n)])
-    return tuple(tuple(row) for row in finish_ranges(raw, scn.sonar, noise).tolist())
+    return tuple(map(tuple, finish_ranges(raw, scn.sonar, noise).tolist()))

@@ -20,7 +20,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from fleetmath import trig
+from fleetmath import trig, vector
 from schemas.config import SonarParams
 from schemas.pioneer import P3DX_SONAR
 from world.geometry import ObstacleSet, ray_cast_xy
@@ -126,9 +126,12 @@ def cast_sonar(
     """
     x, y = poses[:, 0:1], poses[:, 1:2]
     # Rotate the layout element by element (no BLAS product: docs/NUMERICS.md); cos and sin of
-    # each heading are scalar math calls.
-    c = np.array([[trig.cos(t)] for t in poses[:, 2].tolist()]).reshape(-1, 1)
-    s = np.array([[trig.sin(t)] for t in poses[:, 2].tolist()]).reshape(-1, 1)
+    # each heading are fleetmath.trig's (scalar calls for a few robots, its array twin for many).
+    if len(poses) > 8:
+        s, c = (a.reshape(-1, 1) for a in vector.sincos(poses[:, 2]))
+    else:
+        c = np.array([[trig.cos(t)] for t in poses[:, 2].tolist()]).reshape(-1, 1)
+        s = np.array([[trig.sin(t)] for t in poses[:, 2].tolist()]).reshape(-1, 1)
     ox = (x + (c * _SX - s * _SY)).reshape(-1, 1)
     oy = (y + (s * _SX + c * _SY)).reshape(-1, 1)
     dx = (c * _CA - s * _SNA).reshape(-1, 1)
