@@ -281,3 +281,33 @@ def test_indexed_paths_same_bits_under_every_cpu_setting() -> None:
         assert indexed == brute, name
         digests[name] = indexed
     assert len(set(digests.values())) == 1, digests
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_sector_prefilter_keeps_every_hit(seed: int) -> None:
+    """Posts and bodies on rings around the near threshold of the sector prefilter, at bearings
+    on and beside the octant borders and along the ray axes: indexed and brute-force casts agree."""
+    from world import sonar
+
+    rng = np.random.default_rng([23, seed])
+    heading = float(rng.uniform(-math.pi, math.pi))
+    circles = []
+    for r in (0.01, 0.05, 0.25, 0.6):
+        near = sonar._NEAR_FACTOR * (sonar._OFFSET_M + r + sonar._SLACK_M)
+        for d in (near * 0.999, near, near * 1.001, near * 1.3, 4.9):
+            bearings = [k * math.pi / 4 + e for k in range(8) for e in (-1e-3, 0.0, 1e-3)]
+            bearings += [a + e for a in sonar._SA.tolist() for e in (-0.3, -0.25, 0.25, 0.3)]
+            for b in bearings:
+                circles.append(Circle(x_m=d * math.cos(heading + b), y_m=d * math.sin(heading + b), r_m=r))
+    obs = ObstacleSet.from_map(circles)
+    poses = np.array([[0.0, 0.0, heading]])
+    for k in range(0, len(obs.circles), 7):  # a few at a time, so that each one is the nearest echo somewhere
+        sub = ObstacleSet.from_map(circles[k:k + 7])
+        brute = cast_sonar(poses, sub, poses[:, :2], 0.25, np.arange(1), 5.0, indexed=False)
+        fast = cast_sonar(poses, sub, poses[:, :2], 0.25, np.arange(1), 5.0, indexed=True)
+        assert np.array_equal(brute, fast)
+    bodies = obs.circles[obs.circles[:, 2] == 0.25][:, :2]
+    many = np.column_stack([np.zeros(1), np.zeros(1), np.full(1, heading)])
+    brute = cast_sonar(many, ObstacleSet.from_map(), bodies, 0.25, np.full(1, -1), 5.0, indexed=False)
+    fast = cast_sonar(many, ObstacleSet.from_map(), bodies, 0.25, np.full(1, -1), 5.0, indexed=True)
+    assert np.array_equal(brute, fast) and np.isfinite(brute).any()

@@ -615,10 +615,14 @@ def sense(state: WorldState, scn: Scenario, obstacles: ObstacleSet, seed: int) -
     n = len(state.robots)
     if n == 0:
         return ()
-    poses = np.array([[r.x_m, r.y_m, r.theta_rad] for r in state.robots])
+    robots = state.robots
+    poses = np.empty((n, 3))
+    poses[:, 0], poses[:, 1], poses[:, 2] = ([r.x_m for r in robots], [r.y_m for r in robots],
+                                             [r.theta_rad for r in robots])
     raw = cast_sonar(poses, obstacles, poses[:, :2], scn.robot_radius_m, np.arange(n), scn.sonar.max_range_m)
     noise = None
     if scn.sonar.noise_std_m > 0.0:
         std = scn.sonar.noise_std_m
         noise = np.stack([gaussian_noise(noise_rng(seed, i, state.tick), std) for i in range(n)])
-    return tuple(map(tuple, finish_ranges(raw, scn.sonar, noise).tolist()))
+    flat = iter(finish_ranges(raw, scn.sonar, noise).reshape(-1).tolist())
+    return tuple(zip(*(flat,) * raw.shape[1], strict=True))  # rows of 16, without a list per row

@@ -57,6 +57,41 @@ _INDEX_MAX_COORD_M = 1e6
 """Poses farther out than this are cast by brute force (the grid's rounding analysis assumes less)."""
 
 
+_NEAR_FACTOR = 4.0
+"""A circle whose centre is nearer the robot centre than this many times (transducer offset +
+radius + slack) is tested against all 16 rays; a farther one only against the rays of its sector."""
+_SECTOR_SPAN = math.pi / 4.0
+"""Sector width [rad]: the octant of the bearing, told apart by signs and ``|x| >= |y|`` only."""
+_SECTOR_MARGIN = trig.atan2(1.0, math.sqrt(_NEAR_FACTOR * _NEAR_FACTOR - 1.0)) + 0.02
+"""How far [rad] a ray axis may point outside a far circle's sector and still reach it:
+asin(1 / _NEAR_FACTOR) (a point within rho of a ray from within the offset, at a distance d >= 4 rho
+from the centre, has a bearing within asin(rho / d) of the axis) plus 0.02 rad for rounding."""
+
+
+def _sector_rays() -> tuple[np.ndarray, ...]:
+    """Per octant (code ``4 * (y < 0) + 2 * (x < 0) + (|x| < |y|)``), the rays whose axis comes
+    within :data:`_SECTOR_MARGIN` of its bearings."""
+    out = []
+    for code in range(8):
+        neg_y, neg_x, steep = code >> 2 & 1, code >> 1 & 1, code & 1
+        # the octant in the first quadrant, then mirrored: [0, 45] or [45, 90] degrees
+        lo, hi = (_SECTOR_SPAN, 2.0 * _SECTOR_SPAN) if steep else (0.0, _SECTOR_SPAN)
+        if neg_x:
+            lo, hi = math.pi - hi, math.pi - lo
+        if neg_y:
+            lo, hi = -hi, -lo
+        keep = []
+        for k, a in enumerate(_SA.tolist()):
+            gap = min(max(lo - (a + m), (a + m) - hi, 0.0) for m in (-2.0 * math.pi, 0.0, 2.0 * math.pi))
+            if gap <= _SECTOR_MARGIN:
+                keep.append(k)
+        out.append(_ro(np.array(keep, dtype=np.int64)))
+    return tuple(out)
+
+
+_SECTOR_RAYS = _sector_rays()
+
+
 def noise_rng(seed: int, robot_index: int, tick: int) -> np.random.Generator:
     """The sonar noise generator of one robot on one tick, independent of call order.
 
@@ -214,6 +249,28 @@ def _local(rays: _Rays, robot: np.ndarray, x: np.ndarray, y: np.ndarray) -> tupl
     return (c * gx + s * gy)[:, None], (c * gy - s * gx)[:, None]
 
 
+def _across(lx: np.ndarray, ly: np.ndarray, reach: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(pair, ray) of the rays whose axis passes within ``reach`` [m] of each pair's circle centre
+    (lx, ly) (P, 1) in the robot frame; the rays outside a far circle's sector are not tested (they
+    cannot come that close, :data:`_SECTOR_MARGIN`)."""
+    x, y = lx[:, 0], ly[:, 0]
+    rho = _NEAR_FACTOR * (_OFFSET_M + reach)
+    near = x * x + y * y < rho * rho
+    code = np.where(y < 0.0, 4, 0) + np.where(x < 0.0, 2, 0) + np.where(np.abs(x) < np.abs(y), 1, 0)
+    code = np.where(near, 8, code)
+    pairs, rays = [], []
+    for c, ks in enumerate((*_SECTOR_RAYS, np.arange(N_SONAR))):
+        sel = np.flatnonzero(code == c)
+        if not len(sel) or not len(ks):
+            continue
+        p, r = np.nonzero(np.abs(ly[sel] * _CA[ks] - lx[sel] * _SNA[ks] - _ACROSS0[ks]) <= reach[sel, None])
+        pairs.append(sel[p])
+        rays.append(ks[r])
+    if not pairs:
+        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+    return np.concatenate(pairs), np.concatenate(rays)
+
+
 def _circle_hits(
     best: np.ndarray, rays: _Rays, robot: np.ndarray, cx: np.ndarray, cy: np.ndarray, cr: np.ndarray
 ) -> None:
@@ -225,7 +282,7 @@ def _circle_hits(
     """
     lx, ly = _local(rays, robot, cx, cy)
     reach = cr + _SLACK_M
-    pair, ray = np.nonzero(np.abs(ly * _CA - lx * _SNA - _ACROSS0) <= reach[:, None])
+    pair, ray = _across(lx, ly, reach)
     along = lx[pair, 0] * _CA[ray] + ly[pair, 0] * _SNA[ray] - _ALONG0[ray]
     keep = (along >= -reach[pair]) & (along <= rays.max_range + reach[pair])
     pair, ray = pair[keep], ray[keep]
