@@ -311,3 +311,34 @@ def test_sector_prefilter_keeps_every_hit(seed: int) -> None:
     brute = cast_sonar(many, ObstacleSet.from_map(), bodies, 0.25, np.full(1, -1), 5.0, indexed=False)
     fast = cast_sonar(many, ObstacleSet.from_map(), bodies, 0.25, np.full(1, -1), 5.0, indexed=True)
     assert np.array_equal(brute, fast) and np.isfinite(brute).any()
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_cell_runs_hold_what_the_grid_blocks_hold(seed: int) -> None:
+    """block_pairs gives each point the items of BoxGrid.block (as a set), for boxes and for points."""
+    from world.spatial import block_pairs, cell_runs, point_grid, point_runs
+
+    rng = np.random.default_rng([29, seed])
+    boxes = [(x, y, x + w, y + h) for x, y, w, h in zip(rng.uniform(-5, 40, 200), rng.uniform(-5, 40, 200),
+                                                         rng.choice([0.0, 0.1, 3.0, 9.0], 200), rng.uniform(0, 2, 200),
+                                                         strict=True)]
+    boxes.append((0.0, 0.0, 1e5, 1e5))  # too many cells: big
+    boxes.append((0.0, 0.0, math.inf, 1.0))  # not finite: big
+    pts = np.column_stack([rng.uniform(-20, 60, 300), rng.uniform(-20, 60, 300)])
+    pts[:40] = np.floor(pts[:40] / 5.3) * 5.3  # on cell borders
+    for cell in (5.3, 2.0):
+        g, runs = box_grid(boxes, cell), cell_runs(boxes, cell)
+        assert runs is not None
+        p, item = block_pairs(runs, pts[:, 0], pts[:, 1])
+        got = [set() for _ in pts]
+        for a, b in zip(p.tolist(), item.tolist(), strict=True):
+            got[a].add(b)
+        assert got == [set(g.block(*g.cell_of(x, y)).tolist()) for x, y in pts.tolist()]
+        bodies = pts[::3]
+        pg, pr = point_grid(bodies[:, 0], bodies[:, 1], cell), point_runs(bodies[:, 0], bodies[:, 1], cell)
+        assert pr is not None
+        p, item = block_pairs(pr, pts[:, 0], pts[:, 1])
+        got = [set() for _ in pts]
+        for a, b in zip(p.tolist(), item.tolist(), strict=True):
+            got[a].add(b)
+        assert got == [set(pg.block(*pg.cell_of(x, y)).tolist()) for x, y in pts.tolist()]

@@ -24,7 +24,7 @@ from fleetmath import trig, vector
 from schemas.config import SonarParams
 from schemas.pioneer import P3DX_SONAR
 from world.geometry import ObstacleSet, ray_cast_xy
-from world.spatial import BoxGrid, box_grid, point_grid
+from world.spatial import BoxGrid, CellRuns, block_pairs, box_grid, cell_runs, point_grid, point_runs
 
 __all__ = ["N_SONAR", "P3DX_SONAR", "cast_sonar", "finish_ranges", "gaussian_noise", "noise_rng", "sonar_ranges"]
 
@@ -211,7 +211,7 @@ class _Rays(NamedTuple):
     max_range: float
 
 
-def _sonar_grid(obstacles: ObstacleSet, half: float) -> tuple[BoxGrid, np.ndarray]:
+def _sonar_grid(obstacles: ObstacleSet, half: float) -> tuple[BoxGrid | CellRuns, np.ndarray]:
     """The grid of circles, ray segments and boxes (ids in that order) in cells of ``half``, and
     their (K, 4) bounding boxes; built once per obstacle set and reach."""
     key = ("sonar", half)
@@ -223,16 +223,20 @@ def _sonar_grid(obstacles: ObstacleSet, half: float) -> tuple[BoxGrid, np.ndarra
         bbs += [(x0, y0, x1, y1) for x0, y0, x1, y1 in obstacles.boxes.tolist()]
         arr = np.array(bbs, dtype=np.float64).reshape(len(bbs), 4)
         arr.setflags(write=False)
-        got = obstacles.grids[key] = (box_grid(bbs, half), arr)
+        grid: BoxGrid | CellRuns | None = cell_runs(bbs, half)
+        got = obstacles.grids[key] = (box_grid(bbs, half) if grid is None else grid, arr)
     return got
 
 
-def _pairs(grid: BoxGrid, bbs: np.ndarray, rays: _Rays, half: float) -> tuple[np.ndarray, np.ndarray]:
-    """(robot, item) pairs, robot-major, of the items whose bounding box is within ``half`` [m] of
-    the robot centre (Euclidean distance to the box; a superset test)."""
-    blocks = grid.blocks_of(rays.x, rays.y)
-    items = np.concatenate(blocks) if blocks else np.zeros(0, dtype=np.int64)
-    robot = np.repeat(np.arange(len(blocks)), [len(b) for b in blocks])
+def _pairs(grid: BoxGrid | CellRuns, bbs: np.ndarray, rays: _Rays, half: float) -> tuple[np.ndarray, np.ndarray]:
+    """(robot, item) pairs of the items whose bounding box is within ``half`` [m] of the robot
+    centre (Euclidean distance to the box; a superset test); an item may come twice."""
+    if isinstance(grid, CellRuns):
+        robot, items = block_pairs(grid, rays.x, rays.y)
+    else:
+        blocks = grid.blocks_of(rays.x, rays.y)
+        items = np.concatenate(blocks) if blocks else np.zeros(0, dtype=np.int64)
+        robot = np.repeat(np.arange(len(blocks)), [len(b) for b in blocks])
     px, py = rays.x[robot], rays.y[robot]
     bb = bbs[items]
     gx = np.maximum(np.maximum(bb[:, 0] - px, px - bb[:, 2]), 0.0)
@@ -356,7 +360,8 @@ def _cast_indexed(
             bbb = np.empty((len(bodies), 4))
             bbb[:, 0:2] = bodies - radius
             bbb[:, 2:4] = bodies + radius
-            grid = point_grid(bodies[:, 0], bodies[:, 1], (half + radius) * (1.0 + 1e-6))
+            cell = (half + radius) * (1.0 + 1e-6)
+            grid = point_runs(bodies[:, 0], bodies[:, 1], cell) or point_grid(bodies[:, 0], bodies[:, 1], cell)
             robot, item = _pairs(grid, bbb, rays, half)
             m = item != own[robot]
             robot, item = robot[m], item[m]

@@ -18,10 +18,14 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from itertools import accumulate
 
 import numpy as np
 
-__all__ = ["MAX_ITEM_CELLS", "BoxGrid", "box_grid", "close_pairs", "point_grid", "point_neighbours"]
+__all__ = [
+    "MAX_ITEM_CELLS", "BoxGrid", "CellRuns", "block_pairs", "box_grid", "cell_runs", "close_pairs", "point_grid",
+    "point_neighbours", "point_runs",
+]
 
 MAX_ITEM_CELLS = 1024
 """An item whose bounding box covers more cells than this is a candidate of every query."""
@@ -233,3 +237,109 @@ def point_neighbours(xs: Sequence[float], ys: Sequence[float], d: float, after: 
     for p in np.argsort(key, kind="stable").tolist():
         out[int(i[p])].append(int(j[p]))
     return out
+
+
+MAX_RUN_CELLS = 4_000_000
+"""A :class:`CellRuns` spanning more cells than this is not built (the caller keeps the :class:`BoxGrid`)."""
+
+
+@dataclass(frozen=True, eq=False)
+class CellRuns:
+    """Items bucketed in square cells, as one array sorted by cell: build it with :func:`cell_runs`
+    or :func:`point_runs`. The cells (i, j) are numbered ``(i - i0) * h + (j - j0)`` row by row, so
+    the cells j - 1 .. j + 1 of one row are one contiguous run of :attr:`ids`.
+
+    Attributes:
+        x0, y0: the corner of cell (0, 0) [m]; cell: cell side [m] (the :class:`BoxGrid` numbering).
+        i0, j0, w, h: the first cell and the number of cells along x and y of the table.
+        ids: item id of each entry, by cell, ascending within a cell.
+        start: (w * h + 1,) index in :attr:`ids` of each cell's first entry (the last: ``len(ids)``).
+        big: ids of the items in every answer (too many cells, or not finite).
+    """
+
+    x0: float
+    y0: float
+    cell: float
+    i0: int
+    j0: int
+    w: int
+    h: int
+    ids: np.ndarray
+    start: np.ndarray
+    big: np.ndarray
+
+
+def _runs(x0: float, y0: float, cell: float, ci: np.ndarray, cj: np.ndarray, item: np.ndarray,
+          big: np.ndarray) -> CellRuns | None:
+    """The :class:`CellRuns` of entries (cell (ci, cj), item); None when the table would be too large."""
+    if not len(ci):
+        return CellRuns(x0, y0, cell, 0, 0, 1, 1, np.zeros(0, dtype=np.int64), np.zeros(2, dtype=np.int64), big)
+    i0, j0 = int(ci.min()), int(cj.min())
+    w, h = int(ci.max()) - i0 + 1, int(cj.max()) - j0 + 1
+    if w * h > MAX_RUN_CELLS:
+        return None
+    key = (ci - i0) * h + (cj - j0)
+    order = np.argsort(key, kind="stable")  # entries come in item order: ascending ids per cell
+    ks = key[order]
+    start = np.full(w * h + 1, len(ks), dtype=np.int64)
+    cells, first = np.unique(ks, return_index=True)
+    start[cells] = first
+    start = np.minimum.accumulate(start[::-1])[::-1].copy()  # an empty cell starts where the next one does
+    return CellRuns(x0, y0, cell, i0, j0, w, h, item[order], start, big)
+
+
+def point_runs(xs: np.ndarray, ys: np.ndarray, cell: float) -> CellRuns | None:
+    """:func:`point_grid` as :class:`CellRuns` (the same cells)."""
+    if len(xs) == 0:
+        return _runs(0.0, 0.0, cell, xs.astype(np.int64), ys.astype(np.int64), np.zeros(0, dtype=np.int64),
+                     np.zeros(0, dtype=np.int64))
+    x0, y0 = float(xs.min()), float(ys.min())
+    ci = np.floor((xs - x0) / cell).astype(np.int64)
+    cj = np.floor((ys - y0) / cell).astype(np.int64)
+    return _runs(x0, y0, cell, ci, cj, np.arange(len(xs), dtype=np.int64), np.zeros(0, dtype=np.int64))
+
+
+def cell_runs(bboxes: Sequence[tuple[float, float, float, float]], cell: float) -> CellRuns | None:
+    """:func:`box_grid` as :class:`CellRuns`: the same cells, the same big items."""
+    g = box_grid(bboxes, cell)
+    ci: list[int] = []
+    cj: list[int] = []
+    item: list[int] = []
+    for (i, j), ids in g.buckets.items():
+        ci += [i] * len(ids)
+        cj += [j] * len(ids)
+        item += ids
+    as_int = lambda v: np.array(v, dtype=np.int64)  # noqa: E731
+    order = np.argsort(as_int(item), kind="stable")  # item order, then _runs keeps it within each cell
+    return _runs(g.x0, g.y0, cell, as_int(ci)[order], as_int(cj)[order], as_int(item)[order], as_int(g.big))
+
+
+def block_pairs(runs: CellRuns, xs: np.ndarray, ys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(point, item) pairs: the items of the 3 x 3 cells around each point's cell plus the big ones,
+    what :meth:`BoxGrid.block` holds for it (an item in two of those cells comes twice)."""
+    n = len(xs)
+    ci = np.floor((xs - runs.x0) / runs.cell).astype(np.int64) - runs.i0
+    cj = np.floor((ys - runs.y0) / runs.cell).astype(np.int64) - runs.j0
+    jlo, jhi = np.clip(cj - 1, 0, runs.h - 1), np.clip(cj + 1, 0, runs.h - 1)
+    cols_ok = (cj + 1 >= 0) & (cj - 1 < runs.h)
+    a_list, b_list = [], []
+    for di in (-1, 0, 1):
+        i = ci + di
+        ok = cols_ok & (i >= 0) & (i < runs.w)
+        row = np.where(ok, i, 0) * runs.h
+        a = runs.start[row + jlo]
+        a_list.append(a)
+        b_list.append(np.where(ok, runs.start[row + jhi + 1], a))
+    a = np.stack(a_list, axis=1).reshape(-1)
+    lens = (np.stack(b_list, axis=1).reshape(-1) - a).tolist()
+    ends = list(accumulate(lens))  # prefix sums of exact integers
+    total = ends[-1] if ends else 0
+    reps = np.array(lens, dtype=np.int64)
+    first = np.array(ends, dtype=np.int64) - reps
+    pos = np.repeat(a - first, reps) + np.arange(total, dtype=np.int64)
+    point = np.repeat(np.arange(3 * n, dtype=np.int64) // 3, reps)
+    item = runs.ids[pos]
+    if len(runs.big):
+        point = np.concatenate((point, np.repeat(np.arange(n, dtype=np.int64), len(runs.big))))
+        item = np.concatenate((item, np.tile(runs.big, n)))
+    return point, item
