@@ -342,3 +342,25 @@ def test_cell_runs_hold_what_the_grid_blocks_hold(seed: int) -> None:
         for a, b in zip(p.tolist(), item.tolist(), strict=True):
             got[a].add(b)
         assert got == [set(pg.block(*pg.cell_of(x, y)).tolist()) for x, y in pts.tolist()]
+
+
+@pytest.mark.parametrize("k", [2, 3])
+def test_finer_cell_runs_cover_the_reach(k: int) -> None:
+    """With cells of reach / k, block_pairs(k) holds every box within reach (less a hair) per axis."""
+    from world.spatial import block_pairs, cell_runs
+
+    rng = np.random.default_rng([31, k])
+    reach = 5.3
+    boxes = [(x, y, x + w, y + w) for x, y, w in zip(rng.uniform(-5, 40, 400), rng.uniform(-5, 40, 400),
+                                                     rng.choice([0.0, 0.1, 2.0], 400), strict=True)]
+    runs = cell_runs(boxes, reach / k)
+    assert runs is not None
+    pts = rng.uniform(-10, 50, (300, 2))
+    p, item = block_pairs(runs, pts[:, 0], pts[:, 1], k)
+    got = [set() for _ in pts]
+    for a, b in zip(p.tolist(), item.tolist(), strict=True):
+        got[a].add(b)
+    r = reach * (1.0 - 1e-9)
+    for (x, y), have in zip(pts.tolist(), got, strict=True):
+        want = {m for m, b in enumerate(boxes) if b[0] - r <= x <= b[2] + r and b[1] - r <= y <= b[3] + r}
+        assert want <= have

@@ -387,22 +387,20 @@ def _due_many(
 ) -> tuple[list[float], list[float], list[tuple[VelocityCommand, ...]]]:
     """:func:`_due` of every robot: the due (v, w) as two lists and the FIFOs after the tick."""
     get = commands.get
-    dv: list[float] = []
-    dw: list[float] = []
-    queues: list[tuple[VelocityCommand, ...]] = []
-    for r in robots:
-        c = get(r.id, STOP)
-        c = VelocityCommand(float(c[0]), float(c[1]))
-        q = r.queue
-        if q:
-            d = q[0]
-            queues.append((*q[1:], c))
-        else:
-            d = c
-            queues.append(())
-        dv.append(d[0])
-        dw.append(d[1])
-    return dv, dw, queues
+    cs = [get(r.id, STOP) for r in robots]
+    new = [_new_tuple(VelocityCommand, (float(c[0]), float(c[1]))) for c in cs]  # = VelocityCommand(v, w)
+    qs = [r.queue for r in robots]
+    if all(qs):
+        due = [q[0] for q in qs]
+        queues = [(*q[1:], c) for q, c in zip(qs, new, strict=True)]
+    else:
+        due = [q[0] if q else c for q, c in zip(qs, new, strict=True)]
+        queues = [(*q[1:], c) if q else () for q, c in zip(qs, new, strict=True)]
+    return [d[0] for d in due], [d[1] for d in due], queues
+
+
+_new_tuple = tuple.__new__
+"""How a NamedTuple's ``__new__`` builds it, without the Python-level call."""
 
 
 def _executed_many(

@@ -57,15 +57,22 @@ _INDEX_MAX_COORD_M = 1e6
 """Poses farther out than this are cast by brute force (the grid's rounding analysis assumes less)."""
 
 
-_NEAR_FACTOR = 4.0
+_BLOCK_K = 2
+"""The indexed cast's cell-sorted grids (``world.spatial.CellRuns``) have cells of reach / 2 and
+answer the 5 x 5 cells around a robot: 25/4 reach^2 of candidates instead of the 3 x 3 cells of
+side reach (9 reach^2); smaller cells measured slower (more runs, more posts in two cells). The
+reach (:func:`_cast_indexed`'s ``half``) exceeds what can echo by 1 % + 5 cm, far more than the
+rounding of a cell index, so no item that can echo is left out."""
+_NEAR_FACTOR = 2.5
 """A circle whose centre is nearer the robot centre than this many times (transducer offset +
 radius + slack) is tested against all 16 rays; a farther one only against the rays of its sector."""
 _SECTOR_SPAN = math.pi / 4.0
 """Sector width [rad]: the octant of the bearing, told apart by signs and ``|x| >= |y|`` only."""
 _SECTOR_MARGIN = trig.atan2(1.0, math.sqrt(_NEAR_FACTOR * _NEAR_FACTOR - 1.0)) + 0.02
 """How far [rad] a ray axis may point outside a far circle's sector and still reach it:
-asin(1 / _NEAR_FACTOR) (a point within rho of a ray from within the offset, at a distance d >= 4 rho
-from the centre, has a bearing within asin(rho / d) of the axis) plus 0.02 rad for rounding."""
+asin(1 / _NEAR_FACTOR) (a point within rho of a ray from within the offset, at a distance
+d >= _NEAR_FACTOR rho from the centre, has a bearing within asin(rho / d) of the axis) plus 0.02 rad
+for rounding. With 2.5: 25 degrees, and each octant keeps 4 of the 16 rays."""
 
 
 def _sector_rays() -> tuple[np.ndarray, ...]:
@@ -211,9 +218,14 @@ class _Rays(NamedTuple):
     max_range: float
 
 
-def _sonar_grid(obstacles: ObstacleSet, half: float) -> tuple[BoxGrid | CellRuns, np.ndarray]:
+_Columns = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+"""Bounding boxes as four contiguous (K,) columns x_min, y_min, x_max, y_max [m]: gathering
+columns is much faster than gathering (K, 4) rows."""
+
+
+def _sonar_grid(obstacles: ObstacleSet, half: float) -> tuple[BoxGrid | CellRuns, _Columns]:
     """The grid of circles, ray segments and boxes (ids in that order) in cells of ``half``, and
-    their (K, 4) bounding boxes; built once per obstacle set and reach."""
+    their bounding boxes; built once per obstacle set and reach."""
     key = ("sonar", half)
     got = obstacles.grids.get(key)
     if got is None:
@@ -222,25 +234,25 @@ def _sonar_grid(obstacles: ObstacleSet, half: float) -> tuple[BoxGrid | CellRuns
                 for x, y, ex, ey in obstacles.ray_segments.tolist()]
         bbs += [(x0, y0, x1, y1) for x0, y0, x1, y1 in obstacles.boxes.tolist()]
         arr = np.array(bbs, dtype=np.float64).reshape(len(bbs), 4)
-        arr.setflags(write=False)
-        grid: BoxGrid | CellRuns | None = cell_runs(bbs, half)
-        got = obstacles.grids[key] = (box_grid(bbs, half) if grid is None else grid, arr)
+        cols = tuple(_ro(arr[:, k].copy()) for k in range(4))
+        grid: BoxGrid | CellRuns | None = cell_runs(bbs, half / _BLOCK_K)
+        got = obstacles.grids[key] = (box_grid(bbs, half) if grid is None else grid, cols)
     return got
 
 
-def _pairs(grid: BoxGrid | CellRuns, bbs: np.ndarray, rays: _Rays, half: float) -> tuple[np.ndarray, np.ndarray]:
+def _pairs(grid: BoxGrid | CellRuns, bbs: _Columns, rays: _Rays, half: float) -> tuple[np.ndarray, np.ndarray]:
     """(robot, item) pairs of the items whose bounding box is within ``half`` [m] of the robot
     centre (Euclidean distance to the box; a superset test); an item may come twice."""
     if isinstance(grid, CellRuns):
-        robot, items = block_pairs(grid, rays.x, rays.y)
+        robot, items = block_pairs(grid, rays.x, rays.y, _BLOCK_K)
     else:
         blocks = grid.blocks_of(rays.x, rays.y)
         items = np.concatenate(blocks) if blocks else np.zeros(0, dtype=np.int64)
         robot = np.repeat(np.arange(len(blocks)), [len(b) for b in blocks])
     px, py = rays.x[robot], rays.y[robot]
-    bb = bbs[items]
-    gx = np.maximum(np.maximum(bb[:, 0] - px, px - bb[:, 2]), 0.0)
-    gy = np.maximum(np.maximum(bb[:, 1] - py, py - bb[:, 3]), 0.0)
+    b0, b1, b2, b3 = (c[items] for c in bbs)
+    gx = np.maximum(np.maximum(b0 - px, px - b2), 0.0)
+    gy = np.maximum(np.maximum(b1 - py, py - b3), 0.0)
     keep = gx * gx + gy * gy <= half * half
     return robot[keep], items[keep]
 
@@ -357,11 +369,11 @@ def _cast_indexed(
     best = np.full(n * N_SONAR, np.inf)
     with np.errstate(divide="ignore", invalid="ignore"):
         if len(bodies):
-            bbb = np.empty((len(bodies), 4))
-            bbb[:, 0:2] = bodies - radius
-            bbb[:, 2:4] = bodies + radius
+            bx, by = bodies[:, 0].copy(), bodies[:, 1].copy()
+            bbb = (bx - radius, by - radius, bx + radius, by + radius)
             cell = (half + radius) * (1.0 + 1e-6)
-            grid = point_runs(bodies[:, 0], bodies[:, 1], cell) or point_grid(bodies[:, 0], bodies[:, 1], cell)
+            grid = (point_runs(bodies[:, 0], bodies[:, 1], cell / _BLOCK_K)
+                    or point_grid(bodies[:, 0], bodies[:, 1], cell))
             robot, item = _pairs(grid, bbb, rays, half)
             m = item != own[robot]
             robot, item = robot[m], item[m]

@@ -314,16 +314,20 @@ def cell_runs(bboxes: Sequence[tuple[float, float, float, float]], cell: float) 
     return _runs(g.x0, g.y0, cell, as_int(ci)[order], as_int(cj)[order], as_int(item)[order], as_int(g.big))
 
 
-def block_pairs(runs: CellRuns, xs: np.ndarray, ys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(point, item) pairs: the items of the 3 x 3 cells around each point's cell plus the big ones,
-    what :meth:`BoxGrid.block` holds for it (an item in two of those cells comes twice)."""
+def block_pairs(runs: CellRuns, xs: np.ndarray, ys: np.ndarray, k: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """(point, item) pairs: the items of the (2k + 1) x (2k + 1) cells around each point's cell plus
+    the big ones (k = 1: what :meth:`BoxGrid.block` holds; an item in two of those cells comes twice).
+
+    With cells of side ``reach / k`` this covers every item whose bounding box comes within ``reach``
+    per axis of the point, less the rounding of the cell indices (a few ulp of the cell side).
+    """
     n = len(xs)
     ci = np.floor((xs - runs.x0) / runs.cell).astype(np.int64) - runs.i0
     cj = np.floor((ys - runs.y0) / runs.cell).astype(np.int64) - runs.j0
-    jlo, jhi = np.clip(cj - 1, 0, runs.h - 1), np.clip(cj + 1, 0, runs.h - 1)
-    cols_ok = (cj + 1 >= 0) & (cj - 1 < runs.h)
+    jlo, jhi = np.clip(cj - k, 0, runs.h - 1), np.clip(cj + k, 0, runs.h - 1)
+    cols_ok = (cj + k >= 0) & (cj - k < runs.h)
     a_list, b_list = [], []
-    for di in (-1, 0, 1):
+    for di in range(-k, k + 1):
         i = ci + di
         ok = cols_ok & (i >= 0) & (i < runs.w)
         row = np.where(ok, i, 0) * runs.h
@@ -337,7 +341,7 @@ def block_pairs(runs: CellRuns, xs: np.ndarray, ys: np.ndarray) -> tuple[np.ndar
     reps = np.array(lens, dtype=np.int64)
     first = np.array(ends, dtype=np.int64) - reps
     pos = np.repeat(a - first, reps) + np.arange(total, dtype=np.int64)
-    point = np.repeat(np.arange(3 * n, dtype=np.int64) // 3, reps)
+    point = np.repeat(np.arange((2 * k + 1) * n, dtype=np.int64) // (2 * k + 1), reps)
     item = runs.ids[pos]
     if len(runs.big):
         point = np.concatenate((point, np.repeat(np.arange(n, dtype=np.int64), len(runs.big))))
