@@ -364,3 +364,20 @@ def test_finer_cell_runs_cover_the_reach(k: int) -> None:
     for (x, y), have in zip(pts.tolist(), got, strict=True):
         want = {m for m, b in enumerate(boxes) if b[0] - r <= x <= b[2] + r and b[1] - r <= y <= b[3] + r}
         assert want <= have
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_indexed_cast_in_chunks_equals_brute_force(seed: int, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The indexed cast taken a few robots at a time (CHUNK_ROBOTS) gives the brute-force floats."""
+    from world import sonar
+
+    monkeypatch.setattr(sonar, "CHUNK_ROBOTS", 7)
+    rng = np.random.default_rng([37, seed])
+    side = 20.0
+    obs = ObstacleSet.from_map(*_world(rng, side))
+    n = int(rng.integers(20, 90))
+    poses = _poses(rng, side, n, obs, (0.3 + 5.0) * 1.01 + 0.05)
+    own = np.arange(n)
+    brute = cast_sonar(poses, obs, poses[:, :2], 0.25, own, 5.0, indexed=False)
+    fast = cast_sonar(poses, obs, poses[:, :2], 0.25, own, 5.0, indexed=True)
+    assert np.array_equal(fast, brute) and np.isfinite(brute).any()

@@ -360,6 +360,13 @@ def _static_hits(
     return robot[m], bx[item[m] - nc - ns]
 
 
+CHUNK_ROBOTS = 512
+"""The indexed cast takes the robots this many at a time: the candidate arrays of a chunk stay in
+the CPU caches (10,000 robots at once make arrays of ~700,000 pairs: sense measured ~116 ms a tick
+against ~85 ms in chunks of 512; ordering the chunks by tiles gained nothing). Each robot's rays
+are cast on their own, so the chunking changes no result."""
+
+
 def _cast_indexed(
     rays: _Rays, obstacles: ObstacleSet, bodies: np.ndarray, radius: float, own: np.ndarray
 ) -> np.ndarray:
@@ -367,22 +374,29 @@ def _cast_indexed(
     n = len(rays.x)
     half = (_OFFSET_M + rays.max_range) * 1.01 + 0.05  # generous: prunes only what is out of reach
     best = np.full(n * N_SONAR, np.inf)
+    grid: BoxGrid | CellRuns | None = None
+    if len(bodies):
+        bx, by = bodies[:, 0].copy(), bodies[:, 1].copy()
+        bbb = (bx - radius, by - radius, bx + radius, by + radius)
+        cell = (half + radius) * (1.0 + 1e-6)
+        grid = point_runs(bx, by, cell / _BLOCK_K) or point_grid(bx, by, cell)
+    static = len(obstacles.circles) + len(obstacles.ray_segments) + len(obstacles.boxes) > 0
     with np.errstate(divide="ignore", invalid="ignore"):
-        if len(bodies):
-            bx, by = bodies[:, 0].copy(), bodies[:, 1].copy()
-            bbb = (bx - radius, by - radius, bx + radius, by + radius)
-            cell = (half + radius) * (1.0 + 1e-6)
-            grid = (point_runs(bodies[:, 0], bodies[:, 1], cell / _BLOCK_K)
-                    or point_grid(bodies[:, 0], bodies[:, 1], cell))
-            robot, item = _pairs(grid, bbb, rays, half)
-            m = item != own[robot]
-            robot, item = robot[m], item[m]
-            _circle_hits(best, rays, robot, bodies[item, 0], bodies[item, 1], np.full(len(item), radius))
-        inside = None
-        if len(obstacles.circles) + len(obstacles.ray_segments) + len(obstacles.boxes):
-            inside = _static_hits(best, rays, obstacles, half)
-        if inside is not None and len(inside[0]):
-            _inside_boxes(best, rays, *inside)
+        for a in range(0, n, CHUNK_ROBOTS):
+            b = min(n, a + CHUNK_ROBOTS)
+            k0, k1 = a * N_SONAR, b * N_SONAR
+            sub = _Rays(rays.ox[k0:k1], rays.oy[k0:k1], rays.dx[k0:k1], rays.dy[k0:k1], rays.x[a:b], rays.y[a:b],
+                        rays.c[a:b], rays.s[a:b], rays.max_range)
+            part = best[k0:k1]  # a view: the hits below fold into best
+            if grid is not None:
+                robot, item = _pairs(grid, bbb, sub, half)
+                m = item != own[a:b][robot]
+                robot, item = robot[m], item[m]
+                _circle_hits(part, sub, robot, bodies[item, 0], bodies[item, 1], np.full(len(item), radius))
+            if static:
+                inside = _static_hits(part, sub, obstacles, half)
+                if len(inside[0]):
+                    _inside_boxes(part, sub, *inside)
     np.copyto(best, np.inf, where=best > rays.max_range)
     return best.reshape(n, N_SONAR)
 
