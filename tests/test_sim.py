@@ -295,8 +295,10 @@ def test_array_execute_is_the_scalar_bits(limits: DriveLimits) -> None:
         assert (_bits(w) == _bits([r[1] for r in ref])).all()
 
 
-@pytest.mark.parametrize("seed", range(4))
-def test_many_robot_step_equals_the_scalar_step(seed: int, monkeypatch: pytest.MonkeyPatch) -> None:
+@pytest.mark.parametrize(("seed", "limits"), [(0, DriveLimits()), (1, DriveLimits()), (2, ideal(DriveLimits())),
+                                             (3, DriveLimits(delay_s=0.5, instant_reversal=False))])
+def test_many_robot_step_equals_the_scalar_step(seed: int, limits: DriveLimits,
+                                                monkeypatch: pytest.MonkeyPatch) -> None:
     """world_step's array path (more than PAIR_SCAN_MAX robots) gives the scalar path's states, bit for bit:
     crowded robots in contact, posts and walls, the default (delayed, quantised) response model."""
     import world.sim as sim
@@ -309,7 +311,7 @@ def test_many_robot_step_equals_the_scalar_step(seed: int, monkeypatch: pytest.M
     posts = tuple(Circle(x_m=float(x), y_m=float(y), r_m=0.05) for x, y in rng.uniform(0, side, (40, 2))
                   if min(math.hypot(x - r.x_m, y - r.y_m) for r in robots) > 0.35)
     walls = (Segment(x1_m=0.0, y1_m=0.0, x2_m=side, y2_m=0.0), Segment(x1_m=0.0, y1_m=0.0, x2_m=0.0, y2_m=side))
-    scn = Scenario(name="many", robots=robots, goal=Goal(x_m=0.0, y_m=0.0),
+    scn = Scenario(name="many", robots=robots, goal=Goal(x_m=0.0, y_m=0.0), limits=limits,
                    obstacles=Obstacles(circles=posts, segments=walls))
     runs = []
     for limit in (10**9, 0):

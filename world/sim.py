@@ -390,7 +390,11 @@ def _due_many(
     cs = [get(r.id, STOP) for r in robots]
     new = [_new_tuple(VelocityCommand, (float(c[0]), float(c[1]))) for c in cs]  # = VelocityCommand(v, w)
     qs = [r.queue for r in robots]
-    if all(qs):
+    lengths = set(map(len, qs))
+    if lengths == {3}:  # the 0.3 s delay at 10 Hz: the commonest FIFO, built without a slice
+        due = [q[0] for q in qs]
+        queues = [(q[1], q[2], c) for q, c in zip(qs, new, strict=True)]
+    elif 0 not in lengths:
         due = [q[0] for q in qs]
         queues = [(*q[1:], c) for q, c in zip(qs, new, strict=True)]
     else:
