@@ -419,8 +419,9 @@ def _executed_many(
     return np.array([a for a, _ in vw], dtype=np.float64), np.array([b for _, b in vw], dtype=np.float64)
 
 
-def _arc_many(tk: _Tick, sel: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`_arc_point` of the robots ``sel`` after ``t`` [s]: ``unicycle_step``'s operations, element-wise."""
+def _arc_many(tk: _Tick, sel: np.ndarray, t: float | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_arc_point` of the robots ``sel`` after ``t`` [s] (a float, or a (T, 1) column of
+    times for (T, len(sel)) results): ``unicycle_step``'s operations, element-wise."""
     x, y, th, v, w = tk.x[sel], tk.y[sel], tk.theta[sel], tk.v[sel], tk.w[sel]
     straight = np.abs(w) < 1e-9
     half = 0.5 * w * t
@@ -527,8 +528,9 @@ def _world_step_many(
     paths: dict[int, list[tuple[float, float]]] = {}
     if checked:
         sel = np.array(checked, dtype=np.int64)
-        pts = [(x[sel], y[sel])] + [_arc_many(tk, sel, k * dt / steps) for k in range(1, steps)]
-        pts.append((fx[sel], fy[sel]))
+        mid = np.array([[k * dt / steps] for k in range(1, steps)]).reshape(steps - 1, 1)  # Python's k * dt / steps
+        ax, ay = _arc_many(tk, sel, mid)
+        pts = [(x[sel], y[sel]), *zip(ax, ay, strict=True), (fx[sel], fy[sel])]
         cols = [(px.tolist(), py.tolist()) for px, py in pts]
         for n, i in enumerate(checked):
             paths[i] = [(px[n], py[n]) for px, py in cols]
