@@ -19,7 +19,7 @@ from schemas.config import Goal, Obstacles, RobotSpec, Scenario, SonarParams
 from schemas.messages import Box, Circle, Segment
 from world.geometry import ObstacleSet, near_shapes, near_shapes_many
 from world.sonar import N_SONAR, P3DX_SONAR, cast_sonar, finish_ranges
-from world.spatial import box_grid, point_neighbours
+from world.spatial import box_grid, close_pairs, point_neighbours
 
 
 def _bits(a: np.ndarray) -> bytes:
@@ -142,10 +142,10 @@ def test_indexed_world_step_equals_brute_force(seed: int, monkeypatch: pytest.Mo
     used: list[object] = []
 
     def spy(*args: object, **kw: object) -> object:
-        used.append(point_neighbours(*args, **kw))  # type: ignore[arg-type]
+        used.append(close_pairs(*args, **kw))  # type: ignore[arg-type]
         return used[-1]
 
-    monkeypatch.setattr(sim, "point_neighbours", spy)
+    monkeypatch.setattr(sim, "close_pairs", spy)
     for scan in (True, False):
         monkeypatch.setattr(sim, "PAIR_SCAN_MAX", 10**9 if scan else 0)
         monkeypatch.setattr(geometry, "SCAN_MAX_SHAPES", 10**9 if scan else 0)
@@ -281,3 +281,103 @@ def test_indexed_paths_same_bits_under_every_cpu_setting() -> None:
         assert indexed == brute, name
         digests[name] = indexed
     assert len(set(digests.values())) == 1, digests
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_sector_prefilter_keeps_every_hit(seed: int) -> None:
+    """Posts and bodies on rings around the near threshold of the sector prefilter, at bearings
+    on and beside the octant borders and along the ray axes: indexed and brute-force casts agree."""
+    from world import sonar
+
+    rng = np.random.default_rng([23, seed])
+    heading = float(rng.uniform(-math.pi, math.pi))
+    circles = []
+    for r in (0.01, 0.05, 0.25, 0.6):
+        near = sonar._NEAR_FACTOR * (sonar._OFFSET_M + r + sonar._SLACK_M)
+        for d in (near * 0.999, near, near * 1.001, near * 1.3, 4.9):
+            bearings = [k * math.pi / 4 + e for k in range(8) for e in (-1e-3, 0.0, 1e-3)]
+            bearings += [a + e for a in sonar._SA.tolist() for e in (-0.3, -0.25, 0.25, 0.3)]
+            for b in bearings:
+                circles.append(Circle(x_m=d * math.cos(heading + b), y_m=d * math.sin(heading + b), r_m=r))
+    obs = ObstacleSet.from_map(circles)
+    poses = np.array([[0.0, 0.0, heading]])
+    for k in range(0, len(obs.circles), 7):  # a few at a time, so that each one is the nearest echo somewhere
+        sub = ObstacleSet.from_map(circles[k:k + 7])
+        brute = cast_sonar(poses, sub, poses[:, :2], 0.25, np.arange(1), 5.0, indexed=False)
+        fast = cast_sonar(poses, sub, poses[:, :2], 0.25, np.arange(1), 5.0, indexed=True)
+        assert np.array_equal(brute, fast)
+    bodies = obs.circles[obs.circles[:, 2] == 0.25][:, :2]
+    many = np.column_stack([np.zeros(1), np.zeros(1), np.full(1, heading)])
+    brute = cast_sonar(many, ObstacleSet.from_map(), bodies, 0.25, np.full(1, -1), 5.0, indexed=False)
+    fast = cast_sonar(many, ObstacleSet.from_map(), bodies, 0.25, np.full(1, -1), 5.0, indexed=True)
+    assert np.array_equal(brute, fast) and np.isfinite(brute).any()
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_cell_runs_hold_what_the_grid_blocks_hold(seed: int) -> None:
+    """block_pairs gives each point the items of BoxGrid.block (as a set), for boxes and for points."""
+    from world.spatial import block_pairs, cell_runs, point_grid, point_runs
+
+    rng = np.random.default_rng([29, seed])
+    boxes = [(x, y, x + w, y + h) for x, y, w, h in zip(rng.uniform(-5, 40, 200), rng.uniform(-5, 40, 200),
+                                                         rng.choice([0.0, 0.1, 3.0, 9.0], 200), rng.uniform(0, 2, 200),
+                                                         strict=True)]
+    boxes.append((0.0, 0.0, 1e5, 1e5))  # too many cells: big
+    boxes.append((0.0, 0.0, math.inf, 1.0))  # not finite: big
+    pts = np.column_stack([rng.uniform(-20, 60, 300), rng.uniform(-20, 60, 300)])
+    pts[:40] = np.floor(pts[:40] / 5.3) * 5.3  # on cell borders
+    for cell in (5.3, 2.0):
+        g, runs = box_grid(boxes, cell), cell_runs(boxes, cell)
+        assert runs is not None
+        p, item = block_pairs(runs, pts[:, 0], pts[:, 1])
+        got = [set() for _ in pts]
+        for a, b in zip(p.tolist(), item.tolist(), strict=True):
+            got[a].add(b)
+        assert got == [set(g.block(*g.cell_of(x, y)).tolist()) for x, y in pts.tolist()]
+        bodies = pts[::3]
+        pg, pr = point_grid(bodies[:, 0], bodies[:, 1], cell), point_runs(bodies[:, 0], bodies[:, 1], cell)
+        assert pr is not None
+        p, item = block_pairs(pr, pts[:, 0], pts[:, 1])
+        got = [set() for _ in pts]
+        for a, b in zip(p.tolist(), item.tolist(), strict=True):
+            got[a].add(b)
+        assert got == [set(pg.block(*pg.cell_of(x, y)).tolist()) for x, y in pts.tolist()]
+
+
+@pytest.mark.parametrize("k", [2, 3])
+def test_finer_cell_runs_cover_the_reach(k: int) -> None:
+    """With cells of reach / k, block_pairs(k) holds every box within reach (less a hair) per axis."""
+    from world.spatial import block_pairs, cell_runs
+
+    rng = np.random.default_rng([31, k])
+    reach = 5.3
+    boxes = [(x, y, x + w, y + w) for x, y, w in zip(rng.uniform(-5, 40, 400), rng.uniform(-5, 40, 400),
+                                                     rng.choice([0.0, 0.1, 2.0], 400), strict=True)]
+    runs = cell_runs(boxes, reach / k)
+    assert runs is not None
+    pts = rng.uniform(-10, 50, (300, 2))
+    p, item = block_pairs(runs, pts[:, 0], pts[:, 1], k)
+    got = [set() for _ in pts]
+    for a, b in zip(p.tolist(), item.tolist(), strict=True):
+        got[a].add(b)
+    r = reach * (1.0 - 1e-9)
+    for (x, y), have in zip(pts.tolist(), got, strict=True):
+        want = {m for m, b in enumerate(boxes) if b[0] - r <= x <= b[2] + r and b[1] - r <= y <= b[3] + r}
+        assert want <= have
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_indexed_cast_in_chunks_equals_brute_force(seed: int, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The indexed cast taken a few robots at a time (CHUNK_ROBOTS) gives the brute-force floats."""
+    from world import sonar
+
+    monkeypatch.setattr(sonar, "CHUNK_ROBOTS", 7)
+    rng = np.random.default_rng([37, seed])
+    side = 20.0
+    obs = ObstacleSet.from_map(*_world(rng, side))
+    n = int(rng.integers(20, 90))
+    poses = _poses(rng, side, n, obs, (0.3 + 5.0) * 1.01 + 0.05)
+    own = np.arange(n)
+    brute = cast_sonar(poses, obs, poses[:, :2], 0.25, own, 5.0, indexed=False)
+    fast = cast_sonar(poses, obs, poses[:, :2], 0.25, own, 5.0, indexed=True)
+    assert np.array_equal(fast, brute) and np.isfinite(brute).any()

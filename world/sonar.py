@@ -20,11 +20,11 @@ from typing import NamedTuple
 
 import numpy as np
 
-from fleetmath import trig
+from fleetmath import trig, vector
 from schemas.config import SonarParams
 from schemas.pioneer import P3DX_SONAR
 from world.geometry import ObstacleSet, ray_cast_xy
-from world.spatial import BoxGrid, box_grid, point_grid
+from world.spatial import BoxGrid, CellRuns, block_pairs, box_grid, cell_runs, point_grid, point_runs
 
 __all__ = ["N_SONAR", "P3DX_SONAR", "cast_sonar", "finish_ranges", "gaussian_noise", "noise_rng", "sonar_ranges"]
 
@@ -55,6 +55,48 @@ _SLACK_M = 1e-4
 """Prefilter margin of the indexed cast [m]: far above the rounding of any of its tests (~1e-13 m)."""
 _INDEX_MAX_COORD_M = 1e6
 """Poses farther out than this are cast by brute force (the grid's rounding analysis assumes less)."""
+
+
+_BLOCK_K = 2
+"""The indexed cast's cell-sorted grids (``world.spatial.CellRuns``) have cells of reach / 2 and
+answer the 5 x 5 cells around a robot: 25/4 reach^2 of candidates instead of the 3 x 3 cells of
+side reach (9 reach^2); smaller cells measured slower (more runs, more posts in two cells). The
+reach (:func:`_cast_indexed`'s ``half``) exceeds what can echo by 1 % + 5 cm, far more than the
+rounding of a cell index, so no item that can echo is left out."""
+_NEAR_FACTOR = 2.5
+"""A circle whose centre is nearer the robot centre than this many times (transducer offset +
+radius + slack) is tested against all 16 rays; a farther one only against the rays of its sector."""
+_SECTOR_SPAN = math.pi / 4.0
+"""Sector width [rad]: the octant of the bearing, told apart by signs and ``|x| >= |y|`` only."""
+_SECTOR_MARGIN = trig.atan2(1.0, math.sqrt(_NEAR_FACTOR * _NEAR_FACTOR - 1.0)) + 0.02
+"""How far [rad] a ray axis may point outside a far circle's sector and still reach it:
+asin(1 / _NEAR_FACTOR) (a point within rho of a ray from within the offset, at a distance
+d >= _NEAR_FACTOR rho from the centre, has a bearing within asin(rho / d) of the axis) plus 0.02 rad
+for rounding. With 2.5: 25 degrees, and each octant keeps 4 of the 16 rays."""
+
+
+def _sector_rays() -> tuple[np.ndarray, ...]:
+    """Per octant (code ``4 * (y < 0) + 2 * (x < 0) + (|x| < |y|)``), the rays whose axis comes
+    within :data:`_SECTOR_MARGIN` of its bearings."""
+    out = []
+    for code in range(8):
+        neg_y, neg_x, steep = code >> 2 & 1, code >> 1 & 1, code & 1
+        # the octant in the first quadrant, then mirrored: [0, 45] or [45, 90] degrees
+        lo, hi = (_SECTOR_SPAN, 2.0 * _SECTOR_SPAN) if steep else (0.0, _SECTOR_SPAN)
+        if neg_x:
+            lo, hi = math.pi - hi, math.pi - lo
+        if neg_y:
+            lo, hi = -hi, -lo
+        keep = []
+        for k, a in enumerate(_SA.tolist()):
+            gap = min(max(lo - (a + m), (a + m) - hi, 0.0) for m in (-2.0 * math.pi, 0.0, 2.0 * math.pi))
+            if gap <= _SECTOR_MARGIN:
+                keep.append(k)
+        out.append(_ro(np.array(keep, dtype=np.int64)))
+    return tuple(out)
+
+
+_SECTOR_RAYS = _sector_rays()
 
 
 def noise_rng(seed: int, robot_index: int, tick: int) -> np.random.Generator:
@@ -126,9 +168,12 @@ def cast_sonar(
     """
     x, y = poses[:, 0:1], poses[:, 1:2]
     # Rotate the layout element by element (no BLAS product: docs/NUMERICS.md); cos and sin of
-    # each heading are scalar math calls.
-    c = np.array([[trig.cos(t)] for t in poses[:, 2].tolist()]).reshape(-1, 1)
-    s = np.array([[trig.sin(t)] for t in poses[:, 2].tolist()]).reshape(-1, 1)
+    # each heading are fleetmath.trig's (scalar calls for a few robots, its array twin for many).
+    if len(poses) > 8:
+        s, c = (a.reshape(-1, 1) for a in vector.sincos(poses[:, 2]))
+    else:
+        c = np.array([[trig.cos(t)] for t in poses[:, 2].tolist()]).reshape(-1, 1)
+        s = np.array([[trig.sin(t)] for t in poses[:, 2].tolist()]).reshape(-1, 1)
     ox = (x + (c * _SX - s * _SY)).reshape(-1, 1)
     oy = (y + (s * _SX + c * _SY)).reshape(-1, 1)
     dx = (c * _CA - s * _SNA).reshape(-1, 1)
@@ -173,9 +218,14 @@ class _Rays(NamedTuple):
     max_range: float
 
 
-def _sonar_grid(obstacles: ObstacleSet, half: float) -> tuple[BoxGrid, np.ndarray]:
+_Columns = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+"""Bounding boxes as four contiguous (K,) columns x_min, y_min, x_max, y_max [m]: gathering
+columns is much faster than gathering (K, 4) rows."""
+
+
+def _sonar_grid(obstacles: ObstacleSet, half: float) -> tuple[BoxGrid | CellRuns, _Columns]:
     """The grid of circles, ray segments and boxes (ids in that order) in cells of ``half``, and
-    their (K, 4) bounding boxes; built once per obstacle set and reach."""
+    their bounding boxes; built once per obstacle set and reach."""
     key = ("sonar", half)
     got = obstacles.grids.get(key)
     if got is None:
@@ -184,21 +234,25 @@ def _sonar_grid(obstacles: ObstacleSet, half: float) -> tuple[BoxGrid, np.ndarra
                 for x, y, ex, ey in obstacles.ray_segments.tolist()]
         bbs += [(x0, y0, x1, y1) for x0, y0, x1, y1 in obstacles.boxes.tolist()]
         arr = np.array(bbs, dtype=np.float64).reshape(len(bbs), 4)
-        arr.setflags(write=False)
-        got = obstacles.grids[key] = (box_grid(bbs, half), arr)
+        cols = tuple(_ro(arr[:, k].copy()) for k in range(4))
+        grid: BoxGrid | CellRuns | None = cell_runs(bbs, half / _BLOCK_K)
+        got = obstacles.grids[key] = (box_grid(bbs, half) if grid is None else grid, cols)
     return got
 
 
-def _pairs(grid: BoxGrid, bbs: np.ndarray, rays: _Rays, half: float) -> tuple[np.ndarray, np.ndarray]:
-    """(robot, item) pairs, robot-major, of the items whose bounding box is within ``half`` [m] of
-    the robot centre (Euclidean distance to the box; a superset test)."""
-    blocks = grid.blocks_of(rays.x, rays.y)
-    items = np.concatenate(blocks) if blocks else np.zeros(0, dtype=np.int64)
-    robot = np.repeat(np.arange(len(blocks)), [len(b) for b in blocks])
+def _pairs(grid: BoxGrid | CellRuns, bbs: _Columns, rays: _Rays, half: float) -> tuple[np.ndarray, np.ndarray]:
+    """(robot, item) pairs of the items whose bounding box is within ``half`` [m] of the robot
+    centre (Euclidean distance to the box; a superset test); an item may come twice."""
+    if isinstance(grid, CellRuns):
+        robot, items = block_pairs(grid, rays.x, rays.y, _BLOCK_K)
+    else:
+        blocks = grid.blocks_of(rays.x, rays.y)
+        items = np.concatenate(blocks) if blocks else np.zeros(0, dtype=np.int64)
+        robot = np.repeat(np.arange(len(blocks)), [len(b) for b in blocks])
     px, py = rays.x[robot], rays.y[robot]
-    bb = bbs[items]
-    gx = np.maximum(np.maximum(bb[:, 0] - px, px - bb[:, 2]), 0.0)
-    gy = np.maximum(np.maximum(bb[:, 1] - py, py - bb[:, 3]), 0.0)
+    b0, b1, b2, b3 = (c[items] for c in bbs)
+    gx = np.maximum(np.maximum(b0 - px, px - b2), 0.0)
+    gy = np.maximum(np.maximum(b1 - py, py - b3), 0.0)
     keep = gx * gx + gy * gy <= half * half
     return robot[keep], items[keep]
 
@@ -209,6 +263,28 @@ def _local(rays: _Rays, robot: np.ndarray, x: np.ndarray, y: np.ndarray) -> tupl
     gx, gy = x - rays.x[robot], y - rays.y[robot]
     c, s = rays.c[robot], rays.s[robot]
     return (c * gx + s * gy)[:, None], (c * gy - s * gx)[:, None]
+
+
+def _across(lx: np.ndarray, ly: np.ndarray, reach: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(pair, ray) of the rays whose axis passes within ``reach`` [m] of each pair's circle centre
+    (lx, ly) (P, 1) in the robot frame; the rays outside a far circle's sector are not tested (they
+    cannot come that close, :data:`_SECTOR_MARGIN`)."""
+    x, y = lx[:, 0], ly[:, 0]
+    rho = _NEAR_FACTOR * (_OFFSET_M + reach)
+    near = x * x + y * y < rho * rho
+    code = np.where(y < 0.0, 4, 0) + np.where(x < 0.0, 2, 0) + np.where(np.abs(x) < np.abs(y), 1, 0)
+    code = np.where(near, 8, code)
+    pairs, rays = [], []
+    for c, ks in enumerate((*_SECTOR_RAYS, np.arange(N_SONAR))):
+        sel = np.flatnonzero(code == c)
+        if not len(sel) or not len(ks):
+            continue
+        p, r = np.nonzero(np.abs(ly[sel] * _CA[ks] - lx[sel] * _SNA[ks] - _ACROSS0[ks]) <= reach[sel, None])
+        pairs.append(sel[p])
+        rays.append(ks[r])
+    if not pairs:
+        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+    return np.concatenate(pairs), np.concatenate(rays)
 
 
 def _circle_hits(
@@ -222,7 +298,7 @@ def _circle_hits(
     """
     lx, ly = _local(rays, robot, cx, cy)
     reach = cr + _SLACK_M
-    pair, ray = np.nonzero(np.abs(ly * _CA - lx * _SNA - _ACROSS0) <= reach[:, None])
+    pair, ray = _across(lx, ly, reach)
     along = lx[pair, 0] * _CA[ray] + ly[pair, 0] * _SNA[ray] - _ALONG0[ray]
     keep = (along >= -reach[pair]) & (along <= rays.max_range + reach[pair])
     pair, ray = pair[keep], ray[keep]
@@ -284,6 +360,13 @@ def _static_hits(
     return robot[m], bx[item[m] - nc - ns]
 
 
+CHUNK_ROBOTS = 512
+"""The indexed cast takes the robots this many at a time: the candidate arrays of a chunk stay in
+the CPU caches (10,000 robots at once make arrays of ~700,000 pairs: sense measured ~116 ms a tick
+against ~85 ms in chunks of 512; ordering the chunks by tiles gained nothing). Each robot's rays
+are cast on their own, so the chunking changes no result."""
+
+
 def _cast_indexed(
     rays: _Rays, obstacles: ObstacleSet, bodies: np.ndarray, radius: float, own: np.ndarray
 ) -> np.ndarray:
@@ -291,21 +374,29 @@ def _cast_indexed(
     n = len(rays.x)
     half = (_OFFSET_M + rays.max_range) * 1.01 + 0.05  # generous: prunes only what is out of reach
     best = np.full(n * N_SONAR, np.inf)
+    grid: BoxGrid | CellRuns | None = None
+    if len(bodies):
+        bx, by = bodies[:, 0].copy(), bodies[:, 1].copy()
+        bbb = (bx - radius, by - radius, bx + radius, by + radius)
+        cell = (half + radius) * (1.0 + 1e-6)
+        grid = point_runs(bx, by, cell / _BLOCK_K) or point_grid(bx, by, cell)
+    static = len(obstacles.circles) + len(obstacles.ray_segments) + len(obstacles.boxes) > 0
     with np.errstate(divide="ignore", invalid="ignore"):
-        if len(bodies):
-            bbb = np.empty((len(bodies), 4))
-            bbb[:, 0:2] = bodies - radius
-            bbb[:, 2:4] = bodies + radius
-            grid = point_grid(bodies[:, 0], bodies[:, 1], (half + radius) * (1.0 + 1e-6))
-            robot, item = _pairs(grid, bbb, rays, half)
-            m = item != own[robot]
-            robot, item = robot[m], item[m]
-            _circle_hits(best, rays, robot, bodies[item, 0], bodies[item, 1], np.full(len(item), radius))
-        inside = None
-        if len(obstacles.circles) + len(obstacles.ray_segments) + len(obstacles.boxes):
-            inside = _static_hits(best, rays, obstacles, half)
-        if inside is not None and len(inside[0]):
-            _inside_boxes(best, rays, *inside)
+        for a in range(0, n, CHUNK_ROBOTS):
+            b = min(n, a + CHUNK_ROBOTS)
+            k0, k1 = a * N_SONAR, b * N_SONAR
+            sub = _Rays(rays.ox[k0:k1], rays.oy[k0:k1], rays.dx[k0:k1], rays.dy[k0:k1], rays.x[a:b], rays.y[a:b],
+                        rays.c[a:b], rays.s[a:b], rays.max_range)
+            part = best[k0:k1]  # a view: the hits below fold into best
+            if grid is not None:
+                robot, item = _pairs(grid, bbb, sub, half)
+                m = item != own[a:b][robot]
+                robot, item = robot[m], item[m]
+                _circle_hits(part, sub, robot, bodies[item, 0], bodies[item, 1], np.full(len(item), radius))
+            if static:
+                inside = _static_hits(part, sub, obstacles, half)
+                if len(inside[0]):
+                    _inside_boxes(part, sub, *inside)
     np.copyto(best, np.inf, where=best > rays.max_range)
     return best.reshape(n, N_SONAR)
 
