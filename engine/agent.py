@@ -7,6 +7,7 @@ Pure bookkeeping: no I/O, no clock.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable
 from typing import Any, NamedTuple
 
@@ -150,7 +151,7 @@ def _warm_frames(cfg: AgentConfig) -> list[object]:
     """Made-up messages: the formation in force (a column behind the leader), then input frames of the
     column driving toward the goal with a wall 1.5 m off to the left in the sonar; nothing of a real run."""
     dx, dy = cfg.goal.x_m, cfg.goal.y_m
-    d = max(1e-9, (dx * dx + dy * dy) ** 0.5)
+    d = max(1e-9, math.hypot(dx, dy))
     ux, uy = dx / d, dy / d
     column = (cfg.leader_id, *[r for r in (cfg.squad_robots or cfg.robots) if r != cfg.leader_id])
     slots = tuple(Slot(robot_id=rid, forward_m=-float(i), left_m=0.0, from_forward_m=-float(i), from_left_m=0.0)
