@@ -9,7 +9,8 @@ machine counts (``load_1m``).
     python benchmarks/table.py [--only NAME,...] [--quick] [--json FILE]
 
 ``--quick`` runs each at a smaller size (a minute or two in all, for a look; not the README's
-figures). NAMES: replay_check, vs_irsim, recorder, realtime_60, world_10000, eval_dense.
+figures). NAMES: replay_check, vs_irsim, recorder, realtime_60, realtime_sweep, world_10000, eval_dense.
+Before each, it waits (up to a minute) for the machine to fall under 15 % busy, and reports the share.
 """
 
 from __future__ import annotations
@@ -71,6 +72,11 @@ def _realtime(j: dict, _: Path) -> tuple[str, bool]:
             bool(r["holds"]))
 
 
+def _sweep(j: dict, _: Path) -> tuple[str, bool]:
+    runs = ", ".join(f"{r['n']}: {r.get('late_commands', '?')} late" for r in j["runs"])
+    return f"largest N holding: {j['largest_n_holding']} ({runs})", j["largest_n_holding"] >= 120
+
+
 def _world(j: dict, _: Path) -> tuple[str, bool]:
     r = j["curve"][-1]
     return f"{r['robots']} robots: {r['real_time_factor']}x real time ({r['tick_ms_median']} ms a tick)", \
@@ -91,6 +97,9 @@ BENCHES = (
           lambda q, _: _py("recorder.py", "--ticks", "400" if q else "2000"), _recorder),
     Bench("realtime_60", "N = 60 realtime, recorder on", "0 late, 0 missed, 0 drops",
           lambda q, _: _py("scale_realtime.py", "--n", "60", "--duration", "15" if q else "60"), _realtime),
+    Bench("realtime_sweep", "realtime sweep, recorder on, 30 s each", "N = 120 holds (tried: the largest N that holds)",
+          lambda q, _: _py("scale_realtime.py", "--sweep", "16,32" if q else "60,76,90,120", "--duration",
+                           "10" if q else "30"), _sweep),
     Bench("world_10000", "world alone, 16 sonars a robot", "10,000 robots >= 1x real time",
           lambda q, _: _py("world_scale.py", "--robots", "1000" if q else "10000", "--ticks", "5" if q else "20",
                            "--warmup", "5" if q else "20"), _world),
@@ -114,8 +123,34 @@ def _last_json(text: str) -> dict:
         return {}
 
 
+def _busy(window_s: float = 2.0) -> float:
+    """The share of CPU time the machine spent busy over ``window_s`` [%] (from /proc/stat): what other
+    work, or the benchmark before, still takes (the 1-minute load average lags by a minute)."""
+    def sample() -> tuple[int, int]:
+        f = [int(x) for x in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]]
+        return sum(f), f[3] + f[4]  # total, idle + iowait
+    t0, i0 = sample()
+    time.sleep(window_s)
+    t1, i1 = sample()
+    return round(100.0 * (1.0 - (i1 - i0) / max(1, t1 - t0)), 1)
+
+
+SETTLE_S = 60.0
+"""The longest a benchmark waits for the machine to fall quiet (under 15 % busy) after the one before."""
+
+
+def _settle() -> float:
+    """Wait (at most SETTLE_S) until the machine is under 15 % busy; the last share measured [%]."""
+    deadline = time.monotonic() + SETTLE_S
+    busy = _busy()
+    while busy > 15.0 and time.monotonic() < deadline:
+        busy = _busy()
+    return busy
+
+
 def run(b: Bench, quick: bool) -> dict[str, object]:
     with tempfile.TemporaryDirectory() as tmp:
+        busy = _settle()
         load = os.getloadavg()[0]
         t0 = time.perf_counter()
         proc = subprocess.run(b.argv(quick, Path(tmp)), cwd=ROOT, capture_output=True, text=True, check=False)
@@ -128,16 +163,16 @@ def run(b: Bench, quick: bool) -> dict[str, object]:
             except (KeyError, ValueError, OSError) as e:
                 now, met = f"no figure ({type(e).__name__}: {e})", False
     return {"name": b.name, "figure": b.figure, "goal": b.goal, "now": now, "met": met,
-            "load_1m": round(load, 2), "bench_wall_s": round(wall, 1)}
+            "load_1m": round(load, 2), "busy_before_pct": busy, "bench_wall_s": round(wall, 1)}
 
 
 def table(rows: list[dict[str, object]], quick: bool) -> str:
     lines = ["| figure | goal | now | met |", "|---|---|---|---|"]
     lines += [f"| {r['figure']} | {r['goal']} | {r['now']} | {'yes' if r['met'] else 'no'} |" for r in rows]
-    loads = ", ".join(f"{r['name']} {r['load_1m']}" for r in rows)
+    loads = ", ".join(f"{r['name']} {r['busy_before_pct']} %" for r in rows)
     lines.append("")
     lines.append(f"{dt.date.today().isoformat()}, commit {_commit()}, {os.cpu_count()} CPUs, "
-                 f"load before each: {loads}{' (--quick sizes)' if quick else ''}")
+                 f"CPU busy just before each: {loads}{' (--quick sizes)' if quick else ''}")
     return "\n".join(lines)
 
 
