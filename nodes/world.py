@@ -215,6 +215,10 @@ class WorldShell:
         run = self.run
         self.publish([run.start_event(self.opts.clock)])
         next_t = next_log = time.monotonic()
+        # Realtime: tick 0 is collected as in lockstep (every agent's answer, or the tick timeout). A fleet's
+        # first answers are its dearest (every route on the bus is new: at N = 60 commands sent 40-60 ms into
+        # the first tick reached the world after it), and tick 0 is when every process pays them at once.
+        first = True
         while not self.stop:
             if time.monotonic() >= next_log:  # a sign of life in the log every 5 s of wall time
                 next_log += PROGRESS_LOG_S
@@ -224,6 +228,12 @@ class WorldShell:
             self.publish(group.messages)
             if self.opts.clock == "lockstep":
                 cmds = self.collect_lockstep(run.tick)
+            elif first:  # realtime: the clock starts once every agent has answered its first tick
+                first = False
+                cmds = self.collect_lockstep(run.tick)
+                for rid, cmd in cmds.items():
+                    self.watchdog.offer(rid, run.tick, cmd)
+                next_t = time.monotonic()
             else:
                 next_t += run.scn.dt_s
                 self._keep_time(next_t - time.monotonic())
