@@ -95,17 +95,31 @@ def _name(pid: int) -> str:
     return ""
 
 
-def _sample(pid: int) -> tuple[float, float] | None:
-    """(CPU seconds, PSS MiB) of a live process, or None."""
+def _cpu(pid: int) -> float | None:
+    """CPU seconds of a live process (from /proc/PID/stat), or None."""
     try:
         stat = Path(f"/proc/{pid}/stat").read_text()
-        rollup = Path(f"/proc/{pid}/smaps_rollup").read_text()
     except OSError:
         return None
     fields = stat.rsplit(")", 1)[1].split()
-    cpu = (int(fields[11]) + int(fields[12])) * PAGE_S
+    return (int(fields[11]) + int(fields[12])) * PAGE_S
+
+
+def _pss(pid: int) -> float | None:
+    """PSS [MiB] of a live process (from /proc/PID/smaps_rollup, which walks its page tables), or None."""
+    try:
+        rollup = Path(f"/proc/{pid}/smaps_rollup").read_text()
+    except OSError:
+        return None
     m = re.search(r"^Pss:\s+(\d+) kB", rollup, re.M)
-    return cpu, (int(m.group(1)) / 1024 if m else 0.0)
+    return int(m.group(1)) / 1024 if m else 0.0
+
+
+PSS_AFTER_S = 8.0
+PSS_EVERY_S = 5.0
+"""PSS is sampled from PSS_AFTER_S into the run, every PSS_EVERY_S: reading a process's smaps_rollup walks
+its page tables, and 60 of them at 2 Hz during the first seconds (every process still growing) were
+enough to make the fleet's first ticks late."""
 
 
 def _run_sampled(cmd: list[str], period_s: float = 0.5) -> dict[str, dict[str, float]]:
@@ -113,13 +127,25 @@ def _run_sampled(cmd: list[str], period_s: float = 0.5) -> dict[str, dict[str, f
     with tempfile.TemporaryFile() as err:
         proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=err)
         procs: dict[str, dict[str, float]] = {}
+        names: dict[int, str] = {}
+        t0 = time.monotonic()
+        next_pss = t0 + PSS_AFTER_S
         while proc.poll() is None:
+            pss_now = time.monotonic() >= next_pss
+            if pss_now:
+                next_pss += PSS_EVERY_S
             for pid in _children(proc.pid):
-                name = _name(pid)
-                got = _sample(pid) if name else None
-                if got is not None:
-                    p = procs.setdefault(name, {"cpu_s": 0.0, "pss_mib": 0.0, "pss_max_mib": 0.0})
-                    p["cpu_s"], p["pss_mib"] = round(got[0], 3), round(got[1], 1)
+                name = names.get(pid) or _name(pid)
+                if not name:
+                    continue
+                names[pid] = name
+                cpu = _cpu(pid)
+                if cpu is None:
+                    continue
+                p = procs.setdefault(name, {"cpu_s": 0.0, "pss_mib": 0.0, "pss_max_mib": 0.0})
+                p["cpu_s"] = round(cpu, 3)
+                if pss_now and (pss := _pss(pid)) is not None:
+                    p["pss_mib"] = round(pss, 1)
                     p["pss_max_mib"] = max(p["pss_max_mib"], p["pss_mib"])
             time.sleep(period_s)
         if proc.returncode not in (0, 3):  # 3: the run failed (the goal, 1 km away, is out of reach by design)
