@@ -289,6 +289,19 @@ def near_shapes(x: float, y: float, q: float, obstacles: ObstacleSet) -> list[Sh
     return [s for s in shapes if s[1] - q <= x <= s[3] + q and s[2] - q <= y <= s[4] + q]
 
 
+def _cell_span(g: BoxGrid, ax: np.ndarray, ay: np.ndarray, aq: np.ndarray) -> tuple[np.ndarray, ...]:
+    """For points (ax, ay) with reach aq: whether each one's reach lies within 2 x 2 cells of ``g`` (and is
+    finite), and those cells' first and last column and row (i0, j0, i1, j1; 0 where it does not)."""
+    pad = aq + 1e-9 * (1.0 + np.abs(ax) + np.abs(ay) + aq)
+    with np.errstate(invalid="ignore"):
+        lo = np.floor((ax - pad - g.x0) / g.cell), np.floor((ay - pad - g.y0) / g.cell)
+        hi = np.floor((ax + pad - g.x0) / g.cell), np.floor((ay + pad - g.y0) / g.cell)
+        few = ((hi[0] - lo[0] <= 1.0) & (hi[1] - lo[1] <= 1.0) & np.isfinite(pad) & (np.abs(lo[0]) < 1e15)
+               & (np.abs(lo[1]) < 1e15))
+    i0, j0, i1, j1 = (np.where(few, v, 0.0).astype(np.int64) for v in (*lo, *hi))
+    return few, i0, j0, i1, j1
+
+
 def near_shapes_many(
     xs: list[float], ys: list[float], qs: list[float], obstacles: ObstacleSet
 ) -> list[list[Shape]]:
@@ -297,14 +310,8 @@ def near_shapes_many(
     if len(shapes) <= SCAN_MAX_SHAPES or len(xs) < 8:
         return [near_shapes(x, y, q, obstacles) for x, y, q in zip(xs, ys, qs, strict=True)]
     g = obstacles.shape_grid()
-    ax, ay, aq = (np.array(v, dtype=np.float64) for v in (xs, ys, qs))
-    pad = aq + 1e-9 * (1.0 + np.abs(ax) + np.abs(ay) + aq)
-    with np.errstate(invalid="ignore"):
-        lo = np.floor((ax - pad - g.x0) / g.cell), np.floor((ay - pad - g.y0) / g.cell)
-        hi = np.floor((ax + pad - g.x0) / g.cell), np.floor((ay + pad - g.y0) / g.cell)
-    few = ((hi[0] - lo[0] <= 1.0) & (hi[1] - lo[1] <= 1.0) & np.isfinite(pad) & (np.abs(lo[0]) < 1e15)
-           & (np.abs(lo[1]) < 1e15)).tolist()  # within 2 x 2 cells
-    i0, j0, i1, j1 = (np.where(few, v, 0.0).astype(np.int64).tolist() for v in (*lo, *hi))
+    span = _cell_span(g, *(np.array(v, dtype=np.float64) for v in (xs, ys, qs)))
+    few, i0, j0, i1, j1 = (v.tolist() for v in span)
     get, big = g.buckets.get, g.big
     out: list[list[Shape]] = []
     for k, (x, y, q) in enumerate(zip(xs, ys, qs, strict=True)):
@@ -412,13 +419,7 @@ def near_pairs(
         return None
     g = obstacles.shape_grid()
     ax, ay, aq = (np.asarray(v, dtype=np.float64) for v in (xs, ys, qs))
-    pad = aq + 1e-9 * (1.0 + np.abs(ax) + np.abs(ay) + aq)
-    with np.errstate(invalid="ignore"):
-        lo = np.floor((ax - pad - g.x0) / g.cell), np.floor((ay - pad - g.y0) / g.cell)
-        hi = np.floor((ax + pad - g.x0) / g.cell), np.floor((ay + pad - g.y0) / g.cell)
-        few = ((hi[0] - lo[0] <= 1.0) & (hi[1] - lo[1] <= 1.0) & np.isfinite(pad) & (np.abs(lo[0]) < 1e15)
-               & (np.abs(lo[1]) < 1e15))
-    i0, j0, i1, j1 = (np.where(few, v, 0.0).astype(np.int64) for v in (*lo, *hi))
+    few, i0, j0, i1, j1 = _cell_span(g, ax, ay, aq)
     rows = np.stack([_cell_rows(t, i0, j0), _cell_rows(t, i1, j0), _cell_rows(t, i0, j1), _cell_rows(t, i1, j1)], 1)
     cand = t.ids[rows[few]].reshape(-1, 4 * t.ids.shape[1])
     pt = np.repeat(np.flatnonzero(few), cand.shape[1]).reshape(cand.shape)
