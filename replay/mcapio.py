@@ -7,6 +7,7 @@ The writer's library string is pinned, log times are sim time and chunks close o
 from __future__ import annotations
 
 import functools
+import hashlib
 import io
 import json
 import os
@@ -328,8 +329,9 @@ def read_summary(path: str | Path) -> Summary:
     """The summary section (schemas, channels, statistics, chunk indexes) of a finished log.
 
     Parsed once per content: a second call for a file whose summary section and footer hold the same
-    bytes returns the same Summary object (replay check asks four times, and parsing a 10-minute log's
-    2,000 chunk indexes costs 0.1 s; reading the bytes to compare costs 0.1 ms). Treat it as read-only.
+    bytes (compared by a 128-bit BLAKE2 digest, so a long log's megabytes are not kept) returns the same
+    Summary object (replay check asks four times, and parsing a 10-minute log's 2,000 chunk indexes costs
+    0.1 s; reading the bytes to compare costs 0.1 ms). Treat it as read-only.
 
     Raises:
         FleetError: unreadable file, not MCAP, or no summary (an unfinished recording).
@@ -337,7 +339,7 @@ def read_summary(path: str | Path) -> Summary:
     tail = _summary_bytes(path)
     if tail is None:
         return _read_summary(path)
-    key = (os.path.abspath(path), tail)
+    key = (os.path.abspath(path), hashlib.blake2b(tail, digest_size=16).digest())
     if (hit := _SUMMARIES.get(key)) is not None:
         return hit
     summary = _read_summary(path)
