@@ -11,6 +11,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from engine.lockstep import Fleet
+from pioneer_fleet.registry import check_scenario
 from schemas.codec import decode_as, encode
 from schemas.config import AgentConfig, agent_config, decode_scenario
 from schemas.errors import ConfigError
@@ -51,8 +52,9 @@ def mutated(draw: st.DrawFn) -> bytes:
 @settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(data=mutated())
 def test_every_mutated_scenario_is_a_clear_error_or_a_run_that_ends(data: bytes) -> None:
-    try:
+    try:  # what every command does with a scenario file: decode it, then check the controllers it names
         scn = decode_scenario(data, "fuzz.toml")
+        check_scenario(scn, data.decode(), "fuzz.toml")
     except ConfigError as exc:
         text = str(exc)
         assert text.startswith("fuzz.toml") and "\n" not in text.strip() and "Traceback" not in text
@@ -88,3 +90,15 @@ def test_values_the_wire_cannot_carry_name_their_field(change: str, field: str) 
 def test_non_utf8_is_one_line() -> None:
     with pytest.raises(ConfigError, match=r"^x.toml: not UTF-8 text: byte 0xff at offset 8$"):
         decode_scenario(b'name = "\xff"\n', "x.toml")
+
+
+def test_a_misspelt_controller_parameter_is_a_clear_error_before_the_run() -> None:
+    """Found by the fuzz test: a key of a step-test segment renamed (``w_degps`` -> ``wnan``) decodes as a
+    scenario (controller_params belong to the controller) and is caught by the controller check every command
+    runs, with the file, line and field."""
+    text = (SCENARIOS / "calibration.toml").read_text().replace("{ t_s = 2.5, w_degps = -20.45 }",
+                                                                 "{ t_s = 2.5, wnan = -20.45 }")
+    assert "wnan" in text
+    scn = decode_scenario(text.encode(), "fuzz.toml")
+    with pytest.raises(ConfigError, match=r"^fuzz\.toml:\d+: field leader\.controller_params\.wnan: unknown field"):
+        check_scenario(scn, text, "fuzz.toml")
