@@ -240,7 +240,7 @@ def test_the_default_fleet_up_lets_no_outsider_in(tmp_path: Path) -> None:
     """fleet up with no security flag makes credentials for the run alone: a forger without them, over TLS or
     plain TCP, cannot join; the run's messages are byte-identical to those of a run nobody tried to forge, and
     the credentials are gone once it ends."""
-    scn = _far_goal(tmp_path, 40)
+    scn = _far_goal(tmp_path, 300)  # 3,000 ticks: 5-12 s of lockstep here, longer than the forgers' tries
     fleet_up(str(scn), tmp_path / "clean", "--no-plot")
     out = tmp_path / "forged"
     up = popen_fleet("up", str(scn), "--out", str(out), "--no-plot")
@@ -254,15 +254,15 @@ def test_the_default_fleet_up_lets_no_outsider_in(tmp_path: Path) -> None:
         assert sorted(p.name for p in Path(run["secure"]).iterdir()) == ["ca.pem", "operator.json5", "operator.key",
                                                                          "operator.pem"]
         wait_listening("tcp/" + ep.removeprefix("tls/"))
-        probes = {"tls": _probe(ep, "", "--forge", "r1", "--seconds", "5"),
-                  "tcp": _probe("tcp/" + ep.removeprefix("tls/"), "", "--forge", "r1", "--seconds", "5")}
+        probes = {"tls": _probe(ep, "", "--forge", "r1", "--seconds", "3"),
+                  "tcp": _probe("tcp/" + ep.removeprefix("tls/"), "", "--forge", "r1", "--seconds", "3")}
         results = {name: _result(p) for name, p in probes.items()}
         assert up.poll() is None, "the run ended before the forgers tried"
         up.communicate(timeout=120)
     finally:
         if up.poll() is None:
             up.kill()
-            up.communicate()
+        up.communicate()  # reaped and its pipes closed, also when it ended early
     for name, r in results.items():
         assert not r["connected"] and "cannot reach" in r["error"], (name, r)
     forged, clean = channels(out / "run.mcap"), channels(tmp_path / "clean" / "run.mcap")
