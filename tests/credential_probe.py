@@ -24,14 +24,34 @@ from pathlib import Path
 SYS_PIDFD_GETFD = 438
 
 
-def fleet_processes() -> dict[str, int]:
-    """This user's fleet processes: role -> pid (world, recorder, r1, ...)."""
+def parent_of(pid: int) -> int:
+    """``pid``'s parent (0 once it is gone): the field after the command's closing parenthesis."""
+    try:
+        return int(Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[1])
+    except (OSError, IndexError, ValueError):
+        return 0
+
+
+def in_run(pid: int, root: int) -> bool:
+    """Whether ``pid`` is ``root`` or one of its descendants: other fleets of this user (a test suite
+    runs several at once) are not this run's."""
+    for _ in range(64):
+        if pid == root:
+            return True
+        if pid <= 1:
+            return False
+        pid = parent_of(pid)
+    return False
+
+
+def fleet_processes(root: int) -> dict[str, int]:
+    """This run's fleet processes (``root``, its ``fleet up``, and its descendants): role -> pid."""
     out = {}
     for d in Path("/proc").iterdir():
         if not d.name.isdigit():
             continue
         try:
-            if d.stat().st_uid != os.getuid():
+            if d.stat().st_uid != os.getuid() or not in_run(int(d.name), root):
                 continue
             argv = (d / "cmdline").read_bytes().split(b"\0")
         except OSError:
@@ -151,14 +171,14 @@ def secrets_in(fds: list[int]) -> int:
 def main() -> int:
     """While the run starts, attack every fleet process as it appears (copying its descriptors, reading it);
     once the world says every process is up, try every read again, ask the hand-over, read the run's files."""
-    run, want = Path(sys.argv[1]), set(sys.argv[2].split(","))
+    run, want, root = Path(sys.argv[1]), set(sys.argv[2].split(",")), int(sys.argv[3])
     deadline = time.monotonic() + 120
     procs: dict[str, int] = {}
     grabbed: list[int] = []
     early: dict[str, dict[str, str]] = {}
     world_log = run / "logs" / "world.log"
     while time.monotonic() < deadline and not (run / "summary.json").exists():
-        procs = fleet_processes()
+        procs = fleet_processes(root)
         for role, pid in procs.items():
             if role in want and role not in early:
                 early[role] = attempts(pid)  # the first look, as soon as it is seen

@@ -42,8 +42,8 @@ def probed_run():
         up = subprocess.Popen(_unprivileged([sys.executable, "-m", "fleet", "up", str(SCENARIOS / "diamond.toml"),
                                              "--out", str(out), "--no-plot"]),
                               cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        probe = subprocess.run(_unprivileged([sys.executable, str(ROOT / "tests" / "credential_probe.py"), str(out),
-                                              ROLES]), cwd=ROOT, capture_output=True, text=True, timeout=180)
+        probe_args = [sys.executable, str(ROOT / "tests" / "credential_probe.py"), str(out), ROLES, str(up.pid)]
+        probe = subprocess.run(_unprivileged(probe_args), cwd=ROOT, capture_output=True, text=True, timeout=180)
         _stdout, stderr = up.communicate(timeout=600)
         summary = json.loads((out / "summary.json").read_text()) if (out / "summary.json").exists() else {}
         yield json.loads(probe.stdout or "{}"), probe.stderr, up.returncode, stderr, summary, out
