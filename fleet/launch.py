@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from fleet.linklog import LinkLog, world_env
 from fleet.rundir import RUN_FILE
 from schemas.config import Scenario
 from schemas.errors import FleetError
@@ -41,17 +42,23 @@ def _die_with_parent() -> None:  # pragma: no cover - runs in the child between 
 
 
 def _spawn(name: str, args: list[str], logs: Path, append: bool = False,
-           secret: tuple[Any, str] | None = None) -> subprocess.Popen[bytes]:
+           secret: tuple[Any, str] | None = None, link_log: list[LinkLog] | None = None) -> subprocess.Popen[bytes]:
     """Start ``fleet ARGS``; ``secret``: (the run's ``transport.handover.Handover``, the zenoh config) handed to
-    this child alone, by its pid, once it asks."""
+    this child alone, by its pid, once it asks. ``link_log``: the child's output reaches its log through a
+    ``fleet.linklog.LinkLog`` (appended there), which counts the connections zenoh refused."""
     if secret is not None:
         args = [*args, "--zenoh-config-from", secret[0].name]
     cmd = [sys.executable, "-m", "fleet", *args]
     err = open(logs / f"{name}.log", "ab" if append else "wb")  # noqa: SIM115 - handed to the child, closed by the OS
     log.debug("start %s: %s", name, " ".join(cmd))
     env = dict(os.environ, PYTHONUNBUFFERED="1")
-    p = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=err, stderr=err, env=env,
+    if link_log is not None:
+        env = world_env(env)
+    p = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=err if link_log is None else subprocess.PIPE,
+                         stderr=err if link_log is None else subprocess.STDOUT, env=env,
                          preexec_fn=_die_with_parent if sys.platform == "linux" else None)
+    if link_log is not None:
+        link_log.append(LinkLog(p.stdout, err).start())
     if secret is not None:
         secret[0].register(p.pid, secret[1])
     return p
@@ -367,8 +374,9 @@ def up(scn: Scenario, lc: Launch, stop: StopFlag) -> dict[str, object]:
 
         lc.handover = Handover()
     world_role = "world" if lc.connect else "router"  # a world that listens is the fleet's router
+    links: list[LinkLog] = []
     procs: dict[str, subprocess.Popen[bytes]] = {
-        "world": _spawn("world", _world_args(lc, endpoint), logs, secret=_secret(lc, world_role))}
+        "world": _spawn("world", _world_args(lc, endpoint), logs, secret=_secret(lc, world_role), link_log=links)}
     mon, restarter = None, Restarter(lc, {})
     try:
         if _wait_listening(procs["world"], lc, stop):
@@ -387,9 +395,11 @@ def up(scn: Scenario, lc: Launch, stop: StopFlag) -> dict[str, object]:
         if mon is not None:
             mon.close()  # type: ignore[attr-defined]
         _stop_all(procs, 5.0)
+        for link in links:
+            link.join()  # the world's last lines are in its log before anything reads it
         if lc.handover is not None:
             lc.handover.close()
-    return _finish(scn, lc, procs, endpoint, time.monotonic() - t0, stop, mon, restarter)
+    return _finish(scn, lc, procs, endpoint, time.monotonic() - t0, stop, mon, restarter, links[0])
 
 
 _AGENT_DROPS = re.compile(r"agent (\S+) dropped (\d+) bad, (\d+) out-of-window and (\d+) mislabelled messages")
@@ -416,7 +426,7 @@ def _drops(scn: Scenario, lc: Launch, summary: dict[str, object]) -> dict[str, o
 
 
 def _finish(scn: Scenario, lc: Launch, procs: dict[str, subprocess.Popen[bytes]], endpoint: str, wall_s: float,
-            stop: StopFlag, mon: object, restarter: Restarter) -> dict[str, object]:
+            stop: StopFlag, mon: object, restarter: Restarter, links: LinkLog) -> dict[str, object]:
     """Collect the world's summary, add the launcher's part, plot, write summary.json."""
     summary_file = lc.out / "world.json"
     if summary_file.exists():
@@ -444,6 +454,7 @@ def _finish(scn: Scenario, lc: Launch, procs: dict[str, subprocess.Popen[bytes]]
         "security": lc.security or None,
     })
     summary["drops"] = _drops(scn, lc, summary)
+    summary["connections"] = links.counts()  # zenoh's, at the world: links it accepted, attempts it turned away
     if lc.handover is not None:  # per-run credentials: handed to each process by its pid; refused to any other
         summary["credentials"] = {"handed": lc.handover.handed, "refused": lc.handover.refused}
     if lc.restart != "never":

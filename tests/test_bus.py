@@ -73,3 +73,20 @@ def test_a_token_withdrawn_and_declared_again_between_polls_is_in_both_sets() ->
                     pipe.close()
             child.wait(timeout=30)
             pres.close()
+
+
+def test_processes_share_no_memory_even_for_large_payloads() -> None:
+    """Zenoh's shared-memory transport (on by default: payloads of 3 kB or more on one host go through a pool in
+    /dev/shm) is off: a 200 kB payload between two sessions arrives over the socket, and no zenoh segment is
+    mapped into this process."""
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    got: list[bytes] = []
+    with open_session(BusOptions(mode="router", listen=(ep,))) as a, \
+            open_session(BusOptions(mode="client", connect=(ep,))) as b:
+        sub = a.declare_subscriber("shm/probe", lambda s: got.append(s.payload.to_bytes()))
+        payload = bytes(range(256)) * 800
+        wait_until(lambda: (b.put("shm/probe", payload), got)[1], 10.0, "nothing arrived")
+        sub.undeclare()
+    assert got[0] == payload
+    with open("/proc/self/maps") as maps:
+        assert not [line for line in maps if ".zenoh" in line or "/dev/shm" in line]

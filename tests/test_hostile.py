@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -236,6 +237,9 @@ def test_a_killed_recorder_does_not_abort_the_run(tmp_path: Path) -> None:
     assert valid.returncode == 0, valid.stdout + valid.stderr
 
 
+FLOOD_CONNECTIONS = 20
+
+
 def test_the_default_fleet_up_lets_no_outsider_in(tmp_path: Path) -> None:
     """fleet up with no security flag makes credentials for the run alone: a forger without them, over TLS or
     plain TCP, cannot join; the run's messages are byte-identical to those of a run nobody tried to forge, and
@@ -257,6 +261,12 @@ def test_the_default_fleet_up_lets_no_outsider_in(tmp_path: Path) -> None:
         probes = {"tls": _probe(ep, "", "--forge", "r1", "--seconds", "3"),
                   "tcp": _probe("tcp/" + ep.removeprefix("tls/"), "", "--forge", "r1", "--seconds", "3")}
         results = {name: _result(p) for name, p in probes.items()}
+        host, port = ep.removeprefix("tls/").rsplit(":", 1)
+        for _ in range(FLOOD_CONNECTIONS):  # a flood of connections that are not TLS at all: counted, not logged
+            with socket.create_connection((host, int(port)), timeout=10.0) as junk:
+                junk.sendall(b"\x00not tls\r\n" * 8)
+                while junk.recv(4096):  # until the world hangs up: zenoh took it and turned it away
+                    pass
         assert up.poll() is None, "the run ended before the forgers tried"
         up.communicate(timeout=120)
     finally:
@@ -270,6 +280,16 @@ def test_the_default_fleet_up_lets_no_outsider_in(tmp_path: Path) -> None:
     assert fleet and all(forged[t] == clean[t] for t in fleet)  # poses, commands, events: the same bytes
     s = json.loads((out / "summary.json").read_text())
     assert s["security"] == "per-run" and not (out / "credentials").exists()
+    # zenoh turned them away in the TLS handshake, below the fleet's code: the world's log tells, and the run counts
+    # them (each forger tried at least once); the fleet's own links were accepted, as in the run nobody forged
+    clean_summary = json.loads((tmp_path / "clean" / "summary.json").read_text())
+    assert clean_summary["connections"]["refused"] == 0 and clean_summary["connections"]["accepted"] >= 3
+    assert s["connections"]["refused"] >= len(probes) + FLOOD_CONNECTIONS, s["connections"]
+    assert s["connections"]["accepted"] == clean_summary["connections"]["accepted"], s["connections"]
+    lines = [ln for ln in (out / "logs" / "world.log").read_text().splitlines() if "zenoh refused" in ln]
+    # the first three in full, then one line a second with how many were not written
+    assert 3 <= len(lines) <= 3 + s["wall_s"] + 2 and len(lines) < s["connections"]["refused"], lines
+    assert any("more refused connections not written" in ln for ln in lines), lines
 
 
 def _agent_pid(robot: str, endpoint: str) -> int:

@@ -8,13 +8,16 @@ robot's command, pose, the formation or an operator request changes nothing.
 
 from __future__ import annotations
 
+import io
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 
+from fleet.linklog import LinkLog, world_env
 from tests.conftest import ROOT, SCENARIOS, channels, fleet_up, run_fleet, wait_listening
 from transport.bus import free_port
 
@@ -93,9 +96,12 @@ def test_no_credentials_a_wrong_password_or_another_ca_cannot_join(secure_dir: P
         (tmp_path / f"{name}.json5").write_text(json.dumps(conf))
     port = free_port()
     endpoint = f"tls/127.0.0.1:{port}"
+    # with the zenoh log filter fleet up gives its world, read through the same counter (fleet.linklog)
     router = subprocess.Popen([sys.executable, "-m", "fleet", "router", "--listen", endpoint, "--zenoh-config",
-                               str(secure_dir / "router.json5")], cwd=ROOT, stdout=subprocess.DEVNULL,
-                              stderr=subprocess.DEVNULL)
+                               str(secure_dir / "router.json5")], cwd=ROOT, stdout=subprocess.PIPE,
+                              stderr=subprocess.STDOUT, env=world_env(dict(os.environ)))
+    router_log = io.BytesIO()
+    links = LinkLog(router.stdout, router_log).start()  # zenoh's log goes to stdout
     try:
         wait_listening(f"tcp/127.0.0.1:{port}")
         probes = {"none": _probe(endpoint), "plain_tcp": _probe(f"tcp/127.0.0.1:{port}"),
@@ -105,11 +111,15 @@ def test_no_credentials_a_wrong_password_or_another_ca_cannot_join(secure_dir: P
     finally:
         router.terminate()
         router.wait(timeout=10)
+        links.join()
     print(json.dumps(results, indent=1))
     assert results["good"]["connected"]  # the same probe with the right credentials is let in
     for name in ("none", "plain_tcp", *cases):
         assert not results[name]["connected"], name
         assert "cannot reach" in results[name]["error"]
+    # each refusal counted, in the handshake (no certificate, another CA, not TLS) or after it (the password)
+    assert links.refused >= 1 + len(("none", "plain_tcp", *cases)) and links.accepted == 1, links.counts()
+    assert router_log.getvalue().startswith(b"zenoh refused a connection: ")  # the listener's own probe, in full
 
 
 def _wait_line(p: subprocess.Popen[str]) -> dict:

@@ -68,7 +68,7 @@ def free_port() -> int:
 
 
 def make_config(opts: BusOptions) -> zenoh.Config:
-    """A zenoh Config for ``opts``: multicast scouting off, explicit endpoints only.
+    """A zenoh Config for ``opts``: multicast scouting and shared memory off, explicit endpoints only.
 
     Raises:
         FleetError: the config file cannot be read or an option is rejected by zenoh.
@@ -80,6 +80,11 @@ def make_config(opts: BusOptions) -> zenoh.Config:
             conf = zenoh.Config.from_file(opts.config_file) if opts.config_file else zenoh.Config()
         conf.insert_json5("mode", json.dumps(opts.mode))
         conf.insert_json5("scouting/multicast/enabled", "false")
+        # Processes share nothing but the network: zenoh's shared-memory transport (on by default, it puts
+        # every payload of 3 kB or more on the same host into a 16 MB /dev/shm pool that each peer maps) is
+        # off. A pool costs each process 16 MB of resident memory per peer pool it maps, and its segments are
+        # files any process of the same user can read.
+        conf.insert_json5("transport/shared_memory/enabled", "false")
         conf.insert_json5("listen/endpoints", json.dumps(list(opts.listen)))
         conf.insert_json5("connect/endpoints", json.dumps(list(opts.connect)))
         if opts.mode != "router" and conf.get_json("connect/timeout_ms") == "null":
@@ -110,6 +115,7 @@ def open_session(opts: BusOptions) -> Iterator[zenoh.Session]:
     Raises:
         FleetError: zenoh refuses to open (port in use, unreachable endpoint, bad config).
     """
+    zenoh.try_init_log_from_env()  # RUST_LOG set: zenoh's own log on stdout (fleet up sets it for the world)
     try:
         session = zenoh.open(make_config(opts))
     except zenoh.ZError as exc:
