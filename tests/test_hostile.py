@@ -108,7 +108,9 @@ def _poses(log: Path) -> list[bytes]:
 
 
 def test_forged_messages_move_no_robot_and_stop_no_process(tmp_path: Path) -> None:
-    scn = _far_goal(tmp_path, 40)
+    # 1,000 ticks: at 400-550 lockstep ticks a second a run of 400 left less than a second after tick 30, about
+    # what the forgery takes; the forger must be done well before the run ends
+    scn = _far_goal(tmp_path, 100)
     clean = run_fleet("up", str(scn), "--out", str(tmp_path / "clean"), "--no-plot", "--open")
     assert clean.returncode == 3, clean.stderr  # the goal is out of reach: a failed run, by design
     port = free_port()
@@ -126,7 +128,7 @@ def test_forged_messages_move_no_robot_and_stop_no_process(tmp_path: Path) -> No
     assert up.returncode == 3, err
     s = json.loads((out / "summary.json").read_text())
     assert all(rc == 0 for rc in s["exit_codes"].values()), s["exit_codes"]  # nobody crashed or stopped early
-    assert s["ticks"] == 401 and s["end_reason"] == "duration"
+    assert s["ticks"] == 1001 and s["end_reason"] == "duration"
     assert s["bad_messages"] >= 80  # the world dropped and counted the mislabelled and far-off commands
     # No robot moved on a command that was not its own agent's: the poses are the clean run's, byte for byte.
     assert _poses(out / "run.mcap") == _poses(tmp_path / "clean" / "run.mcap")
@@ -135,9 +137,9 @@ def test_forged_messages_move_no_robot_and_stop_no_process(tmp_path: Path) -> No
     assert sent == 281
     # The forged end event did not stop the recording: the log runs to the world's own end.
     ends = [decode_as(m.data, Event) for m in read_log(out / "run.mcap") if m.topic == keys.event_key(NS)]
-    assert [e.tick for e in ends if e.kind == "end"] == [tick0, 400]
+    assert [e.tick for e in ends if e.kind == "end"] == [tick0, 1000]
     ticks = {decode_as(m.data, Tick).tick for m in read_log(out / "run.mcap") if m.topic == keys.tick_key(NS)}
-    assert set(range(401)) <= ticks  # every tick of the run (the forged ones are kept as evidence too)
+    assert set(range(1001)) <= ticks  # every tick of the run (the forged ones are kept as evidence too)
 
 
 def test_realtime_watchdog_cannot_be_fooled_by_a_far_future_command(tmp_path: Path) -> None:
