@@ -224,6 +224,33 @@ def _trail(
     return _Trail(crumbs, prog, trail, timer), (speed * (tx - h[0]) / d, speed * (ty - h[1]) / d)
 
 
+SETTLE_RAMP_M = 0.5
+"""A follower this near its slot, the leader stopped, nothing on its sonar memory within ``cbf_range_m``, does
+not reverse v in one tick (:func:`_settling_v`)."""
+
+
+def _settling_v(v: float, raw: tuple[float, float], state: FollowerState, own: Pose, leader: Pose, err_m: float,
+                memory: tuple[np.ndarray, np.ndarray] | None, cfg: AgentConfig) -> float:
+    """``v``, or, where it reverses the previous command while the follower settles into its slot in the
+    open, the command that ramps through the reversal (decelerate to zero, then accelerate) on a robot that
+    could meet it at once (``limits.instant_reversal``). Settling in the open: the leader stopped, the
+    follower within :data:`SETTLE_RAMP_M` of its slot, no remembered echo in ``memory`` within the safety
+    filter's range of ``own`` (``memory`` None: on the leader's trail).
+
+    Settling with the delay compensated (its own commands in flight, the others' speeds extrapolated over
+    the delay), two followers free to reverse in one tick could lock into a two-tick cycle, +0.7 m/s then
+    -0.7 m/s, each one's prediction of the other flipping every tick, and never settle. Elsewhere (the
+    leader moving, obstacles near) a reversal is met at once, as before: it is how a follower gets clear
+    quickly. A ramped command is one such a robot executes exactly as well."""
+    lim = cfg.limits
+    if not lim.instant_reversal or v * state.v_prev_mps >= 0.0 or memory is None or err_m >= SETTLE_RAMP_M \
+            or abs(leader.v_mps) >= breadcrumbs.STOPPED_MPS \
+            or not breadcrumbs.far_from(own.x_m, own.y_m, memory[0], memory[1], cfg.follower.cbf_range_m):
+        return v
+    ramped = msgspec.structs.replace(lim, instant_reversal=False)
+    return command(state.v_prev_mps, state.w_prev_radps, raw[0], raw[1], cfg.dt_s, ramped)[0]
+
+
 def follower_step(
     state: FollowerState,
     t_s: float,
@@ -291,8 +318,10 @@ def follower_step(
         hx, hy = own.x_m + ell * cf, own.y_m + ell * sf
         ffp = msgspec.structs.replace(fp, cbf_d_obs_m=fp.trail_d_obs_m) if tr.trail else fp
         ux, uy, filt = cbf_filter(hx, hy, k * ux, k * uy, mx, my, others, ffp)
-    v, w = command(state.v_prev_mps, state.w_prev_radps, ux * cf + uy * sf, (uy * cf - ux * sf) / ell, cfg.dt_s,
-                   cfg.limits)
+    raw = (ux * cf + uy * sf, (uy * cf - ux * sf) / ell)
+    v, w = command(state.v_prev_mps, state.w_prev_radps, raw[0], raw[1], cfg.dt_s, cfg.limits)
+    err = slot_error(measured, now_leader, slot[0], slot[1], ell)
+    v = _settling_v(v, raw, state, own, now_leader, err, None if tr.trail else (mx, my), cfg)
     if fp.cbf:  # the body, not only h: at the pose this command acts from
         v = body_guard(v, own.x_m, own.y_m, own.theta_rad, mx, my, cfg.robot_radius_m)
     shell_on = sign != 0 or shift != 0.0
@@ -305,7 +334,6 @@ def follower_step(
         crumbs=tr.crumbs, crumb_i=tr.crumb_i, trail=tr.trail, trail_timer_s=tr.timer_s, filtered=filt,
         fixes=fixes,
     )  # fmt: skip
-    err = slot_error(measured, now_leader, slot[0], slot[1], ell)
     info = FollowerInfo(
         behaviour=behaviour, formation_error_m=err, nearest_obstacle_m=sonar_near,
         shell_active=shell_on, filter_active=filt,

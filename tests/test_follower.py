@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import msgspec
 import numpy as np
 import pytest
 
+from agents import follower
 from agents.follower import (
     FollowerState,
     follower_step,
@@ -16,6 +18,8 @@ from agents.follower import (
     tracking_velocity,
 )
 from agents.geometry import rotate, wrap
+from engine.lockstep import run_in_process
+from evaluate.suites import world_of
 from fleetmath.drive import ideal
 from schemas.config import AgentConfig, DriveLimits, FollowerParams, Goal, LeaderParams, SonarParams
 from schemas.messages import Pose, SonarScan
@@ -365,3 +369,27 @@ def test_filter_works_on_an_achievable_nominal_velocity() -> None:
     assert "filter" in seen
     assert worst < math.radians(15.0)
     assert info.formation_error_m < 0.02  # through the corridor and in its slot within 25 s
+
+
+@pytest.mark.parametrize(("seed", "world"), [(23, 47), (31, 5)])
+@pytest.mark.parametrize("ramp", [True, False])
+def test_followers_settling_at_the_goal_do_not_lock_into_a_two_tick_cycle(
+        seed: int, world: int, ramp: bool, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Two goalwall worlds (a triangle of three stopping at a goal in front of the wall) where, with the
+    followers free to reverse in one tick while they settle, r1 and r2 lock into a cycle of +0.6-0.7 and
+    -0.6-0.7 m/s every other tick, 0.1-0.2 m off their slots, until the time runs out. Ramping through a
+    reversal while settling in the open (agents/follower.py ``_settling_v``) breaks it: the formation settles."""
+    if not ramp:
+        monkeypatch.setattr(follower, "SETTLE_RAMP_M", 0.0)
+    speeds: list[tuple[float, ...]] = []
+    result = run_in_process(world_of("goalwall", seed, world).scenario,
+                            on_tick=lambda run, _states: speeds.append(tuple(r.v_mps for r in run.state.robots)))
+    s = result.summary
+    assert s["collisions"] == 0
+    last = speeds[-20:]
+    flips = max(sum(a[i] * b[i] < -0.1 for a, b in itertools.pairwise(last)) for i in range(1, 3))
+    if ramp:
+        assert s["success"] is True, s
+    else:
+        assert s["success"] is False and s["end_reason"] == "duration", s
+        assert flips == 19, last  # every tick of the last 2 s reverses a follower's speed (|v| about 0.6 m/s)
