@@ -426,7 +426,7 @@ def _drops(scn: Scenario, lc: Launch, summary: dict[str, object]) -> dict[str, o
 
 
 def _finish(scn: Scenario, lc: Launch, procs: dict[str, subprocess.Popen[bytes]], endpoint: str, wall_s: float,
-            stop: StopFlag, mon: object, restarter: Restarter, links: LinkLog) -> dict[str, object]:
+            stop: StopFlag, mon: object, restarter: Restarter, link_log: LinkLog) -> dict[str, object]:
     """Collect the world's summary, add the launcher's part, plot, write summary.json."""
     summary_file = lc.out / "world.json"
     if summary_file.exists():
@@ -454,7 +454,7 @@ def _finish(scn: Scenario, lc: Launch, procs: dict[str, subprocess.Popen[bytes]]
         "security": lc.security or None,
     })
     summary["drops"] = _drops(scn, lc, summary)
-    summary["connections"] = links.counts()  # zenoh's, at the world: links it accepted, attempts it turned away
+    summary["connections"] = link_log.counts()  # zenoh's, at the world: links it accepted, attempts it turned away
     if lc.handover is not None:  # per-run credentials: handed to each process by its pid; refused to any other
         summary["credentials"] = {"handed": lc.handover.handed, "refused": lc.handover.refused}
     if lc.restart != "never":
