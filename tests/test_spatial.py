@@ -326,22 +326,23 @@ def test_cell_runs_hold_what_the_grid_blocks_hold(seed: int) -> None:
     boxes.append((0.0, 0.0, math.inf, 1.0))  # not finite: big
     pts = np.column_stack([rng.uniform(-20, 60, 300), rng.uniform(-20, 60, 300)])
     pts[:40] = np.floor(pts[:40] / 5.3) * 5.3  # on cell borders
+
+    def items_by_point(runs) -> list[set[int]]:
+        """block_pairs' (point, item) pairs as each point's set of items."""
+        p, item = block_pairs(runs, pts[:, 0], pts[:, 1])
+        got: list[set[int]] = [set() for _ in pts]
+        for a, b in zip(p.tolist(), item.tolist(), strict=True):
+            got[a].add(b)
+        return got
+
     for cell in (5.3, 2.0):
         g, runs = box_grid(boxes, cell), cell_runs(boxes, cell)
         assert runs is not None
-        p, item = block_pairs(runs, pts[:, 0], pts[:, 1])
-        got = [set() for _ in pts]
-        for a, b in zip(p.tolist(), item.tolist(), strict=True):
-            got[a].add(b)
-        assert got == [set(g.block(*g.cell_of(x, y)).tolist()) for x, y in pts.tolist()]
+        assert items_by_point(runs) == [set(g.block(*g.cell_of(x, y)).tolist()) for x, y in pts.tolist()]
         bodies = pts[::3]
         pg, pr = point_grid(bodies[:, 0], bodies[:, 1], cell), point_runs(bodies[:, 0], bodies[:, 1], cell)
         assert pr is not None
-        p, item = block_pairs(pr, pts[:, 0], pts[:, 1])
-        got = [set() for _ in pts]
-        for a, b in zip(p.tolist(), item.tolist(), strict=True):
-            got[a].add(b)
-        assert got == [set(pg.block(*pg.cell_of(x, y)).tolist()) for x, y in pts.tolist()]
+        assert items_by_point(pr) == [set(pg.block(*pg.cell_of(x, y)).tolist()) for x, y in pts.tolist()]
 
 
 @pytest.mark.parametrize("k", [2, 3])
