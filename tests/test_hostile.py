@@ -13,6 +13,7 @@ import socket
 import subprocess
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import zenoh
@@ -242,6 +243,17 @@ def test_a_killed_recorder_does_not_abort_the_run(tmp_path: Path) -> None:
 FLOOD_CONNECTIONS = 20
 
 
+def _junk_connections(address: str, n: int) -> None:
+    """``n`` connections to ``address`` (HOST:PORT), one after another, each sending bytes that are not TLS and
+    waiting until the listener hangs up (zenoh took it and turned it away)."""
+    host, port = address.rsplit(":", 1)
+    for _ in range(n):
+        with socket.create_connection((host, int(port)), timeout=10.0) as junk:
+            junk.sendall(b"\x00not tls\r\n" * 8)
+            while junk.recv(4096):
+                pass
+
+
 def test_the_default_fleet_up_lets_no_outsider_in(tmp_path: Path) -> None:
     """fleet up with no security flag makes credentials for the run alone: a forger without them, over TLS or
     plain TCP, cannot join; the run's messages are byte-identical to those of a run nobody tried to forge, and
@@ -262,13 +274,10 @@ def test_the_default_fleet_up_lets_no_outsider_in(tmp_path: Path) -> None:
         wait_listening("tcp/" + ep.removeprefix("tls/"))
         probes = {"tls": _probe(ep, "", "--forge", "r1", "--seconds", "3"),
                   "tcp": _probe("tcp/" + ep.removeprefix("tls/"), "", "--forge", "r1", "--seconds", "3")}
-        results = {name: _result(p) for name, p in probes.items()}
-        host, port = ep.removeprefix("tls/").rsplit(":", 1)
-        for _ in range(FLOOD_CONNECTIONS):  # a flood of connections that are not TLS at all: counted, not logged
-            with socket.create_connection((host, int(port)), timeout=10.0) as junk:
-                junk.sendall(b"\x00not tls\r\n" * 8)
-                while junk.recv(4096):  # until the world hangs up: zenoh took it and turned it away
-                    pass
+        with ThreadPoolExecutor(1) as pool:  # meanwhile, a flood of connections that are not TLS at all
+            flood = pool.submit(_junk_connections, ep.removeprefix("tls/"), FLOOD_CONNECTIONS)
+            results = {name: _result(p) for name, p in probes.items()}
+            flood.result()
         assert up.poll() is None, "the run ended before the forgers tried"
         up.communicate(timeout=120)
     finally:
