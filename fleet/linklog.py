@@ -60,7 +60,8 @@ class LinkLog:
 
     def feed(self, line: bytes) -> bytes:
         """What of ``line`` goes into the log (``b""``: nothing, it is counted instead)."""
-        m = _ZENOH_LINE.match(_ANSI.sub(b"", line.rstrip(b"\n")))
+        plain = _ANSI.sub(b"", line.rstrip(b"\n"))
+        m = _ZENOH_LINE.match(plain)
         if m is None:
             return line
         if m.group(2) == ACCEPT_TARGET.encode() and m.group(3).startswith(ACCEPTED.encode()):
@@ -71,7 +72,7 @@ class LinkLog:
         if self.refused <= VERBATIM or now >= self._next_s:
             self._next_s = now + self.period_s
             more, self._unwritten = self._unwritten, 0
-            text = _ANSI.sub(b"", line.rstrip(b"\n"))[:EXCERPT]
+            text = plain[:EXCERPT]
             note = f" ({more} more refused connections not written since the last such line)".encode() if more else b""
             return b"zenoh refused a connection: " + text + note + b"\n"
         self._unwritten += 1
