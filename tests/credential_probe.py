@@ -51,13 +51,13 @@ def fleet_processes(root: int) -> dict[str, int]:
         if not d.name.isdigit():
             continue
         try:
-            if d.stat().st_uid != os.getuid() or not in_run(int(d.name), root):
+            if d.stat().st_uid != os.getuid():
                 continue
             argv = (d / "cmdline").read_bytes().split(b"\0")
         except OSError:
             continue
         args = [a.decode(errors="replace") for a in argv]
-        if "fleet" not in args or "-m" not in args:
+        if "fleet" not in args or "-m" not in args or not in_run(int(d.name), root):  # ancestry last: the dearest
             continue
         role = args[args.index("fleet") + 1] if args.index("fleet") + 1 < len(args) else ""
         if role == "agent" and "--id" in args:
