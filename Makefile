@@ -23,18 +23,25 @@ viewer: $(VIEWER)
 demo: $(STAMP)
 	$(BIN)/fleet up scenarios/diamond.toml
 
-# Three pytest workers, each test file on one worker (module fixtures are not set up twice): most
-# of the suite's time is real processes waiting on each other and on the 10 Hz realtime clock, so
-# three workers overlap well on two cores. Tests marked serial (realtime runs whose timing is what
-# they check: the per-robot bridges, the fleets across network namespaces) run afterwards on their
-# own. JOBS=1 runs everything in one process.
+# Three pytest workers, each test file on one worker (module fixtures are not set up twice). That part
+# keeps both cores busy (lockstep fleets run as fast as they can, and every process's start-up is CPU), so
+# the tests marked timed (realtime runs whose timing is what they check: the per-robot bridges, the fleets
+# across network namespaces, agent restarts) run after it, three at a time: they mostly wait on the 10 Hz
+# clock (a quarter of the CPU between them). JOBS=1 runs everything in one process.
+#
+# The suite starts many hundreds of Python processes. Where PYTHONDONTWRITEBYTECODE is set (container
+# images often set it), none of them could cache its bytecode: each compiled every module it imports from
+# source, a third of an agent's start-up and 2 s of CPU per 4-robot fleet. So the tree is compiled first,
+# and the test run writes bytecode as Python does by default.
 JOBS ?= 3
+PYTEST := PYTHONDONTWRITEBYTECODE= $(BIN)/python -m pytest
 test: $(STAMP) $(VIEWER)
+	$(BIN)/python -m compileall -q -j 0 -x '/(\.venv|\.git|viewer|runs)/' .
 ifeq ($(JOBS),1)
-	$(BIN)/python -m pytest -q
+	$(PYTEST) -q
 else
-	$(BIN)/python -m pytest -q -n $(JOBS) --dist loadfile -m "not serial" --durations=25
-	$(BIN)/python -m pytest -q -m serial --durations=10
+	$(PYTEST) -q -n $(JOBS) --dist loadfile -m "not timed" --durations=25
+	$(PYTEST) -q -n 3 --dist load -m timed --durations=10
 endif
 
 bench: $(STAMP)

@@ -14,7 +14,6 @@ from typing import TYPE_CHECKING, Any
 import msgspec
 
 from fleet.argtypes import int_at_least, positive
-from replay.runinfo import run_meta, versions
 from schemas.errors import EXIT_BROKEN_PIPE, EXIT_ERROR, EXIT_FAILED, EXIT_INTERRUPTED, FleetError
 from transport.bus import DEFAULT_ENDPOINT, BusOptions, StopFlag
 
@@ -273,6 +272,7 @@ def cmd_up(a: argparse.Namespace) -> int:
 
 def cmd_world(a: argparse.Namespace) -> int:
     from nodes.world import WorldOptions, run_world
+    from replay.runinfo import run_meta
 
     scn = _scenario(a.scenario)
     robots = _robot_specs(a, scn)
@@ -376,12 +376,27 @@ def cmd_router(a: argparse.Namespace) -> int:
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The whole command line, as a static table of subcommands."""
+class _Version(argparse.Action):
+    """``--version``: looked up in the installed package's metadata only when asked (every fleet process
+    builds this parser, and reading package metadata is most of what building it cost)."""
+
+    def __call__(self, parser, namespace, values, option_string=None) -> None:
+        from replay.runinfo import versions
+
+        print(f"{parser.prog} {versions()['pioneer-fleet']}")
+        parser.exit()
+
+
+CORE = ("up", "world", "agent", "record", "view", "formation", "router")
+"""The fleet's own processes and operator commands: their parsers are here, and need no other module."""
+
+
+def build_parser(core_only: bool = False) -> argparse.ArgumentParser:
+    """The whole command line, as a static table of subcommands (``core_only``: only the CORE ones)."""
     p = argparse.ArgumentParser(prog="fleet", description="Run, record and replay a Pioneer 3 formation fleet.",
                                 epilog=EPILOG)
     p.add_argument("-v", "--verbose", action="store_true", help="log debug messages")
-    p.add_argument("--version", action="version", version=f"%(prog)s {versions()['pioneer-fleet']}")
+    p.add_argument("--version", action=_Version, nargs=0, help="show program's version number and exit")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     up = sub.add_parser("up", help="run a scenario: world, recorder and one process per robot", epilog=EPILOG)
@@ -478,6 +493,8 @@ def build_parser() -> argparse.ArgumentParser:
     rt = sub.add_parser("router", help="open a zenoh router for multi-host fleets", epilog=EPILOG)
     _bus_args(rt, "router", listen=True)
     rt.set_defaults(func=cmd_router)
+    if core_only:
+        return p
 
     from arcos.cli import add_pioneer_sim_parser
     from evaluate.cli import add_parser as add_eval_parser
@@ -500,8 +517,15 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of the ``fleet`` console script."""
-    args = build_parser().parse_args(argv)
+    """Entry point of the ``fleet`` console script.
+
+    A command of CORE (an agent, the world, the recorder: a 4-robot fleet starts 7 processes) builds only
+    their parsers: the other commands' modules (evaluation, calibration, replay tools) cost each process
+    about 80 ms of CPU to import. Its own usage and errors are the same either way.
+    """
+    given = sys.argv[1:] if argv is None else argv
+    command = next((x for x in given if not x.startswith("-")), None)
+    args = build_parser(core_only=command in CORE).parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s", stream=sys.stderr)
     try:

@@ -119,7 +119,7 @@ def _agent_pid(out: Path, rid: str, timeout_s: float = 30.0) -> int:
     run = json.loads((out / "run.json").read_text())
 
     def pid() -> int | None:
-        found = subprocess.run(["pgrep", "-f", f"agent --id {rid} --connect {run['endpoint']}"], capture_output=True,
+        found = subprocess.run(["pgrep", "-f", f"agent --id {rid} --connect {run['endpoint']} "], capture_output=True,
                                text=True, check=False)
         return next((int(p) for p in found.stdout.split()), None)
 

@@ -24,9 +24,9 @@ import pytest
 from tests.conftest import ROOT, SCENARIOS
 from tests.netns import Net
 
-# realtime fleets of six processes or more across namespaces: under the parallel part's load their 90 s
-# run fell behind its 120 s budget (CI, stop 18), so they run alone after it
-pytestmark = pytest.mark.serial
+# realtime fleets of six processes or more across namespaces: beside the CPU-bound tests their 90 s run fell
+# behind its 120 s budget, so they run after those, with the other timed tests (which use little CPU)
+pytestmark = pytest.mark.timed
 
 PORT = 7447
 PROBE = ROOT / "tests" / "zprobe.py"

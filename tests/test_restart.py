@@ -15,13 +15,14 @@ import pytest
 
 from tests.conftest import SCENARIOS, popen_fleet, wait_running, wait_until
 
-pytestmark = pytest.mark.serial  # realtime: an agent's absence and return are timed against the world's clock
+pytestmark = pytest.mark.timed  # realtime: an agent's absence and return are timed against the world's clock
 
 
 def _agent_pids(rid: str, out: Path) -> list[str]:
-    del out
-    got = subprocess.run(["pgrep", "-f", f"fleet agent --id {rid} --connect"], capture_output=True, text=True,
-                         check=False)
+    """The agent processes of ``rid`` in this run (by its endpoint: never another fleet's robot of that name)."""
+    endpoint = json.loads((out / "run.json").read_text())["endpoint"]
+    got = subprocess.run(["pgrep", "-f", f"fleet agent --id {rid} --connect {endpoint} "], capture_output=True,
+                         text=True, check=False)
     return got.stdout.split()
 
 

@@ -47,7 +47,7 @@ def opened(tmp_path_factory: pytest.TempPathFactory) -> dict[str, dict]:
         summary = fleet_up(name, out, "--no-plot")
         assert (out / "layout.json").exists()
         items.append({"name": name, "log": str(out / "run.mcap"), "layout": str(out / "layout.json"),
-                      "time": at(0.33, summary["sim_s"]), "wait_s": 12})
+                      "time": at(0.33, summary["sim_s"]), "wait_s": 60})
     return {r["name"]: r for r in open_in_viewer(items, root / "shots")}
 
 
@@ -93,7 +93,7 @@ def test_live_run_shows_in_the_viewer(tmp_path: Path) -> None:
         # the recorder that serves it; on a loaded CI machine that took longer than the viewer's own start-up)
         wait_listening(f"tcp/127.0.0.1:{port}", 120)
         (result,) = open_in_viewer([{"name": "live", "ws": f"ws://127.0.0.1:{port}", "layout": str(layout),
-                                     "wait_s": 12}], tmp_path / "shots")
+                                     "wait_s": 60}], tmp_path / "shots")
     finally:
         # stopped once the screenshots are taken
         proc.send_signal(signal.SIGINT)

@@ -5,7 +5,7 @@
 //   node viewer/check.mjs SPEC.json
 //
 // SPEC: {"out": DIR, "chromium": PATH, "items": [{"name": N, "log": FILE | "ws": URL, "layout": FILE,
-//        "time": RFC3339 (optional), "wait_s": S}]}
+//        "time": RFC3339 (optional), "wait_s": S (the longest to wait for the panel to be drawn)}]}
 import fs from "node:fs";
 import http from "node:http";
 import path from "node:path";
@@ -40,8 +40,10 @@ function resolve(files, url) {
 }
 
 function serve(files) {
-  const current = { layout: undefined };
-  const server = http.createServer((req, res) => {
+  // current.held: while set, a promise that requests for a log wait on (see drawn)
+  const current = { layout: undefined, held: undefined };
+  const server = http.createServer(async (req, res) => {
+    if (current.held && req.url.startsWith("/logs/")) await current.held;
     const f = req.url === "/layout.json" ? current.layout : resolve(files, req.url);
     if (!f || !fs.existsSync(f)) {
       res.writeHead(404).end();
@@ -103,8 +105,43 @@ function aliasSubprotocol() {
   };
 }
 
+// Waits until the 3D panel shows the data, not for a fixed time. The first shot is of the panel drawn
+// empty: for a log, the server holds the log's bytes until that shot is taken (current.held). A log has
+// settled once three shots in a row are one picture that is not the empty one (paused at the requested
+// time). A live run keeps moving: it has been drawn once four shots in a row each differ from the one
+// before and from the first. If the panel never settles within wait_s, it is taken as it is (the test then
+// fails on its pixels). Returns how long it took [s] (null: it never settled) and how many shots.
+async function drawn(page, item, release) {
+  const t0 = Date.now();
+  const limit = t0 + (item.wait_s ?? 15) * 1000;
+  const canvas = page.locator("canvas").first();
+  const need = item.ws ? 4 : 3;
+  let first;
+  const shots = [];
+  try {
+    while (Date.now() < limit) {
+      // a canvas not yet laid out (no size, or still moving) cannot be shot: try again
+      const shot = (await canvas.count()) === 0 ? undefined
+        : await canvas.screenshot({ timeout: 5000 }).catch(() => undefined);
+      if (shot === undefined) { await page.waitForTimeout(200); continue; }
+      if (first === undefined) { first = shot; release(); continue; }
+      shots.push(shot);
+      const last = shots.slice(-need);
+      if (last.length === need && last.every((s) => !s.equals(first))
+          && (item.ws ? last.every((s, k) => k === 0 || !s.equals(last[k - 1])) : last.every((s) => s.equals(last[0]))))
+        return { settled_s: (Date.now() - t0) / 1000, shots: shots.length };
+      await page.waitForTimeout(200);
+    }
+    return { settled_s: null, shots: shots.length };
+  } finally {
+    release();
+  }
+}
+
 async function checkItem(browser, base, current, item, i, out) {
   current.layout = item.layout;
+  let release;
+  current.held = new Promise((ok) => { release = ok; });
   const ctx = await browser.newContext({ viewport: { width: 1600, height: 1000 } });
   if (item.ws) await ctx.addInitScript(aliasSubprotocol);
   const page = await ctx.newPage();
@@ -116,7 +153,7 @@ async function checkItem(browser, base, current, item, i, out) {
   if (item.ws) { params.set("ds", "foxglove-websocket"); params.set("ds.url", item.ws); }
   if (item.time) params.set("time", item.time);
   await page.goto(`${base}/?${params}`);
-  await page.waitForTimeout((item.wait_s ?? 15) * 1000);
+  const settled = await drawn(page, item, release);
   const found = await problems(page);
   await page.keyboard.press("Escape");
   // the app's first-run hint ("Open settings to configure topics and layers") would cover the 3D panel
@@ -127,7 +164,8 @@ async function checkItem(browser, base, current, item, i, out) {
   const shot = path.join(out, `${name}.3d.png`);
   await panelShot(page, shot);
   await ctx.close();
-  return { name, ...found, page_png: whole, panel_png: shot, console_errors: consoleErrors.slice(0, 20) };
+  return { name, ...found, page_png: whole, panel_png: shot, ...settled,
+    console_errors: consoleErrors.slice(0, 20) };
 }
 
 const spec = JSON.parse(fs.readFileSync(process.argv[2], "utf8"));
