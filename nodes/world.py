@@ -285,8 +285,11 @@ def run_world(scn: Scenario, bus: BusOptions, opts: WorldOptions, stop: StopFlag
 
 def _run_world(run: WorldRun, bus: BusOptions, opts: WorldOptions, stop: StopFlag) -> dict[str, object]:
     loop_s = 0.0
-    # before it listens: the first switch must not import inside a tick, nor a config query wait on the import
-    formation.preload()
+    # realtime, before it listens: the first switch must not import inside a tick, nor a config query wait on
+    # the import. A lockstep tick waits for the world however long it takes, so there the solver is imported
+    # by the first switch, if any: about 1 s of CPU that most runs never need.
+    if opts.clock == "realtime":
+        formation.preload()
     with open_session(bus) as session:
         where = ", ".join(bus.listen) if bus.listen else "connected to " + ", ".join(bus.connect)
         log.info("world %s (%s, %s clock) on %s, namespace %s", run.scn.name, opts.backend, opts.clock, where, bus.ns)

@@ -129,7 +129,13 @@ def _agent_pid(out: Path, rid: str, timeout_s: float = 30.0) -> int:
 @pytest.mark.parametrize("clock", ["lockstep", "realtime"])
 def test_killing_the_leader_of_a_running_fleet_still_reaches_the_goal(tmp_path: Path, clock: str) -> None:
     out = tmp_path / clock
-    up = subprocess.Popen([sys.executable, "-m", "fleet", "up", str(FAILOVER), "--out", str(out), "--no-plot",
+    # the shipped scenario with its goal 5 m nearer (4 m past the kill, not 9): the succession is the subject,
+    # and the run is 12 s of sim time shorter (the realtime test about 40 s, not 55)
+    text = FAILOVER.read_text()
+    assert "\n[goal]\nx_m = 16.0\n" in text
+    scn = tmp_path / "failover_near.toml"
+    scn.write_text(text.replace("\n[goal]\nx_m = 16.0\n", "\n[goal]\nx_m = 11.0\n"))
+    up = subprocess.Popen([sys.executable, "-m", "fleet", "up", str(scn), "--out", str(out), "--no-plot",
                            "--clock", clock, "--open"], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                           text=True)  # the test watches r0's poses from its own session
     deadline = time.monotonic() + 60

@@ -26,8 +26,8 @@ minimum sum of squares (to 1e-9 m^2) is not used."""
 
 
 def preload() -> None:
-    """Import the assignment solver now: the world process calls this before its clock starts, so the first
-    formation switch of a realtime run does not pay scipy.optimize's import (about a second) inside a tick."""
+    """Import the assignment solver now: the world process of a realtime run calls this before its clock
+    starts, so its first formation switch does not pay scipy.optimize's import (about a second) inside a tick."""
     import scipy.optimize  # noqa: F401
 
 
