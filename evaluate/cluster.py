@@ -25,9 +25,11 @@ from __future__ import annotations
 import hashlib
 import os
 import secrets
+import socket
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
+from urllib.parse import urlsplit
 
 import msgspec
 
@@ -91,6 +93,25 @@ def resolve_address(address: str) -> str:
     return env
 
 
+def _refused(address: str) -> str:
+    """Why nothing listens at a ``tcp://HOST:PORT`` (the OS refuses at once; Dask's client would retry for
+    CONNECT_TIMEOUT_S before saying so), or "" if something may: then Dask's own connect decides."""
+    parts = urlsplit(address)
+    try:
+        port = parts.port
+    except ValueError:
+        return ""
+    if parts.scheme != "tcp" or not parts.hostname or port is None:
+        return ""
+    try:
+        with socket.create_connection((parts.hostname, port), timeout=CONNECT_TIMEOUT_S):
+            return ""
+    except ConnectionRefusedError:
+        return "connection refused"
+    except OSError:  # unreachable, unresolvable, slow: left to Dask, which says so in its own words
+        return ""
+
+
 def connect(address: str):  # -> distributed.Client
     """A client of the scheduler at ``address``, its workers checked to run this code.
 
@@ -102,6 +123,8 @@ def connect(address: str):  # -> distributed.Client
         from distributed import Client
     except ImportError:
         raise FleetError("--cluster needs Dask: pip install -e '.[cluster]'") from None
+    if why := _refused(address):
+        raise FleetError(f"--cluster {address}: no Dask scheduler answers: {why}")
     try:
         client = Client(address, timeout=CONNECT_TIMEOUT_S, set_as_default=False)
     except (OSError, TimeoutError) as exc:

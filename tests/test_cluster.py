@@ -116,7 +116,7 @@ def test_a_cluster_run_is_the_local_run_byte_for_byte(cluster: Cluster, tmp_path
 
 def test_no_scheduler_other_code_and_ctrl_c(cluster: Cluster, tmp_path: Path) -> None:
     bad = run_fleet("eval", "ci", "--worlds", "1", "--cluster", "tcp://127.0.0.1:9", "--out", str(tmp_path / "x"))
-    assert bad.returncode == 1 and "no Dask scheduler answers" in bad.stderr, bad.stderr[-1000:]
+    assert bad.returncode == 1 and "no Dask scheduler answers: connection refused" in bad.stderr, bad.stderr[-1000:]
     auto = run_fleet("eval", "ci", "--worlds", "1", "--cluster", "auto", "--out", str(tmp_path / "x"),
                      env={k: v for k, v in __import__("os").environ.items() if k != "DASK_SCHEDULER_ADDRESS"})
     assert auto.returncode == 2 and "DASK_SCHEDULER_ADDRESS is not set" in auto.stderr
