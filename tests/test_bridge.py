@@ -25,7 +25,7 @@ from schemas.codec import decode
 from tests.conftest import ROOT, SCENARIOS, run_fleet, wait_listening
 from transport.bus import free_port
 
-pytestmark = pytest.mark.timed  # realtime bridges: their hold and rejoin timing is checked
+pytestmark = pytest.mark.quiet  # realtime bridges: their hold and rejoin timing is checked
 
 LINE = str(SCENARIOS / "two_robot_line.toml")
 NS = "fleet/default"

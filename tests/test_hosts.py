@@ -25,8 +25,8 @@ from tests.conftest import ROOT, SCENARIOS
 from tests.netns import Net
 
 # realtime fleets of six processes or more across namespaces: beside the CPU-bound tests their 90 s run fell
-# behind its 120 s budget, so they run after those, with the other timed tests (which use little CPU)
-pytestmark = pytest.mark.timed
+# behind its 120 s budget, so they run after those, with the other quiet tests (which use little CPU)
+pytestmark = pytest.mark.quiet
 
 PORT = 7447
 PROBE = ROOT / "tests" / "zprobe.py"

@@ -15,7 +15,7 @@ import pytest
 
 from tests.conftest import SCENARIOS, popen_fleet, wait_running, wait_until
 
-pytestmark = pytest.mark.timed  # realtime: an agent's absence and return are timed against the world's clock
+pytestmark = pytest.mark.quiet  # realtime: an agent's absence and return are timed against the world's clock
 
 
 def _agent_pids(rid: str, out: Path) -> list[str]:
