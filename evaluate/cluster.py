@@ -25,9 +25,12 @@ from __future__ import annotations
 import hashlib
 import os
 import secrets
+import signal
 import socket
 import tempfile
-from collections.abc import Callable
+import threading
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from urllib.parse import urlsplit
 
@@ -145,12 +148,51 @@ def connect(address: str):  # -> distributed.Client
     return client
 
 
+@contextmanager
+def _ctrl_c() -> Iterator[threading.Event]:
+    """Ctrl-C sets the event instead of raising wherever the main thread is: raised inside one of Dask's
+    blocking calls, a KeyboardInterrupt could leave its client waiting on its event loop for good (a
+    Ctrl-C'd suite under load did not exit in 60 s). A second Ctrl-C raises as usual."""
+    stop = threading.Event()
+    if threading.current_thread() is not threading.main_thread():
+        yield stop
+        return
+
+    def on_sigint(signum, frame) -> None:
+        if stop.is_set():
+            raise KeyboardInterrupt
+        stop.set()
+
+    old = signal.signal(signal.SIGINT, on_sigint)
+    try:
+        yield stop
+    finally:
+        signal.signal(signal.SIGINT, old)
+
+
+def _take(f, task: Task, out: Path, stats: ClusterStats) -> dict[str, object]:
+    """A finished future's row; its files written under ``out``, its worker counted."""
+    try:
+        row, files, worker = f.result()
+    except Exception as exc:  # e.g. KilledWorker: its worker died allowed-failures times
+        row, files, worker = error_row(task.suite, task.world_id or str(task.index), task.variant, task.file,
+                                       f"run failed on the cluster: {type(exc).__name__}: {exc}"), {}, ""
+    for rel, data in files.items():
+        p = out / rel
+        p.parent.mkdir(parents=True, exist_ok=True)
+        p.write_bytes(data)
+    if worker:
+        stats.tasks_by_worker[worker] = stats.tasks_by_worker.get(worker, 0) + 1
+    f.release()
+    return row
+
+
 def run_tasks_cluster(tasks: list[Task], address: str, out: Path,
                       on_progress: Callable[[int, int, int], None] | None = None,
                       ) -> tuple[list[dict[str, object] | None], ClusterStats]:
     """Run ``tasks`` on the cluster; their rows in task order (None: not run, after Ctrl-C) and what
     the cluster did. ``on_progress(done, running, retried)`` is called as tasks finish and
-    about twice a second. A KeyboardInterrupt cancels what has not finished and returns the rest.
+    about twice a second. Ctrl-C (looked at twice a second) cancels what has not finished and returns the rest.
     """
     from distributed import wait
 
@@ -162,45 +204,34 @@ def run_tasks_cluster(tasks: list[Task], address: str, out: Path,
     futures: list = []
     index: dict[str, int] = {}
     try:
-        futures = client.map(remote_run, tasks, key=keys, pure=False)
-        index = {f.key: i for i, f in enumerate(futures)}
-        pending = set(futures)
-        seen_on: dict[str, set[str]] = {}  # worker -> our keys it was running at the last look
-        workers = set(client.scheduler_info()["workers"])
-        while pending:
-            try:
-                with client.as_current():
-                    done, pending = wait(pending, timeout=0.5, return_when="FIRST_COMPLETED")
-            except TimeoutError:  # the refresh tick of the progress line
-                done = set()
-            for f in done:
-                i = index[f.key]
+        with _ctrl_c() as stop:
+            futures = client.map(remote_run, tasks, key=keys, pure=False)
+            index = {f.key: i for i, f in enumerate(futures)}
+            pending = set(futures)
+            seen_on: dict[str, set[str]] = {}  # worker -> our keys it was running at the last look
+            workers = set(client.scheduler_info()["workers"])
+            while pending and not stop.is_set():
                 try:
-                    row, files, worker = f.result()
-                except Exception as exc:  # e.g. KilledWorker: its worker died allowed-failures times
-                    t = tasks[i]
-                    row, files, worker = error_row(t.suite, t.world_id or str(t.index), t.variant, t.file,
-                                                   f"run failed on the cluster: {type(exc).__name__}: {exc}"), {}, ""
-                rows[i] = row
-                for rel, data in files.items():
-                    p = out / rel
-                    p.parent.mkdir(parents=True, exist_ok=True)
-                    p.write_bytes(data)
-                if worker:
-                    stats.tasks_by_worker[worker] = stats.tasks_by_worker.get(worker, 0) + 1
-                f.release()
-            now = set(client.scheduler_info()["workers"])
-            for lost in sorted(workers - now):  # its running tasks go to another worker
-                stats.workers_lost.append(lost)
-                stats.retried += len({k for k in seen_on.get(lost, set()) if rows[index[k]] is None})
-            workers = now
-            processing = client.processing()
-            seen_on = {w: {k for k in ks if str(k).startswith(prefix)} for w, ks in processing.items()}
-            if on_progress is not None:
-                on_progress(sum(r is not None for r in rows), sum(len(v) for v in seen_on.values()), stats.retried)
-    except KeyboardInterrupt:
+                    with client.as_current():
+                        done, pending = wait(pending, timeout=0.5, return_when="FIRST_COMPLETED")
+                except TimeoutError:  # the refresh tick of the progress line
+                    done = set()
+                for f in done:
+                    rows[index[f.key]] = _take(f, tasks[index[f.key]], out, stats)
+                now = set(client.scheduler_info()["workers"])
+                for lost in sorted(workers - now):  # its running tasks go to another worker
+                    stats.workers_lost.append(lost)
+                    stats.retried += len({k for k in seen_on.get(lost, set()) if rows[index[k]] is None})
+                workers = now
+                processing = client.processing()
+                seen_on = {w: {k for k in ks if str(k).startswith(prefix)} for w, ks in processing.items()}
+                if on_progress is not None:
+                    on_progress(sum(r is not None for r in rows), sum(len(v) for v in seen_on.values()), stats.retried)
+            stats.interrupted = stop.is_set() and any(r is None for r in rows)
+    except KeyboardInterrupt:  # a second Ctrl-C, or one before the handler was in place
         stats.interrupted = True
-        client.cancel([f for f in futures if rows[index[f.key]] is None])
     finally:
+        if stats.interrupted:
+            client.cancel([f for f in futures if rows[index[f.key]] is None])
         client.close()
     return rows, stats

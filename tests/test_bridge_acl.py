@@ -81,7 +81,10 @@ def test_a_bridge_cannot_publish_another_robots_readings(tmp_path: Path, procs: 
     for m in read_log(tmp_path / "run.mcap"):
         if m.topic.startswith(NS + "/"):
             log.setdefault(m.topic, []).append(decode(NS, m.topic, m.data))
-    assert len(log[f"{NS}/robot/r1/pose"]) == s["ticks"]  # r1's bridge's, one a tick, none of the intruder's
+    # r1's bridge's, one a tick, and the world's own for a tick whose reading came late (under load: the
+    # world fills it with the last pose so the others' ticks complete; the late one is recorded too);
+    # none of the intruder's
+    assert len(log[f"{NS}/robot/r1/pose"]) == s["ticks"] + s["links"]["r1"]["filled"], s["links"]
     assert all(p.x_m > -30.0 for p in log[f"{NS}/robot/r1/pose"])
     assert not any(c.w_radps == 0.777 for c in log[f"{NS}/robot/r1/cmd"])
     assert f"{NS}/formation/request" not in log

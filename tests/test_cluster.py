@@ -126,9 +126,14 @@ def test_no_scheduler_other_code_and_ctrl_c(cluster: Cluster, tmp_path: Path) ->
                           "--cluster", cluster.address, "--out", str(tmp_path / "int")], cwd=ROOT,
                          stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     seen = _watch_progress(p)
-    wait_until(lambda: seen["done"] >= 2, 120, lambda: f"progress {seen}")
-    p.send_signal(signal.SIGINT)
-    assert _finish(p, seen, 60) == 130, seen["text"][-2000:]
+    try:
+        wait_until(lambda: seen["done"] >= 2, 120, lambda: f"progress {seen}")
+        p.send_signal(signal.SIGINT)
+        assert _finish(p, seen, 60) == 130, seen["text"][-2000:]
+    finally:  # a failure leaves no process behind to fail the next test with its warnings
+        if p.poll() is None:
+            p.kill()
+            _finish(p, seen, 30)
     rows = list(csv.DictReader((tmp_path / "int" / "results.csv").read_text().splitlines()))
     assert 2 <= len(rows) < 40 and all(r["end_reason"] for r in rows)
     assert json.loads((tmp_path / "int" / "eval.json").read_text())["cluster"]["interrupted"] is True
