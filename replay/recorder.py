@@ -221,11 +221,19 @@ than the usual grace (a fresh-clone CI run recorded a run without it). A world t
 so its recording ends this much later."""
 
 
+LAST_TAKE_S = 5.0
+"""After its grace, the recorder takes what is still waiting for this long at most: a process that keeps
+publishing after the world has gone cannot keep it running."""
+
+
 def _receive(session, bus: BusOptions, live: _Live, stop: StopFlag) -> int:
     """Record until the world has ended the run (plus a short grace) or a stop signal; returns bad messages.
 
     The run is over when the world's liveliness token has gone (the world leaves after its end
-    event, or died), not on an end event alone: anyone on the bus could forge one.
+    event, or died), not on an end event alone: anyone on the bus could forge one. The recorder
+    leaves only once the grace is over and no message is waiting: it runs niced, and on a loaded
+    machine it could get the CPU back after its grace had run out, with the world's last messages
+    (the end event) received but not yet taken (a run so recorded lacked its end event).
     """
     ns = bus.ns
     inbox = _Inbox(session, ns, (keys.all_key(ns),))
@@ -235,8 +243,11 @@ def _receive(session, bus: BusOptions, live: _Live, stop: StopFlag) -> int:
     saw_end = False
     next_check = 0.0
     try:
-        while not stop and (end_at is None or time.monotonic() < end_at):
+        while not stop:
             item = inbox.recv(0.05)
+            late = time.monotonic() - end_at if end_at is not None else -1.0
+            if late >= 0.0 and (item is None or late >= LAST_TAKE_S):
+                break  # the grace is over and nothing is waiting (or someone keeps sending after the end)
             batch = [item, *inbox.drain()] if item is not None else []
             if batch and not live.raw:
                 _start(live, run_info(session, ns, 2.0) or {"unavailable": "world did not answer"}, batch[0][1])
