@@ -98,7 +98,8 @@ def resolve_address(address: str) -> str:
 
 def _refused(address: str) -> str:
     """Why nothing listens at a ``tcp://HOST:PORT`` (the OS refuses at once; Dask's client would retry for
-    CONNECT_TIMEOUT_S before saying so), or "" if something may: then Dask's own connect decides."""
+    CONNECT_TIMEOUT_S before saying so, and that long again after a probe that timed out), or "" if
+    something may: then Dask's own connect decides."""
     parts = urlsplit(address)
     try:
         port = parts.port
@@ -111,7 +112,9 @@ def _refused(address: str) -> str:
             return ""
     except ConnectionRefusedError:
         return "connection refused"
-    except OSError:  # unreachable, unresolvable, slow: left to Dask, which says so in its own words
+    except TimeoutError:  # not Dask's connect after it: that would wait as long again
+        return f"no answer in {CONNECT_TIMEOUT_S:g} s"
+    except OSError:  # unreachable, unresolvable: left to Dask, which says so in its own words
         return ""
 
 
