@@ -23,10 +23,9 @@ viewer: $(VIEWER)
 demo: $(STAMP)
 	$(BIN)/fleet up scenarios/diamond.toml
 
-# Three pytest workers, each test file on one worker (module fixtures are not set up twice), the files
-# in collection order (tests/conftest.py puts the longest first; xdist's default takes those with most
-# tests first). That part keeps both cores busy (lockstep fleets run as fast as they can, and every
-# process's start-up is CPU), so the tests marked quiet (realtime runs whose timing is what they check:
+# Three pytest workers, each test file on one worker (module fixtures are not set up twice). That part
+# keeps both cores busy (lockstep fleets run as fast as they can, and every process's start-up is CPU),
+# so the tests marked quiet (realtime runs whose timing is what they check:
 # the per-robot bridges, the fleets across network namespaces, agent restarts) run after it, three at a
 # time: they mostly wait on the 10 Hz clock (a quarter of the CPU between them). JOBS=1 runs everything
 # in one process.
@@ -42,7 +41,7 @@ test: $(STAMP) $(VIEWER)
 ifeq ($(JOBS),1)
 	$(PYTEST) -q
 else
-	$(PYTEST) -q -n $(JOBS) --dist loadfile --no-loadscope-reorder -m "not quiet" --durations=25
+	$(PYTEST) -q -n $(JOBS) --dist loadfile -m "not quiet" --durations=25
 	$(PYTEST) -q -n 3 --dist load -m quiet --durations=10
 endif
 

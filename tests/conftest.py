@@ -16,20 +16,6 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIOS = ROOT / "scenarios"
 
-LONGEST_FIRST = ("test_hostile.py", "test_viewer.py", "test_cluster.py", "test_secure.py", "test_operator.py",
-                 "test_arcos_e2e.py", "test_failover.py", "test_calibrate.py", "test_pioneer_conformance.py",
-                 "test_live_view.py")
-"""The test files that take longest (make test's --durations tables), longest first."""
-
-
-def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
-    """Run the longest test files first. make test's workers take whole files in collection order (with
-    --no-loadscope-reorder; xdist's default takes the files with most tests first, and these have few), so
-    a long file taken last ran on one worker while the others were done: the part's last minute had the
-    CPU 10-65 % busy. Tests keep their order within a file."""
-    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
-    items.sort(key=lambda it: rank.get(it.path.name, len(rank)))
-
 
 def wait_listening(endpoint: str, timeout_s: float = 60.0) -> None:
     """Block until something accepts TCP connections at ``tcp/127.0.0.1:PORT`` (a world or router
