@@ -31,6 +31,15 @@ def wait_listening(endpoint: str, timeout_s: float = 60.0) -> None:
             time.sleep(0.05)
 
 
+def agent_pids(out: Path, rid: str) -> list[int]:
+    """The agent processes of robot ``rid`` in the ``fleet up --out OUT`` run (matched by that run's endpoint,
+    so never another fleet's robot of that name; ``fleet up`` writes run.json before it starts the agents)."""
+    endpoint = json.loads((out / "run.json").read_text())["endpoint"]
+    got = subprocess.run(["pgrep", "-f", f"agent --id {rid} --connect {endpoint} "], capture_output=True, text=True,
+                         check=False)
+    return [int(p) for p in got.stdout.split()]
+
+
 def popen_fleet(*args: str, cwd: Path = ROOT) -> subprocess.Popen[str]:
     """Start ``python -m fleet ARGS`` as a real process, its output piped (read it with communicate)."""
     return subprocess.Popen([sys.executable, "-m", "fleet", *args], cwd=cwd, stdout=subprocess.PIPE,

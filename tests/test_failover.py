@@ -20,7 +20,7 @@ from schemas.codec import decode_as
 from schemas.config import Scenario, agent_config, decode_scenario, load_scenario
 from schemas.keys import DEFAULT_NS as NS
 from schemas.messages import Event, Formation, Pose
-from tests.conftest import ROOT, SCENARIOS, wait_listening, wait_until
+from tests.conftest import ROOT, SCENARIOS, agent_pids, wait_listening, wait_until
 from transport.bus import BusOptions, make_config
 from world.run import WorldRun
 
@@ -115,15 +115,8 @@ def test_roles_follow_the_formation() -> None:
 
 
 def _agent_pid(out: Path, rid: str, timeout_s: float = 30.0) -> int:
-    """The pid of ``rid``'s agent process (``fleet up`` writes run.json before it starts the agents)."""
-    run = json.loads((out / "run.json").read_text())
-
-    def pid() -> int | None:
-        found = subprocess.run(["pgrep", "-f", f"agent --id {rid} --connect {run['endpoint']} "], capture_output=True,
-                               text=True, check=False)
-        return next((int(p) for p in found.stdout.split()), None)
-
-    return wait_until(pid, timeout_s, f"no agent process for {rid}")
+    """The pid of ``rid``'s agent process in the run at ``out``."""
+    return wait_until(lambda: next(iter(agent_pids(out, rid)), None), timeout_s, f"no agent process for {rid}")
 
 
 @pytest.mark.parametrize("clock", ["lockstep", "realtime"])

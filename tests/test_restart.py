@@ -13,17 +13,9 @@ from pathlib import Path
 
 import pytest
 
-from tests.conftest import SCENARIOS, popen_fleet, wait_running, wait_until
+from tests.conftest import SCENARIOS, agent_pids, popen_fleet, wait_running, wait_until
 
 pytestmark = pytest.mark.quiet  # realtime: an agent's absence and return are timed against the world's clock
-
-
-def _agent_pids(rid: str, out: Path) -> list[str]:
-    """The agent processes of ``rid`` in this run (by its endpoint: never another fleet's robot of that name)."""
-    endpoint = json.loads((out / "run.json").read_text())["endpoint"]
-    got = subprocess.run(["pgrep", "-f", f"fleet agent --id {rid} --connect {endpoint} "], capture_output=True,
-                         text=True, check=False)
-    return got.stdout.split()
 
 
 def _backs(world_log: Path, rid: str) -> int:
@@ -38,8 +30,8 @@ def test_a_follower_killed_three_times_rejoins_each_time_and_the_goal_is_reached
     try:
         wait_running(out)
         for k in range(3):
-            pids = wait_until(lambda: _agent_pids("r1", out), 30.0, "no agent process of r1")
-            subprocess.run(["kill", "-9", *pids], check=False)
+            pids = wait_until(lambda: agent_pids(out, "r1"), 30.0, "no agent process of r1")
+            subprocess.run(["kill", "-9", *map(str, pids)], check=False)
             wait_until(lambda k=k: _backs(world_log, "r1") >= k + 1, 60.0, f"r1's agent did not come back ({k + 1})")
         _stdout, err = up.communicate(timeout=240)
     finally:
@@ -60,8 +52,8 @@ def test_without_a_policy_a_dead_agent_stays_dead(tmp_path: Path) -> None:
                      "--clock", "realtime", "--duration", "12")
     try:
         wait_running(out)
-        pids = wait_until(lambda: _agent_pids("r1", out), 30.0, "no agent process of r1")
-        subprocess.run(["kill", "-9", *pids], check=False)
+        pids = wait_until(lambda: agent_pids(out, "r1"), 30.0, "no agent process of r1")
+        subprocess.run(["kill", "-9", *map(str, pids)], check=False)
         _stdout, err = up.communicate(timeout=120)
     finally:
         if up.poll() is None:
