@@ -272,6 +272,15 @@ class TickAssembler:
             out.append(got)
         return out
 
+    def missing_formation(self) -> tuple[int, int]:
+        """(formation tick, frames held) when the frame to complete next names a formation this assembler
+        lacks; (-1, 0) otherwise. The world sends each formation once, when it changes: one that never came
+        (a restarted agent whose subscription was not yet routed) holds every later frame."""
+        f = self.frames.get(self._next())
+        if f is None or f.formation_tick < 0 or f.formation_tick in self.formations:
+            return -1, 0
+        return f.formation_tick, len(self.frames)
+
     def _next(self) -> int:
         """The tick to complete next: the one after the last answered, or the earliest frame held when
         ``GAP_FRAMES`` of them wait behind a missing one."""

@@ -69,7 +69,7 @@ def grants(scn: Scenario) -> dict[str, Grant]:
     }
     for rid in robots:
         out[f"agent-{rid}"] = Grant(put=(f"robot/{rid}/cmd", f"robot/{rid}/state", f"robot/{rid}/report"),
-                                    query=(f"world/config/{rid}",), token=(f"alive/agent/{rid}",))
+                                    query=(f"world/config/{rid}", "world/formation/*"), token=(f"alive/agent/{rid}",))
         # fleet bridge (world --backend bridges): publishes its robot's readings, drives it with its
         # agent's commands, anchors a restart on the world's held pose (fleet/bridge.py)
         out[f"bridge-{rid}"] = Grant(put=(f"robot/{rid}/pose", f"robot/{rid}/sonar"),

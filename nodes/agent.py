@@ -11,7 +11,7 @@ from schemas import keys
 from schemas.codec import decode_as
 from schemas.config import AgentConfig
 from schemas.errors import FleetError, SchemaMismatch
-from schemas.messages import AgentInputs, Pose, SonarScan
+from schemas.messages import AgentInputs, Formation, Pose, SonarScan, SquadFormations
 from transport.bus import BusOptions, Inbox, Presence, Publishers, StopFlag, connected, fetch, open_session
 from transport.ratelog import RateLimitedLog
 
@@ -41,6 +41,42 @@ def get_config(session, ns: str, robot_id: str, timeout_s: float, stop: StopFlag
     raise FleetError(f"agent {robot_id}: no world answered on {keys.config_key(ns, robot_id)} within {timeout_s:.0f} s")
 
 
+ASK_AFTER_FRAMES = 2
+"""Frames held behind a formation never received before the agent asks the world for it again."""
+ASK_EVERY_S = 0.5
+"""How often an agent asks again for the same missing formation [s]."""
+
+
+class FormationAsk:
+    """Asks the world again for a formation the agent's frames name and that never came.
+
+    The world publishes a formation once, when it changes, and it is recorded then; the query's answer is
+    those same bytes, not recorded again, so the agent answers as it would have with the message."""
+
+    def __init__(self, session, cfg: AgentConfig, ns: str) -> None:
+        self.session, self.ns, self.robot_id = session, ns, cfg.robot_id
+        self.type = SquadFormations if cfg.squad else Formation
+        self.asked, self.got, self._last = 0, 0, (-1, 0.0)
+
+    def __call__(self, agent: AgentRunner) -> Formation | SquadFormations | None:
+        """The missing formation, when the frames wait for one and it is time to ask; else None."""
+        tick, held = agent.assembler.missing_formation()
+        now = time.monotonic()
+        if tick < 0 or held < ASK_AFTER_FRAMES or (self._last[0] == tick and now - self._last[1] < ASK_EVERY_S):
+            return None
+        self._last, self.asked = (tick, now), self.asked + 1
+        try:
+            data = fetch(self.session, keys.formation_query_key(self.ns, tick), timeout_s=ASK_EVERY_S)
+            msg = None if data is None else decode_as(data, self.type)
+        except (FleetError, SchemaMismatch) as exc:
+            log.warning("agent %s: asked the world for the formation of tick %d: %s", self.robot_id, tick, exc)
+            return None
+        if msg is not None:
+            self.got += 1
+            log.info("agent %s: the formation of tick %d never came; the world sent it again", self.robot_id, tick)
+        return msg
+
+
 def _closing_lines(agent: AgentRunner, bad: int, foreign: int) -> None:
     """What the agent dropped, and what it answered again: the lines fleet up's summary counts."""
     rid, asm = agent.robot_id, agent.assembler
@@ -63,6 +99,19 @@ def _warm_up(cfg: AgentConfig, ns: str) -> None:
         log.info("agent %s: warm-up skipped (%s: %s)", cfg.robot_id, type(exc).__name__, exc)
         return
     log.debug("agent %s: warmed up over %d made-up ticks in %.0f ms", cfg.robot_id, n, 1e3 * (time.monotonic() - t0))
+
+
+def _answer(agent: AgentRunner, pubs: Publishers, msg: object, exit_at_tick: int) -> int:
+    """Take one message and publish the answers to every tick it completes; returns how many."""
+    n = 0
+    for inp in agent.inputs(msg):
+        if inp.tick == exit_at_tick:
+            log.warning("agent %s: exiting at tick %d (--exit-at-tick)", agent.robot_id, inp.tick)
+            os._exit(9)  # no clean-up: the world must notice the loss itself
+        for key, out in agent.keyed(agent.step(inp)):
+            pubs.put(key, out)
+        n += 1
+    return n
 
 
 def run_agent(robot_id: str, bus: BusOptions, stop: StopFlag, config_timeout_s: float = 60.0,
@@ -89,6 +138,7 @@ def run_agent(robot_id: str, bus: BusOptions, stop: StopFlag, config_timeout_s: 
         # final tick, or dies), not on a final flag in a message: anyone on the bus could forge that.
         served, foreign, next_check = 0, 0, 0.0
         ratelog = RateLimitedLog(log)  # a flood of forgeries writes a line a second, not one each
+        ask = FormationAsk(session, cfg, ns)
         try:
             while not stop:
                 item = inbox.recv(0.2)
@@ -98,22 +148,20 @@ def run_agent(robot_id: str, bus: BusOptions, stop: StopFlag, config_timeout_s: 
                     if world.seen and (not world.alive or not connected(session, bus)):
                         log.info("agent %s: the world is gone, stopping after %d ticks", robot_id, served)
                         break
-                if item is None:
-                    continue
-                key, msg, _ = item
-                if isinstance(msg, AgentInputs | Pose | SonarScan) and keys.robot_of(key) != msg.robot_id:
-                    foreign += 1  # identity comes from the key: a body about another robot is forged
-                    ratelog.warning("foreign", "dropped #%d: %s on %s says robot %s", foreign, type(msg).__name__, key,
-                                    repr(msg.robot_id))
-                    continue
-                for inp in agent.inputs(msg):
-                    if inp.tick == exit_at_tick:
-                        log.warning("agent %s: exiting at tick %d (--exit-at-tick)", robot_id, inp.tick)
-                        os._exit(9)  # no clean-up: the world must notice the loss itself
-                    for key, out in agent.keyed(agent.step(inp)):
-                        pubs.put(key, out)
-                    served += 1
+                if item is not None:
+                    key, msg, _ = item
+                    if isinstance(msg, AgentInputs | Pose | SonarScan) and keys.robot_of(key) != msg.robot_id:
+                        foreign += 1  # identity comes from the key: a body about another robot is forged
+                        ratelog.warning("foreign", "dropped #%d: %s on %s says robot %s", foreign,
+                                        type(msg).__name__, key, repr(msg.robot_id))
+                        continue
+                    served += _answer(agent, pubs, msg, exit_at_tick)
+                if (again := ask(agent)) is not None:
+                    served += _answer(agent, pubs, again, exit_at_tick)
             _closing_lines(agent, inbox.bad, foreign)
+            if ask.asked:
+                log.warning("agent %s asked the world %d times for a formation it never received (%d answered)",
+                            robot_id, ask.asked, ask.got)
         finally:
             token.undeclare()
             pubs.close()

@@ -24,6 +24,8 @@ from world.run import WorldRun
 
 log = logging.getLogger("fleet.world")
 PROGRESS_LOG_S = 5.0
+FORMATIONS_KEPT = 8
+"""How many of its last formation messages the world keeps to answer an agent that asks again."""
 
 
 @dataclass(frozen=True)
@@ -60,6 +62,8 @@ class WorldShell:
         self.agents = Presence(ns, run.robot_ids)  # whose agent is gone
         self._returns: list[str] = []  # agents back by a config query that came after their token
         self._announced: set[str] = set()
+        self._formation_keys = (keys.formation_key(ns), keys.squads_key(ns))
+        self._formations: dict[int, bytes] = {}  # the last FORMATIONS_KEPT formation messages by tick, as sent
         self.watchdog = Watchdog.for_dt(run.scn.dt_s)  # realtime: the latest command of each robot
         self.foreign = 0  # commands whose body names another robot than their key, or a future tick
         self.ratelog = RateLimitedLog(log)  # a flood of them writes a line a second, not one each
@@ -75,6 +79,9 @@ class WorldShell:
         """A query's reply: bytes, or the text of an error reply (an unknown robot id)."""
         if key == keys.run_key(self.ns):
             return self.opts.run_info
+        if (tick := keys.formation_query_tick(self.ns, key)) >= 0:
+            held = self._formations.get(tick)
+            return held if held is not None else f"no formation of tick {tick} held (the last {FORMATIONS_KEPT} are)"
         rid = keys.config_key(self.ns, "")
         if key.startswith(rid):
             try:
@@ -114,7 +121,11 @@ class WorldShell:
 
     def publish(self, msgs) -> None:
         for key, msg in msgs:
-            self.pubs.put(key, msg)
+            data = self.pubs.put(key, msg)
+            if key in self._formation_keys:  # kept, for an agent that asks for it again
+                self._formations[msg.tick] = data
+                while len(self._formations) > FORMATIONS_KEPT:
+                    del self._formations[min(self._formations)]
 
     def wait_ready(self) -> None:
         """Block until every agent (and every extra role asked for) is alive.

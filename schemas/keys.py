@@ -52,6 +52,20 @@ def config_key(ns: str, robot_id: str) -> str:
     return f"{ns}/world/config/{robot_id}"
 
 
+def formation_query_key(ns: str, tick: int) -> str:
+    """Queryable key where an agent asks the world again for the formation it published at ``tick``
+    (the one its input frames name): a restarted agent whose subscription was not yet routed when the
+    world published it would otherwise wait for it forever."""
+    return f"{ns}/world/formation/{tick}"
+
+
+def formation_query_tick(ns: str, key: str) -> int:
+    """The tick a formation query's key asks for; -1 when ``key`` is no such query (or names no tick)."""
+    prefix = f"{ns}/world/formation/"
+    tick = key[len(prefix):] if key.startswith(prefix) else ""
+    return int(tick) if tick.isdigit() else -1
+
+
 def run_key(ns: str) -> str:
     """Queryable key with the whole run description (scenario, seed, clock), for the recorder."""
     return f"{ns}/world/run"

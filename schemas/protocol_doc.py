@@ -29,7 +29,8 @@ from schemas.messages import MESSAGE_TYPES, Command
 
 OUT = Path(__file__).resolve().parent.parent / "docs" / "PROTOCOL.md"
 
-PLACEHOLDERS = {"ns": "<ns>", "robot_id": "<id>", "role": "<role>", "name": "<name>", "kind": "<kind>"}
+PLACEHOLDERS = {"ns": "<ns>", "robot_id": "<id>", "tick": "<tick>", "role": "<role>", "name": "<name>",
+                "kind": "<kind>"}
 """What each parameter of a key builder is written as in the key table."""
 
 
@@ -53,6 +54,9 @@ ROLES: dict[str, tuple[str, str, str]] = {
                    "each agent, once, before it declares its liveliness token; the reply is an `AgentConfig`"),
     "run_key": ("query", "world (same queryable)", f"{RECORDER}; {VIEW}; the reply is the `RunInfo` of "
                 "schemas/runinfo.py as one JSON object of strings. Agents need not"),
+    "formation_query_key": ("query", "world (same queryable): the formation message it published at that tick, "
+                            "byte for byte, while it holds it (its last 8)", "an agent whose frames name a "
+                            "formation it never received (section 6); the reply is not recorded"),
     "pose_key": ("message", f"{WORLD} (backends `sim`, `arcos`); with `--backend bridges`, the robot's `fleet "
                  "bridge` (the world fills in a missing one)", f"{RECORDER}; {VIEW}; the bridges backend's world "
                  "(`robot/*/pose`); the robot's own bridge. Agents read poses from their frame instead"),
@@ -88,7 +92,7 @@ ROLES: dict[str, tuple[str, str, str]] = {
 }
 """Per key builder of schemas/keys.py: (what it names, who publishes or serves it, who reads it)."""
 
-PARSERS = ("check_ns", "type_for_key", "robot_of", "is_tick_key", "ns_of_tick_key")
+PARSERS = ("check_ns", "type_for_key", "robot_of", "is_tick_key", "ns_of_tick_key", "formation_query_tick")
 """The functions of schemas/keys.py that check or parse keys rather than build them."""
 
 TICK_ORDER = (("WorldMap",), ("Event",), ("Formation", "SquadFormations"), ("AgentInputs",),
@@ -167,7 +171,8 @@ def pattern(name: str) -> str:
 def _carries(name: str) -> str:
     kind = ROLES[name][0]
     if kind == "query":
-        return {"config_key": "reply: `AgentConfig`", "run_key": "reply: `RunInfo`"}.get(name, "reply")
+        return {"config_key": "reply: `AgentConfig`", "run_key": "reply: `RunInfo`",
+                "formation_query_key": "reply: `Formation` (`SquadFormations` in a world of squads)"}.get(name, "reply")
     if kind == "token":
         return "liveliness token (no payload)"
     if kind == "expression":
@@ -411,6 +416,15 @@ Zenoh `get` on it has one reply:
 The role in `AgentConfig` is the role at the start only: the **formation in force** decides who leads
 (`Formation.leader_id`), and it changes on a leader's loss (section 5). `<ns>/world/run` answers, the
 same way, the run description (`RunInfo`: scenario text, seed, clock, versions), which agents do not need.
+
+**A formation that never came.** The world publishes a formation once, when it changes, and every frame
+after names it (`formation_tick`). An agent that never received it (a restarted agent whose subscription
+the router had not yet routed when the agent's return made the world publish one) cannot complete a tick.
+`<ns>/world/formation/<tick>` answers with the formation message the world published at that tick, the
+same bytes (a `Formation`, or `SquadFormations` in a world of squads), for the last 8 it published; an
+error reply names a tick it does not hold. The project's agent asks once two frames wait behind a
+formation it lacks, and again every 0.5 s while they do. The reply is not recorded: the recording holds
+the message as the world published it, so a replay answers the same.
 
 """
 
