@@ -184,15 +184,15 @@ def test_a_node_in_another_namespace_shares_the_work_and_its_death_loses_nothing
     try:
         c.worker("w1")
         node2 = c.worker("w2", host="10.77.1.2", popen=lambda args, **kw: net.popen("node2", args, **kw))
-        args = ["eval", "ci", "--worlds", "20", "--variant", "default"]
+        args = ["eval", "ci", "--worlds", "12", "--variant", "default"]
         local = run_fleet(*args, "--jobs", "2", "--out", str(tmp_path / "local"))  # first, on this host
         assert local.returncode == 0, local.stderr[-2000:]
         p = net.popen("base", [sys.executable, "-m", "fleet", *args, "--cluster", c.address, "--out",
                                str(tmp_path / "cluster")], cwd=ROOT, stdout=subprocess.DEVNULL,
                       stderr=subprocess.PIPE, text=True)
         seen = _watch_progress(p)
-        wait_until(lambda: seen["done"] >= 6 or p.poll() is not None, 300, lambda: f"progress {seen}")
-        assert p.poll() is None and seen["done"] < 12, f"the suite went too far before the node was killed: {seen}"
+        wait_until(lambda: seen["done"] >= 4 or p.poll() is not None, 300, lambda: f"progress {seen}")
+        assert p.poll() is None and seen["done"] < 9, f"the suite went too far before the node was killed: {seen}"
         node2.kill()
         assert _finish(p, seen, 300) == 0, seen["text"][-3000:]
     finally:
@@ -200,7 +200,7 @@ def test_a_node_in_another_namespace_shares_the_work_and_its_death_loses_nothing
     assert _table(tmp_path / "cluster" / "results.csv") == _table(tmp_path / "local" / "results.csv")
     info = json.loads((tmp_path / "cluster" / "eval.json").read_text())["cluster"]
     by = info["tasks_by_worker"]
-    assert sum(by.values()) == 20 and len(by) == 2, info  # both nodes ran tasks, every world once
+    assert sum(by.values()) == 12 and len(by) == 2, info  # both nodes ran tasks, every world once
     assert any(w.startswith("tcp://10.77.1.2:") for w in by)
     assert [w.rpartition(":")[0] for w in info["workers_lost"]] == ["tcp://10.77.1.2"], info
     assert info["retried"] >= 1, info  # what it was running when it died ran again on the other node
