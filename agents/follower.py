@@ -25,7 +25,7 @@ import numpy as np
 from agents import breadcrumbs
 from agents.geometry import wrap
 from agents.predict import Inflight, extrapolate, horizon, pending, predict_own, push
-from agents.safety import body_guard, cbf_filter, nearest_point, shell_shift
+from agents.safety import NEAR_MEMORY_S, NEAR_SEEN_M, body_guard, brake_guard, cbf_filter, nearest_point, shell_shift
 from agents.sighting import Fixes, shifted, sight_others
 from agents.sonar import ALL_SONAR_IDS, EMPTY_MEMORY, beam_points, update_memory
 from fleetmath import trig
@@ -57,6 +57,8 @@ class FollowerState(msgspec.Struct, frozen=True, kw_only=True, eq=False):
         filtered: the safety filter acted on the previous cycle.
         fixes: the offsets of the other robots' broadcast positions by the sonar (follower.sonar_fix,
             agents/sighting.py).
+        near: the echoes seen within NEAR_SEEN_M of the centre in the last NEAR_MEMORY_S (follower.cbf), as
+            ``memory``: what the brake guard keeps the body off (agents/safety.py).
     """
 
     v_prev_mps: float = 0.0
@@ -74,6 +76,7 @@ class FollowerState(msgspec.Struct, frozen=True, kw_only=True, eq=False):
     trail_timer_s: float = 0.0
     filtered: bool = False
     fixes: Fixes = ()
+    near: np.ndarray = EMPTY_MEMORY
 
 
 class FollowerInfo(msgspec.Struct, frozen=True, kw_only=True):
@@ -324,6 +327,13 @@ def follower_step(
     v = _settling_v(v, raw, state, own, now_leader, err, None if tr.trail else (mx, my), cfg)
     if fp.cbf:  # the body, not only h: at the pose this command acts from
         v = body_guard(v, own.x_m, own.y_m, own.theta_rad, mx, my, cfg.robot_radius_m)
+    near = state.near
+    if fp.cbf:  # and braking room off what it saw in the last seconds, where the sonar cannot see now
+        ex, ey = px - measured.x_m, py - measured.y_m
+        close = ex * ex + ey * ey <= NEAR_SEEN_M * NEAR_SEEN_M
+        near = update_memory(state.near, px[close], py[close], t_s, NEAR_MEMORY_S)
+        v = brake_guard(v, own.x_m, own.y_m, own.theta_rad, near[0], near[1], cfg.robot_radius_m,
+                        cfg.limits.decel_mps2)
     shell_on = sign != 0 or shift != 0.0
     behaviour = "trail" if tr.trail else "filter" if filt else "shell" if shell_on else "reverse" if reverse \
         else "follow"
@@ -332,7 +342,7 @@ def follower_step(
         shell_sign=sign, shell_shift_rad=shift, memory=mem, inflight=push(inflight, n, v, w),
         leader_vw=(now_leader.v_mps, now_leader.w_radps),
         crumbs=tr.crumbs, crumb_i=tr.crumb_i, trail=tr.trail, trail_timer_s=tr.timer_s, filtered=filt,
-        fixes=fixes,
+        fixes=fixes, near=near,
     )  # fmt: skip
     info = FollowerInfo(
         behaviour=behaviour, formation_error_m=err, nearest_obstacle_m=sonar_near,

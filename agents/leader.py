@@ -20,7 +20,8 @@ from agents.apf import Cluster, attraction, cluster_nearest, force_to_command, g
 from agents.escape import History, choose_side, corridor_free, is_stuck, may_leave, update_history, wall_direction
 from agents.geometry import TWO_PI, wrap
 from agents.predict import Inflight, horizon, pending, predict_own, push
-from agents.sonar import ALL_SONAR_IDS, EMPTY_MEMORY, beam_points, update_memory
+from agents.safety import NEAR_MEMORY_S, NEAR_SEEN_M, brake_guard
+from agents.sonar import ALL_SONAR_IDS, EMPTY_MEMORY, beam_points, off_robots, update_memory
 from agents.stall import Recovery
 from agents.stall import start as stall_start
 from agents.stall import step as stall_step
@@ -56,6 +57,8 @@ class LeaderState(msgspec.Struct, frozen=True, kw_only=True, eq=False):
             obstacle (planner.partial); it ends at the reachable cell nearest the target.
         held_s: time the APF has held the leader (nearly) still in ``avoid`` [s] (see CREEP_AFTER_S).
         creep_s: when the leader last began to creep (CREEP_S) [s].
+        near: the echoes seen within NEAR_SEEN_M of the centre in the last NEAR_MEMORY_S (leader.planner),
+            as ``memory``: what the brake guard keeps the body off (agents/safety.py).
     """
 
     v_prev_mps: float = 0.0
@@ -78,6 +81,7 @@ class LeaderState(msgspec.Struct, frozen=True, kw_only=True, eq=False):
     partial: bool = False
     held_s: float = 0.0
     creep_s: float = -1e9
+    near: np.ndarray = EMPTY_MEMORY
 
 
 Target = tuple[float, float, bool]
@@ -488,7 +492,17 @@ def leader_step(
     lim = cfg.limits
     v, w = governor(v, w, slots, lp.governor_margin, lim.v_max_mps, lim.w_max_radps)
     v, w = command(state.v_prev_mps, state.w_prev_radps, v, w, cfg.dt_s, lim)
-    new = msgspec.structs.replace(state, v_prev_mps=v, w_prev_radps=w, memory=mem,
+    near_mem = state.near
+    if lp.planner:
+        ex, ey = px - measured.x_m, py - measured.y_m
+        close = ex * ex + ey * ey <= NEAR_SEEN_M * NEAR_SEEN_M
+        # not the echoes on other squads' robots either: they move on, and would be remembered where they were
+        near_mem = update_memory(state.near, *off_robots(px[close], py[close], traffic, cfg.robot_radius_m), t_s,
+                                 NEAR_MEMORY_S)
+        if stall is None:  # at the pose this command acts from
+            v = brake_guard(v, own.x_m, own.y_m, own.theta_rad, near_mem[0], near_mem[1], cfg.robot_radius_m,
+                            lim.decel_mps2)
+    new = msgspec.structs.replace(state, v_prev_mps=v, w_prev_radps=w, memory=mem, near=near_mem,
                                   inflight=push(inflight, n, v, w), **fields)
     near = _nearest_distance(measured.x_m, measured.y_m, px, py)
     info = LeaderInfo(behaviour=behaviour, nearest_obstacle_m=near, goal_distance_m=dg)

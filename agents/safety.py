@@ -194,3 +194,44 @@ def body_guard(v_mps: float, x: float, y: float, theta_rad: float, mx: np.ndarra
         return v_mps
     cap = float((room[ok] / closing[ok]).min())
     return sign * min(abs(v_mps), cap)
+
+
+BRAKE_MARGIN_M = 0.08
+BRAKE_WEDGE_RAD = math.radians(30.0)
+BRAKE_SIDE_MARGIN_M = 0.01
+"""The brake guard (:func:`brake_guard`) keeps the body BRAKE_MARGIN_M off every point it remembers within
+BRAKE_WEDGE_RAD of its heading (the last echo of a wall seen before its end went into the blind wedge lies
+a few cm short of the end), and BRAKE_SIDE_MARGIN_M off the others (a creep through a gap passes posts at
+a few cm: a margin there stopped it)."""
+_WEDGE_TAN = trig.sin(BRAKE_WEDGE_RAD) / trig.cos(BRAKE_WEDGE_RAD)
+NEAR_SEEN_M = 1.2
+NEAR_MEMORY_S = 10.0
+"""The brake guard's memory: every echo seen within NEAR_SEEN_M of the robot's centre, for NEAR_MEMORY_S.
+The sonar's 16 rays leave a wedge straight ahead in which a post or the end of a wall met end on gives
+no echo until the body touches it; turning toward a wall end seen a few seconds before (a start box's
+door jamb) drove a leader into it, and a follower on the trail meets the same wedge. The APF's and the
+h-point filter's own memories (``leader.memory_s``, ``follower.memory_s``) are 1 s."""
+
+
+def brake_guard(v_mps: float, x: float, y: float, theta_rad: float, mx: np.ndarray, my: np.ndarray,
+                radius_m: float, decel_mps2: float) -> float:
+    """The forward speed ``v_mps`` limited so that the body (centre (x, y), heading ``theta_rad``, radius
+    ``radius_m``), driving straight on, can still brake at ``decel_mps2`` before it comes within the margin
+    (BRAKE_MARGIN_M, or BRAKE_SIDE_MARGIN_M off the wedge ahead) of any point (mx, my): at most sqrt(2 a s),
+    s the way left until the body's circle meets the point. A point the straight way passes by is not a
+    limit; forward only (v >= 0); a rotation moves no part of a round body and is never limited."""
+    if mx.size == 0 or v_mps <= 0.0:
+        return v_mps
+    c, sn = trig.cos(theta_rad), trig.sin(theta_rad)
+    dx, dy = mx - x, my - y
+    ahead, side = dx * c + dy * sn, dy * c - dx * sn
+    wedge = np.abs(side) <= _WEDGE_TAN * ahead
+    reach = radius_m + np.where(wedge, BRAKE_MARGIN_M, BRAKE_SIDE_MARGIN_M)
+    sel = (ahead > 0.0) & (np.abs(side) < reach)
+    if not sel.any():
+        return v_mps
+    r, q = reach[sel], side[sel]
+    way = ahead[sel] - np.sqrt(r * r - q * q)  # straight on, until the circle meets it
+    if way.min() >= v_mps * v_mps / (2.0 * decel_mps2):
+        return v_mps
+    return min(v_mps, math.sqrt(2.0 * decel_mps2 * max(0.0, float(way.min()))))

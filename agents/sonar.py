@@ -66,6 +66,18 @@ def beam_points(
     return np.array(xs), np.array(ys)
 
 
+def off_robots(px: np.ndarray, py: np.ndarray, robots: tuple[Pose, ...], radius_m: float) -> tuple[np.ndarray, ...]:
+    """The points (px, py) that are not on one of ``robots``' bodies (as ``beam_points`` masks them)."""
+    if not robots or px.size == 0:
+        return px, py
+    r2 = (radius_m + ROBOT_MASK_MARGIN_M) * (radius_m + ROBOT_MASK_MARGIN_M)
+    keep = np.ones(px.size, dtype=bool)
+    for k in robots:
+        ex, ey = px - k.x_m, py - k.y_m
+        keep &= ex * ex + ey * ey > r2
+    return px[keep], py[keep]
+
+
 def _unmasked(xs: list[float], ys: list[float], others: tuple[Pose, ...], r2: float) -> tuple[list[float], list[float]]:
     """The points farther than sqrt(r2) [m] from every robot centre in ``others``."""
     centres = [(k.x_m, k.y_m) for k in others]

@@ -10,7 +10,7 @@ import msgspec
 import numpy as np
 import pytest
 
-from agents import leader, mapping, planner, stall
+from agents import follower, leader, mapping, planner, safety, stall
 from engine.lockstep import run_in_process
 from evaluate.suites import world_of
 from schemas.messages import Circle
@@ -113,3 +113,58 @@ def test_stall_recovery_does_not_drive_into_a_remembered_echo() -> None:
     assert v == 0.0
     _, v, _ = stall.step(rec, 1.0, 0.0, np.zeros(0), np.zeros(0), 0.25, 0.8)
     assert v == stall.SPEED_MPS
+
+
+def test_the_brake_guard_limits_only_a_straight_way_into_a_point() -> None:
+    """A point dead ahead with way s left before the body (and its margin) meets it: at most sqrt(2 a s);
+    the same point beside the robot or behind it, a point the straight way passes by, or a robot turning
+    in place, is not limited; off the wedge ahead the margin is the small side one (a creep past a post)."""
+    r, a, none = 0.25, 0.6, np.zeros(0)
+    way = 0.05
+
+    def at(fwd: float, left: float) -> tuple[np.ndarray, np.ndarray]:
+        return np.array([fwd]), np.array([left])
+
+    ahead = at(r + safety.BRAKE_MARGIN_M + way, 0.0)
+    assert safety.brake_guard(0.4, 0.0, 0.0, 0.0, *ahead, r, a) == pytest.approx(math.sqrt(2 * a * way))
+    assert safety.brake_guard(0.1, 0.0, 0.0, 0.0, *ahead, r, a) == 0.1  # slow enough to brake in time
+    assert safety.brake_guard(0.4, 0.0, 0.0, math.pi / 2, *ahead, r, a) == 0.4  # beside: driving past it
+    assert safety.brake_guard(0.4, 0.0, 0.0, math.pi, *ahead, r, a) == 0.4  # behind
+    assert safety.brake_guard(0.0, 0.0, 0.0, 0.0, *ahead, r, a) == 0.0  # turning in place
+    assert safety.brake_guard(0.4, 0.0, 0.0, 0.0, none, none, r, a) == 0.4
+    assert safety.brake_guard(0.4, 0.0, 0.0, 0.0, *at(0.3, r + 0.02), r, a) == 0.4  # passed by, 0.02 m off
+    assert safety.brake_guard(0.4, 0.0, 0.0, 0.0, *at(0.2, r - 0.02), r, a) < 0.4  # the body would meet it
+    assert safety.brake_guard(0.4, 0.0, 0.0, 0.0, *at(r + 0.01, 0.0), r, a) == 0.0  # within the margin
+
+
+@pytest.mark.parametrize("guard", [True, False])
+def test_a_leader_turning_toward_a_wall_end_it_saw_brakes_before_it(guard: bool, monkeypatch: pytest.MonkeyPatch,
+                                                                    ) -> None:
+    """Walled world 43 of seed 23 (a fresh seed of the suite): at 22 s the leader, back at the start box's door,
+    turns toward the goal with the end of the door's jamb (a wall met end on: no sonar ray sees it) straight
+    ahead; its sonar saw the jamb's face a few seconds before. Without the brake guard its body touches the
+    jamb's end at 22.6 s; with it, it brakes short of what it saw."""
+    if not guard:
+        monkeypatch.setattr(leader, "brake_guard", lambda v, *_args: v)
+    scn = msgspec.structs.replace(world_of("walled", 23, 43).scenario, duration_s=30.0)
+    s = run_in_process(scn).summary
+    assert (s["collisions"] == 0) is guard, s["collisions"]
+
+
+def test_a_follower_brakes_for_an_echo_it_saw_and_no_longer_sees() -> None:
+    """A follower heading for a slot far ahead, its sonar empty now, 0.33 m short of a point it saw half a
+    second ago (0.08 m past its body's radius: no way left): it does not drive on; without that memory it
+    does."""
+    from agents.follower import follower_step, initial_follower_state
+    from schemas.config import DriveLimits
+    from tests.test_follower import NO_ECHO, make_cfg, pose
+
+    cfg = make_cfg(limits=DriveLimits(), goal=(5.0, 0.0))
+    lead = pose(3.0, 0.0, 0.0, v=0.4)
+    seen = np.array([[0.33], [0.0], [0.5]])
+    seen.setflags(write=False)
+    for near, moves in ((seen, False), (initial_follower_state().near, True)):
+        st = msgspec.structs.replace(initial_follower_state(), near=near)
+        _, v, _, _ = follower_step(st, 1.0, 0.1, pose(0.0, 0.0, 0.0), lead, (lead,), NO_ECHO, (-1.0, 0.0, 0.0, 0.0),
+                                   cfg)
+        assert (v > 0.0) is moves, v
