@@ -13,7 +13,9 @@ import pytest
 from agents import follower, leader, mapping, planner, safety, stall
 from engine.lockstep import run_in_process
 from evaluate.suites import world_of
+from schemas.config import DriveLimits
 from schemas.messages import Circle
+from tests.test_follower import NO_ECHO, make_cfg, pose
 
 
 def _grid(wall_ys: np.ndarray, x: float = 4.0) -> mapping.Grid:
@@ -155,16 +157,12 @@ def test_a_follower_brakes_for_an_echo_it_saw_and_no_longer_sees() -> None:
     """A follower heading for a slot far ahead, its sonar empty now, 0.33 m short of a point it saw half a
     second ago (0.08 m past its body's radius: no way left): it does not drive on; without that memory it
     does."""
-    from agents.follower import follower_step, initial_follower_state
-    from schemas.config import DriveLimits
-    from tests.test_follower import NO_ECHO, make_cfg, pose
-
     cfg = make_cfg(limits=DriveLimits(), goal=(5.0, 0.0))
     lead = pose(3.0, 0.0, 0.0, v=0.4)
     seen = np.array([[0.33], [0.0], [0.5]])
     seen.setflags(write=False)
-    for near, moves in ((seen, False), (initial_follower_state().near, True)):
-        st = msgspec.structs.replace(initial_follower_state(), near=near)
-        _, v, _, _ = follower_step(st, 1.0, 0.1, pose(0.0, 0.0, 0.0), lead, (lead,), NO_ECHO, (-1.0, 0.0, 0.0, 0.0),
-                                   cfg)
+    for near, moves in ((seen, False), (follower.initial_follower_state().near, True)):
+        st = msgspec.structs.replace(follower.initial_follower_state(), near=near)
+        slot = (-1.0, 0.0, 0.0, 0.0)
+        _, v, _, _ = follower.follower_step(st, 1.0, 0.1, pose(0.0, 0.0, 0.0), lead, (lead,), NO_ECHO, slot, cfg)
         assert (v > 0.0) is moves, v
