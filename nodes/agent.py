@@ -44,7 +44,7 @@ def get_config(session, ns: str, robot_id: str, timeout_s: float, stop: StopFlag
 ASK_AFTER_FRAMES = 2
 """Frames held behind a formation never received before the agent asks the world for it again."""
 ASK_EVERY_S = 0.5
-"""How often an agent asks again for the same missing formation [s]."""
+"""How often, at most, an agent asks for a missing formation [s]."""
 
 
 class FormationAsk:
@@ -56,15 +56,15 @@ class FormationAsk:
     def __init__(self, session, cfg: AgentConfig, ns: str) -> None:
         self.session, self.ns, self.robot_id = session, ns, cfg.robot_id
         self.type = SquadFormations if cfg.squad else Formation
-        self.asked, self.got, self._last = 0, 0, (-1, 0.0)
+        self.asked, self.got, self._last = 0, 0, -1e9
 
     def __call__(self, agent: AgentRunner) -> Formation | SquadFormations | None:
         """The missing formation, when the frames wait for one and it is time to ask; else None."""
         tick, held = agent.assembler.missing_formation()
         now = time.monotonic()
-        if tick < 0 or held < ASK_AFTER_FRAMES or (self._last[0] == tick and now - self._last[1] < ASK_EVERY_S):
-            return None
-        self._last, self.asked = (tick, now), self.asked + 1
+        if tick < 0 or held < ASK_AFTER_FRAMES or now - self._last < ASK_EVERY_S:  # once in a while, whatever
+            return None  # tick a frame names (forged frames could name a new one each)
+        self._last, self.asked = now, self.asked + 1
         try:
             data = fetch(self.session, keys.formation_query_key(self.ns, tick), timeout_s=ASK_EVERY_S)
             msg = None if data is None else decode_as(data, self.type)

@@ -423,8 +423,9 @@ the router had not yet routed when the agent's return made the world publish one
 `<ns>/world/formation/<tick>` answers with the formation message the world published at that tick, the
 same bytes (a `Formation`, or `SquadFormations` in a world of squads), for the last 8 it published; an
 error reply names a tick it does not hold. The project's agent asks once two frames wait behind a
-formation it lacks, and again every 0.5 s while they do. The reply is not recorded: the recording holds
-the message as the world published it, so a replay answers the same.
+formation it lacks, and again every 0.5 s while they do (at most one ask per 0.5 s, whatever tick the
+frames name). The reply is not recorded: the recording holds the message as the world published it, so
+a replay answers the same.
 
 """
 
