@@ -142,7 +142,7 @@ def test_the_brake_guard_limits_only_a_straight_way_into_a_point() -> None:
 @pytest.mark.parametrize("guard", [True, False])
 def test_a_leader_turning_toward_a_wall_end_it_saw_brakes_before_it(guard: bool, monkeypatch: pytest.MonkeyPatch,
                                                                     ) -> None:
-    """Walled world 43 of seed 23 (a fresh seed of the suite): at 22 s the leader, back at the start box's door,
+    """Walled world 43 of seed 23: at 22 s the leader, back at the start box's door,
     turns toward the goal with the end of the door's jamb (a wall met end on: no sonar ray sees it) straight
     ahead; its sonar saw the jamb's face a few seconds before. Without the brake guard its body touches the
     jamb's end at 22.6 s; with it, it brakes short of what it saw."""
