@@ -25,7 +25,7 @@ import numpy as np
 from agents import breadcrumbs
 from agents.geometry import wrap
 from agents.predict import Inflight, extrapolate, horizon, pending, predict_own, push
-from agents.safety import NEAR_MEMORY_S, NEAR_SEEN_M, body_guard, brake_guard, cbf_filter, nearest_point, shell_shift
+from agents.safety import body_guard, brake_guard, cbf_filter, nearest_point, remember_near, shell_shift
 from agents.sighting import Fixes, shifted, sight_others
 from agents.sonar import ALL_SONAR_IDS, EMPTY_MEMORY, beam_points, update_memory
 from fleetmath import trig
@@ -329,9 +329,7 @@ def follower_step(
         v = body_guard(v, own.x_m, own.y_m, own.theta_rad, mx, my, cfg.robot_radius_m)
     near = state.near
     if fp.cbf:  # and braking room off what it saw in the last seconds, where the sonar cannot see now
-        ex, ey = px - measured.x_m, py - measured.y_m
-        close = ex * ex + ey * ey <= NEAR_SEEN_M * NEAR_SEEN_M
-        near = update_memory(state.near, px[close], py[close], t_s, NEAR_MEMORY_S)
+        near = remember_near(state.near, px, py, measured.x_m, measured.y_m, t_s)
         v = brake_guard(v, own.x_m, own.y_m, own.theta_rad, near[0], near[1], cfg.robot_radius_m,
                         cfg.limits.decel_mps2)
     shell_on = sign != 0 or shift != 0.0

@@ -20,7 +20,7 @@ from agents.apf import Cluster, attraction, cluster_nearest, force_to_command, g
 from agents.escape import History, choose_side, corridor_free, is_stuck, may_leave, update_history, wall_direction
 from agents.geometry import TWO_PI, wrap
 from agents.predict import Inflight, horizon, pending, predict_own, push
-from agents.safety import NEAR_MEMORY_S, NEAR_SEEN_M, brake_guard
+from agents.safety import brake_guard, remember_near
 from agents.sonar import ALL_SONAR_IDS, EMPTY_MEMORY, beam_points, off_robots, update_memory
 from agents.stall import Recovery
 from agents.stall import start as stall_start
@@ -494,11 +494,9 @@ def leader_step(
     v, w = command(state.v_prev_mps, state.w_prev_radps, v, w, cfg.dt_s, lim)
     near_mem = state.near
     if lp.planner:
-        ex, ey = px - measured.x_m, py - measured.y_m
-        close = ex * ex + ey * ey <= NEAR_SEEN_M * NEAR_SEEN_M
-        # not the echoes on other squads' robots either: they move on, and would be remembered where they were
-        near_mem = update_memory(state.near, *off_robots(px[close], py[close], traffic, cfg.robot_radius_m), t_s,
-                                 NEAR_MEMORY_S)
+        # not the echoes on other squads' robots: they move on, and would be remembered where they were
+        near_mem = remember_near(state.near, *off_robots(px, py, traffic, cfg.robot_radius_m), measured.x_m,
+                                 measured.y_m, t_s)
         if stall is None:  # at the pose this command acts from
             v = brake_guard(v, own.x_m, own.y_m, own.theta_rad, near_mem[0], near_mem[1], cfg.robot_radius_m,
                             lim.decel_mps2)

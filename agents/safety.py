@@ -12,6 +12,7 @@ import math
 import numpy as np
 
 from agents.geometry import wrap
+from agents.sonar import update_memory
 from fleetmath import trig
 from schemas.config import FollowerParams
 from schemas.messages import Pose
@@ -211,6 +212,14 @@ The sonar's 16 rays leave a wedge straight ahead in which a post or the end of a
 no echo until the body touches it; turning toward a wall end seen a few seconds before (a start box's
 door jamb) drove a leader into it, and a follower on the trail meets the same wedge. The APF's and the
 h-point filter's own memories (``leader.memory_s``, ``follower.memory_s``) are 1 s."""
+
+
+def remember_near(near: np.ndarray, px: np.ndarray, py: np.ndarray, x: float, y: float, t_s: float) -> np.ndarray:
+    """The brake guard's memory ``near`` with this scan's points (px, py) within NEAR_SEEN_M of the centre
+    (x, y) added at time ``t_s``, and those older than NEAR_MEMORY_S dropped (``sonar.update_memory``)."""
+    ex, ey = px - x, py - y
+    close = ex * ex + ey * ey <= NEAR_SEEN_M * NEAR_SEEN_M
+    return update_memory(near, px[close], py[close], t_s, NEAR_MEMORY_S)
 
 
 def brake_guard(v_mps: float, x: float, y: float, theta_rad: float, mx: np.ndarray, my: np.ndarray,

@@ -70,12 +70,9 @@ def off_robots(px: np.ndarray, py: np.ndarray, robots: tuple[Pose, ...], radius_
     """The points (px, py) that are not on one of ``robots``' bodies (as ``beam_points`` masks them)."""
     if not robots or px.size == 0:
         return px, py
-    r2 = (radius_m + ROBOT_MASK_MARGIN_M) * (radius_m + ROBOT_MASK_MARGIN_M)
-    keep = np.ones(px.size, dtype=bool)
-    for k in robots:
-        ex, ey = px - k.x_m, py - k.y_m
-        keep &= ex * ex + ey * ey > r2
-    return px[keep], py[keep]
+    reach = radius_m + ROBOT_MASK_MARGIN_M
+    xs, ys = _unmasked(px.tolist(), py.tolist(), robots, reach * reach)
+    return np.array(xs, dtype=float), np.array(ys, dtype=float)
 
 
 def _unmasked(xs: list[float], ys: list[float], others: tuple[Pose, ...], r2: float) -> tuple[list[float], list[float]]:
