@@ -24,7 +24,17 @@ from schemas import keys
 from schemas.codec import decode_as, encode
 from schemas.keys import DEFAULT_NS as NS
 from schemas.messages import AgentInputs, Command, Event, Formation, Pose, SonarScan, Tick
-from tests.conftest import ROOT, SCENARIOS, channels, fleet_up, popen_fleet, run_fleet, wait_listening, wait_until
+from tests.conftest import (
+    ROOT,
+    SCENARIOS,
+    agent_pids,
+    channels,
+    fleet_up,
+    popen_fleet,
+    run_fleet,
+    wait_listening,
+    wait_until,
+)
 from tests.test_secure import _probe, _result
 from transport.bus import BusOptions, free_port, make_config
 
@@ -303,20 +313,6 @@ def test_the_default_fleet_up_lets_no_outsider_in(tmp_path: Path) -> None:
     assert any("more refused connections not written" in ln for ln in lines), lines
 
 
-def _agent_pid(robot: str, endpoint: str) -> int:
-    """The pid of the agent process of ``robot`` in the run at ``endpoint`` (found by its command line)."""
-    for d in Path("/proc").iterdir():
-        if d.name.isdigit():
-            try:
-                args = (d / "cmdline").read_bytes().split(b"\0")
-            except OSError:
-                continue
-            if b"agent" in args and b"--id" in args and args[args.index(b"--id") + 1] == robot.encode() \
-                    and endpoint.encode() in args:
-                return int(d.name)
-    raise AssertionError(f"no agent process of {robot} on {endpoint}")
-
-
 def _open_run(scn: Path, out: Path) -> tuple[subprocess.Popen, str]:
     port = free_port()
     up = subprocess.Popen([sys.executable, "-m", "fleet", "up", str(scn), "--out", str(out), "--no-plot",
@@ -374,7 +370,9 @@ def test_a_silent_agent_is_a_fault_and_its_robot_is_held(tmp_path: Path) -> None
                     return True
             return False
         wait_until(at_30, 60.0, "the run did not reach tick 30")
-        pid = _agent_pid("r1", ep)
+        pids = agent_pids(out, "r1")
+        assert len(pids) == 1, f"agent processes of r1 on {ep}: {pids}"
+        pid = pids[0]
         os.kill(pid, signal.SIGSTOP)
         seen: list[Event] = []
 
