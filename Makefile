@@ -24,11 +24,11 @@ demo: $(STAMP)
 	$(BIN)/fleet up scenarios/diamond.toml
 
 # Three pytest workers, each test file on one worker (module fixtures are not set up twice). That part
-# keeps both cores busy (lockstep fleets run as fast as they can, and every process's start-up is CPU),
-# so the tests marked quiet (realtime runs whose timing is what they check:
-# the per-robot bridges, the fleets across network namespaces, agent restarts) run after it, three at a
-# time: they mostly wait on the 10 Hz clock (a quarter of the CPU between them). JOBS=1 runs everything
-# in one process.
+# keeps both cores busy (lockstep fleets run as fast as they can, and every process's start-up is CPU).
+# The tests marked quiet (realtime runs whose timing is what they check: the per-robot bridges, the
+# fleets across network namespaces, agent restarts) run three at a time: they mostly wait on the 10 Hz
+# clock. tests/suite.sh runs them beside the rest at a higher priority where it may raise one (root),
+# else after the rest. JOBS=1 runs everything in one process.
 #
 # The suite starts many hundreds of Python processes. Where PYTHONDONTWRITEBYTECODE is set (container
 # images often set it), none of them could cache its bytecode: each compiled every module it imports from
@@ -41,8 +41,7 @@ test: $(STAMP) $(VIEWER)
 ifeq ($(JOBS),1)
 	$(PYTEST) -q
 else
-	$(PYTEST) -q -n $(JOBS) --dist loadfile -m "not quiet" --durations=25
-	$(PYTEST) -q -n 3 --dist load -m quiet --durations=10
+	PYTHONDONTWRITEBYTECODE= bash tests/suite.sh $(BIN)/python $(JOBS)
 endif
 
 bench: $(STAMP)
